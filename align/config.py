@@ -1,0 +1,128 @@
+"""AlignConfig: every setting of the alignment core, with units in the names.
+
+Plain data with validation; reading and writing TOML lives in :mod:`rocketalign.config`.
+Defaults are the measured best for the paper's scenario (see README, "Design").
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+
+from .strapdown import LEVER_ARM_MODES
+
+COARSE_METHODS = ("wahba_gravity", "wahba_velocity", "wahba_position", "two_epoch", "two_epoch_raw")
+FIR_FRAMES = ("ib0", "body", "off")
+AFTER_ALIGNMENT = ("propagate", "continue")
+
+
+@dataclass
+class AlignConfig:
+    # site (of the IMU)
+    lat_deg: float = 32.0
+    lon_deg: float = 118.0
+    height_m: float = 0.0
+    # lever arm from the sway centre to the IMU, body axes x right, y forward, z up [m]
+    lever_arm_m: tuple = (0.7, 0.7, 40.0)
+    lever_arm_mode: str = "full"  # eq. (9) integrated exactly; "centrifugal" is the paper's split
+    # integration epochs: everything after the strapdown increments runs at this rate
+    epoch_hz: float = 10.0
+    # FIR prefilter (paper eq. (10)-(14))
+    fir_frame: str = "ib0"  # filter the specific force after projecting it into i_b0
+    fir_pass_hz: float = 0.01
+    fir_stop_hz: float = 0.14
+    fir_atten_db: float = 60.0
+    # phases, in sensor seconds since the first sample
+    coarse_method: str = "wahba_gravity"
+    coarse_prefilter: bool = False  # FIR before the loci; needed with lever_arm_mode "centrifugal"
+    coarse_duration_s: float = 120.0
+    alignment_duration_s: float = 900.0
+    after_alignment: str = "propagate"
+    # fine alignment Kalman filter (paper eq. (15)-(24))
+    kf_rate_hz: float = 1.0
+    kf_velocity_sigma0_mps: float = 0.01
+    kf_tilt_sigma0_arcsec: float = 20.0
+    kf_heading_sigma0_deg: float = 1.0
+    kf_accel_bias_sigma0_ug: float = 20.0
+    kf_gyro_drift_sigma0_dph: float = 0.02
+    kf_gyro_arw_deg_rth: float = 1e-4
+    kf_accel_vrw_mps_rth: float = 3e-3
+    kf_velocity_meas_sigma_mps: float = 1e-3
+    # input checks
+    max_gap_s: float = 0.05  # longer drop-outs restart the alignment
+    max_rate_rad_s: float = 35.0  # beyond a sensor's full scale: the sample is garbage
+    max_specific_force_mps2: float = 160.0
+    motion_rate_rad_s: float = 0.1  # beyond a swaying pad: flagged as motion
+    motion_accel_dev_mps2: float = 1.0
+    time_reset_samples: int = 50  # this many consecutive backward stamps = the source restarted
+    max_abs_lat_deg: float = 80.0  # gyrocompassing degenerates towards the poles
+    history_max_s: float = 7200.0  # increments kept for the drift-compensated recomputation
+
+    def replace(self, **kw) -> "AlignConfig":
+        c = dataclasses.replace(self, **kw)
+        c.validate()
+        return c
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in d.items()}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "AlignConfig":
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(d) - names
+        if unknown:
+            raise ValueError(f"unknown alignment settings: {sorted(unknown)}")
+        kw = {k: (tuple(float(x) for x in v) if isinstance(v, (list, tuple)) else v) for k, v in d.items()}
+        c = cls(**kw)
+        c.validate()
+        return c
+
+    def validate(self) -> None:
+        def fin(name):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not np.all(np.isfinite(np.asarray(v, dtype=float))):
+                raise ValueError(f"{name} must be finite, got {v!r}")
+
+        for f in dataclasses.fields(self):
+            if f.type in ("float", "int", "tuple"):
+                fin(f.name)
+        if len(self.lever_arm_m) != 3:
+            raise ValueError("lever_arm_m must have three components")
+        if abs(self.lat_deg) > self.max_abs_lat_deg:
+            raise ValueError(
+                f"latitude {self.lat_deg}° is beyond ±{self.max_abs_lat_deg}°: the horizontal earth "
+                "rate Omega cos L that gyrocompassing measures heading from vanishes towards the "
+                "poles, so the heading would be meaningless"
+            )
+        if not -180.0 <= self.lon_deg <= 360.0:
+            raise ValueError("lon_deg must be in [-180, 360]")
+        if self.lever_arm_mode not in LEVER_ARM_MODES:
+            raise ValueError(f"lever_arm_mode must be one of {LEVER_ARM_MODES}")
+        if self.fir_frame not in FIR_FRAMES:
+            raise ValueError(f"fir_frame must be one of {FIR_FRAMES}")
+        if self.coarse_method not in COARSE_METHODS:
+            raise ValueError(f"coarse_method must be one of {COARSE_METHODS}")
+        if self.after_alignment not in AFTER_ALIGNMENT:
+            raise ValueError(f"after_alignment must be one of {AFTER_ALIGNMENT}")
+        if not 0.1 <= self.epoch_hz <= 1000.0:
+            raise ValueError("epoch_hz must be in [0.1, 1000]")
+        if not 0.0 < self.kf_rate_hz <= self.epoch_hz:
+            raise ValueError("kf_rate_hz must be in (0, epoch_hz]")
+        if abs(self.epoch_hz / self.kf_rate_hz - round(self.epoch_hz / self.kf_rate_hz)) > 1e-9:
+            raise ValueError("epoch_hz must be a whole multiple of kf_rate_hz")
+        if self.fir_frame != "off" and not 0 < self.fir_pass_hz < self.fir_stop_hz < self.epoch_hz / 2:
+            raise ValueError("need 0 < fir_pass_hz < fir_stop_hz < epoch_hz/2")
+        if self.coarse_duration_s <= 0 or self.alignment_duration_s < self.coarse_duration_s:
+            raise ValueError("need 0 < coarse_duration_s <= alignment_duration_s")
+        for name in (
+            "kf_velocity_sigma0_mps", "kf_tilt_sigma0_arcsec", "kf_heading_sigma0_deg",
+            "kf_accel_bias_sigma0_ug", "kf_gyro_drift_sigma0_dph", "kf_velocity_meas_sigma_mps",
+            "max_gap_s", "max_rate_rad_s", "max_specific_force_mps2",
+        ):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"{name} must be positive")
+        if self.time_reset_samples < 2:
+            raise ValueError("time_reset_samples must be at least 2")

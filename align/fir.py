@@ -1,0 +1,97 @@
+"""Kaiser-window FIR low-pass prefilter (paper section 3, eq. (10)-(14)).
+
+The paper designs a linear-phase FIR by windowing the ideal low-pass impulse response
+h_d(n) (13) with a Kaiser window (10), whose Bessel function I0 is (11), and sizes it with
+the rough rule (12). We design the same filter with scipy.signal: ``kaiserord`` gives
+Kaiser's empirical length and beta for a stop-band attenuation and transition width (the
+precise form of (12)), ``firwin`` windows the ideal response (13)-(14). The length is made
+odd so the filter is type I with an integer group delay of (N-1)/2 samples, and the
+attenuation is verified on the designed taps and the length grown until it is met.
+
+Group delay: a linear-phase FIR delays every frequency by the same (N-1)/2 samples; the
+aligner compensates it by pairing output sample k with input time k - (N-1)/2.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import signal
+
+
+@dataclass(frozen=True)
+class FirDesign:
+    taps: np.ndarray
+    fs_hz: float
+    f_pass_hz: float
+    f_stop_hz: float
+    atten_db: float  # requested
+    beta: float
+
+    @property
+    def numtaps(self) -> int:
+        return int(self.taps.size)
+
+    @property
+    def delay_samples(self) -> int:
+        return (self.taps.size - 1) // 2
+
+    @property
+    def delay_s(self) -> float:
+        return self.delay_samples / self.fs_hz
+
+    def response_db(self, f_hz):
+        """Magnitude response [dB] at frequencies f_hz."""
+        _, h = signal.freqz(self.taps, worN=np.atleast_1d(np.asarray(f_hz, dtype=float)), fs=self.fs_hz)
+        return 20.0 * np.log10(np.maximum(np.abs(h), 1e-300))
+
+    def stopband_atten_db(self, n: int = 4096) -> float:
+        """Worst attenuation [dB, positive] from f_stop to Nyquist."""
+        f = np.linspace(self.f_stop_hz, self.fs_hz / 2.0, n)
+        return float(-np.max(self.response_db(f)))
+
+
+def design_kaiser_lowpass(fs_hz: float, f_pass_hz: float, f_stop_hz: float, atten_db: float = 60.0) -> FirDesign:
+    """Linear-phase Kaiser low-pass: unity DC gain, >= atten_db from f_stop_hz to Nyquist."""
+    nyq = fs_hz / 2.0
+    if not (0.0 < f_pass_hz < f_stop_hz < nyq):
+        raise ValueError(f"need 0 < f_pass ({f_pass_hz}) < f_stop ({f_stop_hz}) < fs/2 ({nyq}) [Hz]")
+    if atten_db < 21.0:
+        raise ValueError("atten_db below 21 dB is no better than a rectangular window")
+    numtaps, beta = signal.kaiserord(atten_db, (f_stop_hz - f_pass_hz) / nyq)
+    numtaps |= 1  # odd: type I, integer delay
+    cutoff = 0.5 * (f_pass_hz + f_stop_hz)
+    for _ in range(64):
+        taps = signal.firwin(numtaps, cutoff, window=("kaiser", beta), fs=fs_hz)
+        d = FirDesign(taps, fs_hz, f_pass_hz, f_stop_hz, atten_db, beta)
+        if d.stopband_atten_db() >= atten_db:
+            return d
+        numtaps += 2
+    raise RuntimeError("Kaiser design did not reach the requested attenuation")  # pragma: no cover
+
+
+class StreamingFir:
+    """Causal FIR over the rows of (n, channels) blocks, with its state between blocks.
+
+    Feeding a signal in blocks of any size gives the same output as one call (to rounding).
+    """
+
+    def __init__(self, design: FirDesign, channels: int = 3):
+        self.design = design
+        self.channels = channels
+        self._zi = np.zeros((design.numtaps - 1, channels))
+        self.n_in = 0
+
+    def __call__(self, x):
+        x = np.asarray(x, dtype=float).reshape(-1, self.channels)
+        if x.shape[0] == 0:
+            return x.copy()
+        y, self._zi = signal.lfilter(self.design.taps, [1.0], x, axis=0, zi=self._zi)
+        self.n_in += x.shape[0]
+        return y
+
+    @property
+    def warm(self) -> bool:
+        """True once a full window of input has been seen (outputs are no longer transients)."""
+        return self.n_in >= self.design.numtaps

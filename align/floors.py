@@ -1,0 +1,34 @@
+"""Theoretical accuracy floors of self-alignment on a stationary base.
+
+Steady state of the error model in :mod:`rocketalign.align.kalman` with dV' = 0 and
+phi' = 0 (Titterton & Weston ch. 10; Groves section 5.6):
+
+    phi_E = -nabla_N / g,   phi_N = nabla_E / g,
+    phi_U = tan(L) nabla_E / g - eps_E / (Omega cos L)
+
+No stationary self-alignment can do better: these combinations are what the unobservable
+sensor errors leave behind. Inputs are the nav-frame (ENU) components of the true errors.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import earth
+
+
+def misalignment_floor(accel_bias_n, gyro_drift_n, lat_rad, g):
+    """Steady-state misalignment (phi_E, phi_N, phi_U) [rad] for true biases in ENU."""
+    be, bn = accel_bias_n[0], accel_bias_n[1]
+    ee = gyro_drift_n[0]
+    return np.array([-bn / g, be / g, np.tan(lat_rad) * be / g - ee / (earth.OMEGA_IE * np.cos(lat_rad))])
+
+
+def tilt_floor_body(accel_bias_b, g):
+    """Pitch and roll floors |nabla_y|/g and |nabla_x|/g [rad] (body axes, near-level body)."""
+    return np.abs(np.array([accel_bias_b[1], accel_bias_b[0]])) / g
+
+
+def heading_floor(accel_bias_n, gyro_drift_n, lat_rad, g):
+    """|phi_U| floor [rad]: |eps_E/(Omega cos L) - tan L nabla_E/g|."""
+    return float(abs(misalignment_floor(accel_bias_n, gyro_drift_n, lat_rad, g)[2]))

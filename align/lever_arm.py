@@ -1,0 +1,34 @@
+"""Lever-arm terms of a rigid body swaying about a fixed centre (paper section 3, eq. (8)-(9)).
+
+    f_p = f_o + d(omega_ib)/dt x r_p + omega_ib x (omega_ib x r_p)          (9)
+
+The paper compensates the centrifugal term from the gyros and leaves the tangential term to
+the FIR prefilter, because differentiating noisy gyro rates amplifies their noise. We also
+offer the integral of the whole of (9), which needs no derivative: in any inertial frame,
+
+    integral of C_b^i (omega_dot x r + omega x (omega x r)) dt = [C_b^i (omega x r)]
+
+so over an integration epoch the lever-arm velocity change is exact from the gyro rates at
+the two epoch edges. Vectors are body axes; units m, rad/s, m/s^2.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def lever_arm_centrifugal(omega_ib_b, r_b):
+    """Centrifugal acceleration omega x (omega x r) [m/s^2], rows of omega (..., 3)."""
+    omega = np.asarray(omega_ib_b, dtype=float)
+    r = np.asarray(r_b, dtype=float)
+    return np.cross(omega, np.cross(omega, r))
+
+
+def lever_arm_tangential(omega_dot_b, r_b):
+    """Tangential acceleration d(omega)/dt x r [m/s^2] (used by the simulator and tests)."""
+    return np.cross(np.asarray(omega_dot_b, dtype=float), np.asarray(r_b, dtype=float))
+
+
+def lever_arm_velocity(omega_ib_b, r_b):
+    """Velocity of the lever-arm point relative to the centre, omega x r [m/s], body axes."""
+    return np.cross(np.asarray(omega_ib_b, dtype=float), np.asarray(r_b, dtype=float))

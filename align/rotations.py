@@ -1,0 +1,208 @@
+"""Rotations: quaternions (scalar first, w x y z), direction cosine matrices, Euler angles.
+
+Conventions (written once, tested once):
+
+* ``C_b^n`` transforms a vector's coordinates from frame b to frame n: ``v^n = C_b^n v^b``.
+* The quaternion ``q`` that goes with ``C_b^n`` is PSINS's ``qnb``: the rotation that carries
+  the n axes onto the b axes. Quaternions are arrays ``[..., 4]`` ordered ``w, x, y, z``.
+* Euler angles follow PSINS's ``a2mat``: ``att = [pitch, roll, yaw]`` with
+  ``C_b^n = Rz(yaw) Rx(pitch) Ry(roll)``; pitch about x (right), roll about y (forward),
+  yaw about z (up), yaw positive counter-clockwise from north. Heading (clockwise from
+  north) is ``-yaw`` wrapped to [0, 2 pi).
+* Misalignment ``phi`` of a computed frame: ``C~_b^n = (I - [phi x]) C_b^n``
+  (PSINS's convention), so the correction is ``C_b^n = exp([phi x]) C~_b^n``.
+
+Every function accepts stacked inputs along leading axes and is vectorized over them.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def skew(v):
+    """Skew-symmetric cross-product matrix [v x], shape (..., 3, 3)."""
+    v = np.asarray(v, dtype=float)
+    z = np.zeros(v.shape[:-1])
+    x, y, w = v[..., 0], v[..., 1], v[..., 2]
+    return np.stack(
+        [np.stack([z, -w, y], -1), np.stack([w, z, -x], -1), np.stack([-y, x, z], -1)], -2
+    )
+
+
+def quat_mul(p, q):
+    """Hamilton product p * q for quaternions [..., 4] (w first)."""
+    p = np.asarray(p, dtype=float)
+    q = np.asarray(q, dtype=float)
+    pw, px, py, pz = p[..., 0], p[..., 1], p[..., 2], p[..., 3]
+    qw, qx, qy, qz = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    return np.stack(
+        [
+            pw * qw - px * qx - py * qy - pz * qz,
+            pw * qx + px * qw + py * qz - pz * qy,
+            pw * qy - px * qz + py * qw + pz * qx,
+            pw * qz + px * qy - py * qx + pz * qw,
+        ],
+        -1,
+    )
+
+
+def quat_conj(q):
+    """Conjugate (inverse of a unit quaternion)."""
+    q = np.asarray(q, dtype=float)
+    return q * np.array([1.0, -1.0, -1.0, -1.0])
+
+
+def quat_normalize(q):
+    q = np.asarray(q, dtype=float)
+    return q / np.linalg.norm(q, axis=-1, keepdims=True)
+
+
+def quat_from_rotvec(rv):
+    """Quaternion of a rotation vector [..., 3] (rad); exact, safe at zero angle."""
+    rv = np.asarray(rv, dtype=float)
+    a2 = np.sum(rv * rv, axis=-1)
+    a = np.sqrt(a2)
+    small = a2 < 1e-12
+    # series for tiny angles keeps the result exact to double precision
+    half_sinc = np.where(small, 0.5 - a2 / 48.0, np.sin(0.5 * a) / np.where(small, 1.0, a))
+    w = np.where(small, 1.0 - a2 / 8.0, np.cos(0.5 * a))
+    return np.concatenate([w[..., None], rv * half_sinc[..., None]], axis=-1)
+
+
+def rotvec_from_quat(q):
+    """Rotation vector [..., 3] (rad) of a unit quaternion, angle in [0, pi]."""
+    q = np.asarray(q, dtype=float)
+    q = np.where(q[..., :1] < 0.0, -q, q)
+    v = q[..., 1:]
+    s = np.linalg.norm(v, axis=-1)
+    a = 2.0 * np.arctan2(s, q[..., 0])
+    small = s < 1e-12
+    k = np.where(small, 2.0 / np.where(small, q[..., 0], 1.0), a / np.where(small, 1.0, s))
+    return v * k[..., None]
+
+
+def quat_to_dcm(q):
+    """C_b^n [..., 3, 3] from the attitude quaternion q_nb [..., 4]."""
+    q = np.asarray(q, dtype=float)
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    return np.stack(
+        [
+            np.stack([w * w + x * x - y * y - z * z, 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+            np.stack([2 * (x * y + w * z), w * w - x * x + y * y - z * z, 2 * (y * z - w * x)], -1),
+            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), w * w - x * x - y * y + z * z], -1),
+        ],
+        -2,
+    )
+
+
+def dcm_to_quat(c):
+    """Attitude quaternion q_nb (w >= 0) from C_b^n [..., 3, 3] (Shepperd's method)."""
+    c = np.asarray(c, dtype=float)
+    tr = c[..., 0, 0] + c[..., 1, 1] + c[..., 2, 2]
+    cand = np.stack([tr, c[..., 0, 0], c[..., 1, 1], c[..., 2, 2]], -1)
+    i = np.argmax(cand, axis=-1)
+    q = np.empty(c.shape[:-2] + (4,))
+    # four branches, each numerically safe where its pivot is the largest
+    b0 = i == 0
+    b1 = i == 1
+    b2 = i == 2
+    b3 = i == 3
+    with np.errstate(invalid="ignore", divide="ignore"):
+        s = np.sqrt(np.maximum(1.0 + tr, 1e-300)) * 2
+        q0 = np.stack([0.25 * s, (c[..., 2, 1] - c[..., 1, 2]) / s, (c[..., 0, 2] - c[..., 2, 0]) / s, (c[..., 1, 0] - c[..., 0, 1]) / s], -1)
+        s = np.sqrt(np.maximum(1.0 + c[..., 0, 0] - c[..., 1, 1] - c[..., 2, 2], 1e-300)) * 2
+        q1 = np.stack([(c[..., 2, 1] - c[..., 1, 2]) / s, 0.25 * s, (c[..., 0, 1] + c[..., 1, 0]) / s, (c[..., 0, 2] + c[..., 2, 0]) / s], -1)
+        s = np.sqrt(np.maximum(1.0 + c[..., 1, 1] - c[..., 0, 0] - c[..., 2, 2], 1e-300)) * 2
+        q2 = np.stack([(c[..., 0, 2] - c[..., 2, 0]) / s, (c[..., 0, 1] + c[..., 1, 0]) / s, 0.25 * s, (c[..., 1, 2] + c[..., 2, 1]) / s], -1)
+        s = np.sqrt(np.maximum(1.0 + c[..., 2, 2] - c[..., 0, 0] - c[..., 1, 1], 1e-300)) * 2
+        q3 = np.stack([(c[..., 1, 0] - c[..., 0, 1]) / s, (c[..., 0, 2] + c[..., 2, 0]) / s, (c[..., 1, 2] + c[..., 2, 1]) / s, 0.25 * s], -1)
+    q = np.where(b0[..., None], q0, q)
+    q = np.where(b1[..., None], q1, q)
+    q = np.where(b2[..., None], q2, q)
+    q = np.where(b3[..., None], q3, q)
+    q = quat_normalize(q)
+    return np.where(q[..., :1] < 0.0, -q, q)
+
+
+def dcm_from_rotvec(rv):
+    """exp([rv x]) as a DCM [..., 3, 3]."""
+    return quat_to_dcm(quat_from_rotvec(rv))
+
+
+def rotvec_from_dcm(c):
+    """Rotation vector of a DCM: inverse of :func:`dcm_from_rotvec`."""
+    return rotvec_from_quat(dcm_to_quat(c))
+
+
+def orthonormalize(c):
+    """Nearest rotation matrix (in the Frobenius sense) via SVD; det forced to +1."""
+    u, _, vt = np.linalg.svd(np.asarray(c, dtype=float))
+    d = np.sign(np.linalg.det(u @ vt))
+    u = u.copy()
+    u[..., :, -1] *= np.asarray(d)[..., None]
+    return u @ vt
+
+
+def rot_x(a):
+    c, s = np.cos(a), np.sin(a)
+    z, o = np.zeros_like(c), np.ones_like(c)
+    return np.stack([np.stack([o, z, z], -1), np.stack([z, c, -s], -1), np.stack([z, s, c], -1)], -2)
+
+
+def rot_y(a):
+    c, s = np.cos(a), np.sin(a)
+    z, o = np.zeros_like(c), np.ones_like(c)
+    return np.stack([np.stack([c, z, s], -1), np.stack([z, o, z], -1), np.stack([-s, z, c], -1)], -2)
+
+
+def rot_z(a):
+    c, s = np.cos(a), np.sin(a)
+    z, o = np.zeros_like(c), np.ones_like(c)
+    return np.stack([np.stack([c, -s, z], -1), np.stack([s, c, z], -1), np.stack([z, z, o], -1)], -2)
+
+
+def dcm_from_euler(att):
+    """PSINS ``a2mat``: C_b^n from att = [pitch, roll, yaw] (rad), [..., 3] -> [..., 3, 3]."""
+    att = np.asarray(att, dtype=float)
+    return rot_z(att[..., 2]) @ rot_x(att[..., 0]) @ rot_y(att[..., 1])
+
+
+def euler_from_dcm(c):
+    """PSINS ``m2att``: att = [pitch, roll, yaw] (rad) from C_b^n [..., 3, 3].
+
+    Pitch is in [-pi/2, pi/2]; near +-90 deg pitch (not the pad attitude, where the
+    rocket's long axis is z) roll and yaw become coupled as for any Euler sequence.
+    """
+    c = np.asarray(c, dtype=float)
+    pitch = np.arcsin(np.clip(c[..., 2, 1], -1.0, 1.0))
+    roll = np.arctan2(-c[..., 2, 0], c[..., 2, 2])
+    yaw = np.arctan2(-c[..., 0, 1], c[..., 1, 1])
+    return np.stack([pitch, roll, yaw], -1)
+
+
+def heading_from_yaw(yaw_rad):
+    """Heading clockwise from north in [0, 2 pi) from PSINS yaw (counter-clockwise)."""
+    return np.mod(-np.asarray(yaw_rad, dtype=float), 2.0 * np.pi)
+
+
+def wrap_pi(a):
+    """Wrap angles to (-pi, pi]."""
+    a = np.asarray(a, dtype=float)
+    return np.pi - np.mod(np.pi - a, 2.0 * np.pi)
+
+
+def attitude_error(c_est, c_true):
+    """Errors of an estimated C_b^n against truth.
+
+    Returns ``(phi_n, d_att)``: ``phi_n`` the misalignment (E, N, U) [rad] with
+    ``C_est = (I - [phi x]) C_true`` and ``d_att`` the Euler differences
+    [pitch, roll, yaw] [rad] (yaw wrapped), est - true.
+    """
+    c_est = np.asarray(c_est, dtype=float)
+    c_true = np.asarray(c_true, dtype=float)
+    # C_true C_est^T = exp([phi x])
+    phi = rotvec_from_dcm(c_true @ np.swapaxes(c_est, -1, -2))
+    d = euler_from_dcm(c_est) - euler_from_dcm(c_true)
+    d = wrap_pi(d)
+    return phi, d

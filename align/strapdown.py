@@ -1,0 +1,102 @@
+"""Strapdown increments over fixed-length epochs: angle and velocity increments with coning
+and sculling (rotation) compensation, from rate and specific-force samples at any rate.
+
+Samples are treated as instantaneous values varying linearly between sample times; epoch
+edges that fall between samples are interpolated, so epochs have an exact fixed length
+whatever the IMU's rate, jitter or bridged drop-outs. Within an epoch the body rotation is
+small (< 1e-3 rad on a pad), so second-order formulas are exact to ~1e-10 rad:
+
+    dtheta = sum(alpha_j) + 1/2 sum(theta_{j-1} x alpha_j)          (Bortz, 2nd order)
+    dv     = sum(beta_j)  + sum(theta_mid_j x beta_j)               (rotation + sculling)
+
+with alpha_j, beta_j the trapezoidal angle and velocity increments of sub-interval j and
+theta the angle accumulated since the epoch start; dv is resolved in the body axes at the
+epoch start. Increments of each epoch are summed sequentially (cumsum), so an epoch gives
+bit-identical results whether it is processed alone or with thousands of others.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .lever_arm import lever_arm_centrifugal, lever_arm_velocity
+from .rotations import dcm_from_rotvec
+
+LEVER_ARM_MODES = ("none", "centrifugal", "full")
+
+
+def _interp_rows(t, y, tq, idx):
+    t0, t1 = t[idx], t[idx + 1]
+    w = ((tq - t0) / (t1 - t0))[:, None]
+    return y[idx] + w * (y[idx + 1] - y[idx])
+
+
+def epoch_increments(t, gyro, accel, edges, lever_arm_m=(0.0, 0.0, 0.0), lever_arm_mode="centrifugal"):
+    """Angle and velocity increments of the epochs between consecutive ``edges``.
+
+    Parameters
+    ----------
+    t : (m,) strictly increasing sample times [s]; ``t[0] <= edges[0]``, ``t[-1] >= edges[-1]``.
+    gyro : (m, 3) angular rate omega_ib^b [rad/s].
+    accel : (m, 3) specific force f^b [m/s^2].
+    edges : (K+1,) epoch edge times [s].
+    lever_arm_m : lever arm r from the sway centre to the IMU, body axes [m].
+    lever_arm_mode : ``"none"``; ``"centrifugal"`` removes omega x (omega x r) from every
+        accelerometer sample (paper eq. (9), the tangential part is left to the FIR);
+        ``"full"`` removes the whole of (9) through its exact integral, the change of
+        C (omega x r) over the epoch.
+
+    Returns
+    -------
+    dtheta : (K, 3) rotation vector of each epoch [rad].
+    dv : (K, 3) velocity increment in the body axes at the epoch start [m/s].
+    """
+    t = np.asarray(t, dtype=float)
+    gyro = np.asarray(gyro, dtype=float)
+    accel = np.asarray(accel, dtype=float)
+    edges = np.asarray(edges, dtype=float)
+    if lever_arm_mode not in LEVER_ARM_MODES:
+        raise ValueError(f"lever_arm_mode must be one of {LEVER_ARM_MODES}")
+    k = edges.size - 1
+    if k <= 0:
+        return np.zeros((0, 3)), np.zeros((0, 3))
+    if t.size < 2 or t[0] > edges[0] or t[-1] < edges[-1]:
+        raise ValueError("samples must cover the epoch edges")
+    r = np.asarray(lever_arm_m, dtype=float)
+    if lever_arm_mode == "centrifugal" and np.any(r):
+        accel = accel - lever_arm_centrifugal(gyro, r)
+
+    m = t.size
+    eidx = np.clip(np.searchsorted(t, edges, side="right") - 1, 0, m - 2)
+    w_edge = _interp_rows(t, gyro, edges, eidx)
+    f_edge = _interp_rows(t, accel, edges, eidx)
+
+    # nodes of epoch i: edge i, the samples strictly inside, edge i+1; padded by repeating
+    # the closing edge (zero-length sub-intervals contribute exactly zero)
+    lo = np.searchsorted(t, edges[:-1], side="right")
+    hi = np.searchsorted(t, edges[1:], side="left")
+    cnt = hi - lo
+    width = int(cnt.max()) + 2
+    j = np.arange(width)[None, :]
+    # index into the concatenation [samples ; edges]
+    sample_pos = lo[:, None] + j - 1
+    node = np.where(j == 0, m + np.arange(k)[:, None], np.where(j <= cnt[:, None], sample_pos, m + 1 + np.arange(k)[:, None]))
+    tt = np.concatenate([t, edges])[node]
+    ww = np.concatenate([gyro, w_edge])[node]
+    ff = np.concatenate([accel, f_edge])[node]
+
+    dtau = np.diff(tt, axis=1)[:, :, None]
+    alpha = 0.5 * (ww[:, 1:] + ww[:, :-1]) * dtau
+    beta = 0.5 * (ff[:, 1:] + ff[:, :-1]) * dtau
+    theta = np.cumsum(alpha, axis=1)
+    theta_prev = np.concatenate([np.zeros((k, 1, 3)), theta[:, :-1]], axis=1)
+    coning = np.cumsum(np.cross(theta_prev, alpha), axis=1)[:, -1]
+    dtheta = theta[:, -1] + 0.5 * coning
+    theta_mid = theta_prev + 0.5 * alpha
+    dv = np.cumsum(beta, axis=1)[:, -1] + np.cumsum(np.cross(theta_mid, beta), axis=1)[:, -1]
+
+    if lever_arm_mode == "full" and np.any(r):
+        v_la = lever_arm_velocity(w_edge, r)  # (K+1, 3) at each edge, body axes of that edge
+        c_end = dcm_from_rotvec(dtheta)  # C_{b(end)}^{b(start)}
+        dv = dv - (np.einsum("kij,kj->ki", c_end, v_la[1:]) - v_la[:-1])
+    return dtheta, dv

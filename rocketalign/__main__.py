@@ -1,0 +1,3 @@
+from rocketalign.tools.cli import main
+
+raise SystemExit(main())

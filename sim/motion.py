@@ -1,0 +1,91 @@
+"""True motion of an IMU on a swaying pad, and its ideal gyro and accelerometer outputs.
+
+The rigid body (the rocket) rotates about a sway centre O that is fixed to the earth. Its
+attitude is C_b^n(t) = Rz(yaw) Rx(pitch) Ry(roll) (PSINS order) with each Euler angle a
+nominal value plus a sinusoid. The IMU sits at lever arm r (body axes) from O.
+
+Exact kinematics, all in closed form (no numerical differentiation):
+
+* body rate relative to n: omega_nb^b = yaw' Ry^T Rx^T e_z + pitch' Ry^T e_x + roll' e_y
+* inertial rate: omega_ib^b = omega_nb^b + C_n^b omega_ie^n
+* specific force at the IMU (paper eq. (9) in the inertial frame, exact for a rigid body in a
+  gravitational field that is uniform over the sway excursion):
+  f^b = -C_n^b g^n + (d omega_ib^b/dt) x r + omega_ib^b x (omega_ib^b x r)
+
+The uniform-field assumption ignores the gravity gradient over the IMU's ~0.1 m sway
+excursion, which turns the plumb line by about 3 milli-arc-seconds.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..align import earth
+from ..align.rotations import dcm_from_euler
+from .scenario import Scenario
+
+
+@dataclass
+class Kinematics:
+    t: np.ndarray  # (n,) s
+    euler: np.ndarray  # (n, 3) [pitch, roll, yaw] rad
+    c_b_n: np.ndarray  # (n, 3, 3)
+    omega_nb_b: np.ndarray  # (n, 3) rad/s
+    omega_ib_b: np.ndarray  # (n, 3) rad/s
+    omega_ib_b_dot: np.ndarray  # (n, 3) rad/s^2
+    f_b: np.ndarray  # (n, 3) m/s^2
+
+
+def sway_euler(t, sc: Scenario, phases):
+    """Euler angles and their first two time derivatives, each (n, 3): [pitch, roll, yaw]."""
+    t = np.asarray(t, dtype=float)[:, None]
+    amp = np.radians(np.asarray(sc.sway_amp_deg, dtype=float))
+    w = 2.0 * np.pi / np.asarray(sc.sway_period_s, dtype=float)
+    nominal = np.radians([sc.pitch0_deg, sc.roll0_deg, sc.yaw0_deg])
+    arg = w * t + np.asarray(phases, dtype=float)
+    s, c = np.sin(arg), np.cos(arg)
+    e = nominal + amp * s
+    ed = amp * w * c
+    edd = -amp * w * w * s
+    return e, ed, edd
+
+
+def body_rate_from_euler(e, ed, edd):
+    """omega_nb^b and its derivative for C_b^n = Rz(y) Rx(p) Ry(r); inputs (n, 3) [p, r, y]."""
+    p, r = e[:, 0], e[:, 1]
+    pd, rd, yd = ed[:, 0], ed[:, 1], ed[:, 2]
+    pdd, rdd, ydd = edd[:, 0], edd[:, 1], edd[:, 2]
+    sp, cp, sr, cr = np.sin(p), np.cos(p), np.sin(r), np.cos(r)
+    a = np.stack([-sr * cp, sp, cr * cp], -1)  # Ry^T Rx^T e_z
+    b = np.stack([cr, np.zeros_like(cr), sr], -1)  # Ry^T e_x
+    ey = np.array([0.0, 1.0, 0.0])
+    a_dot = np.stack([-cr * rd * cp + sr * sp * pd, cp * pd, -sr * rd * cp - cr * sp * pd], -1)
+    b_dot = np.stack([-sr * rd, np.zeros_like(rd), cr * rd], -1)
+    w = yd[:, None] * a + pd[:, None] * b + rd[:, None] * ey
+    w_dot = (
+        ydd[:, None] * a
+        + yd[:, None] * a_dot
+        + pdd[:, None] * b
+        + pd[:, None] * b_dot
+        + rdd[:, None] * ey
+    )
+    return w, w_dot
+
+
+def kinematics(t, sc: Scenario, phases) -> Kinematics:
+    """True attitude, angular rate and specific force at the IMU for sample times t [s]."""
+    t = np.asarray(t, dtype=float)
+    lat = np.radians(sc.lat_deg)
+    e, ed, edd = sway_euler(t - sc.t0_s, sc, phases)
+    c_b_n = dcm_from_euler(e)
+    c_n_b = np.swapaxes(c_b_n, -1, -2)
+    w_nb, w_nb_dot = body_rate_from_euler(e, ed, edd)
+    w_ie_b = c_n_b @ earth.omega_ie_n(lat)
+    w_ib = w_nb + w_ie_b
+    w_ib_dot = w_nb_dot - np.cross(w_nb, w_ie_b)
+    r = np.asarray(sc.lever_arm_m, dtype=float)
+    g_n = earth.gravity_n(lat, sc.height_m)
+    f_b = -(c_n_b @ g_n) + np.cross(w_ib_dot, r) + np.cross(w_ib, np.cross(w_ib, r))
+    return Kinematics(t, e, c_b_n, w_nb, w_ib, w_ib_dot, f_b)

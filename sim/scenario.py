@@ -1,0 +1,113 @@
+"""Scenario model for the swaying-base simulator; the paper's numbers are the default preset.
+
+Every number of the ``paper`` preset comes from ``shared/DESIGN.md`` (Zhu & Cheng 2013,
+section 5, plus the stated assumptions). Angles in degrees, rates in °/h and accelerometer
+errors in µg here at the edge; :mod:`rocketalign.sim.motion` converts to SI.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Optional
+
+import numpy as np
+
+
+@dataclass
+class Scenario:
+    # position of the IMU (the sway centre is the lever arm below it)
+    lat_deg: float = 32.0
+    lon_deg: float = 118.0
+    height_m: float = 0.0
+    # nominal attitude, PSINS Euler order; yaw counter-clockwise from north
+    pitch0_deg: float = 0.0
+    roll0_deg: float = 0.0
+    yaw0_deg: float = 30.0
+    # sway amplitudes [deg] and periods [s]: (pitch, roll, yaw)
+    sway_amp_deg: tuple = (0.1, 0.15, 0.3)
+    sway_period_s: tuple = (5.0, 6.0, 7.0)
+    # sway phases [rad]; None draws them uniformly from the seed
+    sway_phase_rad: Optional[tuple] = None
+    # lever arm from sway centre to IMU, body axes (x right, y forward, z up) [m]
+    lever_arm_m: tuple = (0.7, 0.7, 40.0)
+    # sensor errors, body axes
+    gyro_drift_dph: tuple = (0.01, 0.01, 0.01)
+    accel_bias_ug: tuple = (10.0, 10.0, 10.0)
+    gyro_white_sigma_dph: float = 0.005  # per-sample sigma, as the paper states it
+    accel_white_sigma_ug: float = 50.0  # per-sample sigma
+    # optional realism: random walks and Gauss-Markov bias instability
+    gyro_arw_deg_rth: float = 0.0  # angle random walk [deg/sqrt(h)]
+    accel_vrw_mps_rth: float = 0.0  # velocity random walk [m/s/sqrt(h)]
+    gyro_bias_instability_dph: float = 0.0  # first-order Gauss-Markov sigma [deg/h]
+    gyro_bias_tau_s: float = 300.0
+    accel_bias_instability_ug: float = 0.0
+    accel_bias_tau_s: float = 300.0
+    # sampling
+    rate_hz: float = 100.0
+    duration_s: float = 900.0
+    t0_s: float = 0.0
+
+    def replace(self, **kw) -> "Scenario":
+        return dataclasses.replace(self, **kw)
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in d.items()}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Scenario":
+        names = {f.name: f for f in dataclasses.fields(cls)}
+        unknown = set(d) - set(names)
+        if unknown:
+            raise ValueError(f"unknown scenario keys: {sorted(unknown)}")
+        kw = {}
+        for k, v in d.items():
+            kw[k] = tuple(float(x) for x in v) if isinstance(v, (list, tuple)) else v
+        sc = cls(**kw)
+        sc.validate()
+        return sc
+
+    def validate(self) -> None:
+        for name in ("sway_amp_deg", "sway_period_s", "lever_arm_m", "gyro_drift_dph", "accel_bias_ug"):
+            v = getattr(self, name)
+            if len(v) != 3 or not np.all(np.isfinite(v)):
+                raise ValueError(f"scenario.{name} must be three finite numbers, got {v!r}")
+        if any(p <= 0 for p in self.sway_period_s):
+            raise ValueError("sway periods must be positive")
+        if not (0 < self.rate_hz <= 100000):
+            raise ValueError("rate_hz must be in (0, 100000]")
+        if self.duration_s <= 0:
+            raise ValueError("duration_s must be positive")
+        if not -90.0 <= self.lat_deg <= 90.0:
+            raise ValueError("lat_deg must be in [-90, 90]")
+
+    def phases(self, seed: int) -> np.ndarray:
+        if self.sway_phase_rad is not None:
+            return np.asarray(self.sway_phase_rad, dtype=float)
+        return np.random.default_rng([seed, 7]).uniform(0.0, 2.0 * np.pi, 3)
+
+
+PRESETS = {
+    # Zhu & Cheng 2013, section 5, with DESIGN.md's assumptions (yaw 30°, 100 Hz, 900 s)
+    "paper": Scenario(),
+    # control case: the same IMU with no sway and no lever arm
+    "still": Scenario(sway_amp_deg=(0.0, 0.0, 0.0), lever_arm_m=(0.0, 0.0, 0.0)),
+    # error-free sensors on the swaying pad (for checking the pipeline itself)
+    "ideal": Scenario(
+        gyro_drift_dph=(0.0, 0.0, 0.0),
+        accel_bias_ug=(0.0, 0.0, 0.0),
+        gyro_white_sigma_dph=0.0,
+        accel_white_sigma_ug=0.0,
+    ),
+}
+
+
+def preset(name: str, **overrides) -> Scenario:
+    try:
+        sc = PRESETS[name]
+    except KeyError:
+        raise ValueError(f"unknown scenario preset {name!r}; known: {sorted(PRESETS)}") from None
+    sc = dataclasses.replace(sc, **overrides)
+    sc.validate()
+    return sc
