@@ -252,6 +252,7 @@ class Ib0Stage:
         self.hist_j: list = []
         self.hist_V: list = []
         self._hist_every = max(1, int(round(1.0 / dt_epoch)))
+        self._solve_cache = None
 
     def edge_time(self, k):
         """Seconds since t0 of real edge k."""
@@ -337,6 +338,14 @@ class Ib0Stage:
     def solve(self, method: Optional[str] = None):
         """C_ib0^i from the loci so far, or None when there is too little data."""
         method = method or self.cfg.coarse_method
+        key = (self.j, method)
+        if self._solve_cache is not None and self._solve_cache[0] == key:
+            return self._solve_cache[1]
+        c = self._solve(method)
+        self._solve_cache = (key, c)
+        return c
+
+    def _solve(self, method):
         if self.data_s < MIN_COARSE_DATA_S:
             return None
         if method == "wahba_gravity":
@@ -358,11 +367,11 @@ class Ib0Stage:
             vi[0], vi[1], np.asarray(self.hist_V[i1]), self.V, orthonormal=(method == "two_epoch")
         )
 
-    def attitude(self, c_ib0_i, k=None, q=None):
-        """C_b^n at real edge k from a C_ib0^i (eq. (1))."""
-        k = self.k if k is None else k
+    def attitude(self, c_ib0_i, t_rel=None, q=None):
+        """C_b^n at t_rel seconds since t0 (default: the last real edge) from C_ib0^i, eq. (1)."""
+        t_rel = float(self.edge_time(self.k)) if t_rel is None else float(t_rel)
         q = self.q if q is None else q
-        return coarse.attitude_from_ib0(c_ib0_i, quat_to_dcm(q), float(self.edge_time(k)), self.lat, self.lon)
+        return coarse.attitude_from_ib0(c_ib0_i, quat_to_dcm(q), t_rel, self.lat, self.lon)
 
 
 class FineStage:
@@ -399,6 +408,7 @@ class FineStage:
         self.n_updates = 0
         self.last_innovation = np.zeros(2)
         self.last_innovation_cov = np.eye(2)
+        self._corr_cache = None
 
     def push(self, j_idx, a, q_s, q_e):
         self._pend_j.append(j_idx)
@@ -445,6 +455,13 @@ class FineStage:
 
     def correction_to(self, k):
         """Mean and covariance of the error state propagated from the last update to real edge k."""
+        key = (k, self.n_updates)
+        if self._corr_cache is not None and self._corr_cache[0] == key:
+            return self._corr_cache[1]
+        self._corr_cache = (key, self._correction_to(k))
+        return self._corr_cache[1]
+
+    def _correction_to(self, k):
         x = self.kf.x
         p = self.kf.P
         dt = (k - self.j_update) * self.dt
@@ -453,10 +470,11 @@ class FineStage:
         phi, qd = discretize(self.last_f, self.q_psd, dt)
         return phi @ x, phi @ p @ phi.T + qd
 
-    def attitude(self, k, q):
-        """Current C_b^n and misalignment sigma at real edge k (drift since the update removed)."""
+    def attitude(self, k, t_rel, q):
+        """C_b^n at t_rel (attitude q, near real edge k) with the drift accumulated since the
+        last update removed, and the misalignment 1-sigma."""
         x, p = self.correction_to(k)
-        c = self.ib0.attitude(self.c_ib0_i, k, q)
+        c = self.ib0.attitude(self.c_ib0_i, t_rel, q)
         return dcm_from_rotvec(x[2:5]) @ c, np.sqrt(np.diag(p)[2:5])
 
 
@@ -769,39 +787,63 @@ class Aligner:
         self._nav_k += dtheta.shape[0]
 
     # ------------------------------------------------------------------ output
-    def solution(self) -> Solution:
+    def _since_last_edge(self, k):
+        """Rotation vector and time from real edge k to the newest sample (for latest=True)."""
+        t_edge = self.t0 + k * self.dt_epoch
+        t_last = self._pend_t[-1] if self._pend_t.size else t_edge
+        if t_last <= t_edge or self._pend_t.size < 2:
+            return np.zeros(3), 0.0
+        dth, _ = epoch_increments(
+            self._pend_t, self._pend_g, self._pend_a, np.array([t_edge, t_last]),
+            self.config.lever_arm_m, self.config.lever_arm_mode,
+        )
+        return dth[0], float(t_last - t_edge)
+
+    def solution(self, latest: bool = False) -> Solution:
+        """The current solution. By default it refers to the last epoch edge (deterministic
+        whatever the push sizes); ``latest=True`` carries the attitude on to the newest sample
+        with the gyros (for low-latency output)."""
         nan3 = np.full(3, np.nan)
         ib0 = self.ib0
         counters = dict(self.counters)
         if self.t0 is None:
             return Solution("waiting", float("nan"), 0.0, 0.0, None, nan3, nan3, nan3, nan3, nan3,
                             None, float("nan"), None, counters, self.counters["restarts"], False)
+        k = self._nav_k if self._nav is not None else ib0.k
+        dth, dt_extra = self._since_last_edge(k) if latest else (np.zeros(3), 0.0)
+        t_rel = k * self.dt_epoch + dt_extra
+        t = self.t0 + t_rel
+
+        def carried(q, drift=None):
+            if dt_extra == 0.0:
+                return q
+            d = dth if drift is None else dth - drift * dt_extra
+            return np.asarray(_qmul(q, quat_from_rotvec(d)))
+
         if self._nav is not None:
-            k = self._nav_k
             c_ib0_i, q = self._nav
-            c = coarse.attitude_from_ib0(c_ib0_i, quat_to_dcm(q), k * self.dt_epoch, ib0.lat, ib0.lon)
+            c = coarse.attitude_from_ib0(c_ib0_i, quat_to_dcm(carried(q, self._nav_drift)), t_rel, ib0.lat, ib0.lon)
             f = self._final
             return Solution(
-                self.phase, self.t0 + k * self.dt_epoch, k * self.dt_epoch, 1.0, c, f.attitude_sigma_rad,
+                self.phase, t, t_rel, 1.0, c, f.attitude_sigma_rad,
                 f.gyro_drift_dph, f.gyro_drift_sigma_dph, f.accel_bias_ug, f.accel_bias_sigma_ug,
                 self.coarse_c_b_n, self.coarse_time, f.ib0_c_b_n, counters, self.counters["restarts"],
                 self._motion_recent,
             )
-        k = ib0.k
-        t = self.t0 + k * self.dt_epoch
+        q = carried(ib0.q)
         c_ib0 = ib0.solve()
-        ib0_att = None if c_ib0 is None else ib0.attitude(c_ib0)
+        ib0_att = None if c_ib0 is None else ib0.attitude(c_ib0, t_rel, q)
         progress = min(1.0, k / max(self.k_aligned, 1))
         if self.fine is None:
-            return Solution(self.phase, t, k * self.dt_epoch, progress, ib0_att, nan3, nan3, nan3, nan3, nan3,
+            return Solution(self.phase, t, t_rel, progress, ib0_att, nan3, nan3, nan3, nan3, nan3,
                             None, float("nan"), ib0_att, counters, self.counters["restarts"], self._motion_recent)
-        c, sig_phi = self.fine.attitude(k, ib0.q)
+        c, sig_phi = self.fine.attitude(k, t_rel, q)
         x = self.fine.kf.x
         sig = self.fine.kf.sigma()
         acc = np.array([x[5], x[6], np.nan]) / UG
         acc_s = np.array([sig[5], sig[6], np.nan]) / UG
         return Solution(
-            self.phase, t, k * self.dt_epoch, progress, c, sig_phi, x[7:10] / DPH, sig[7:10] / DPH, acc, acc_s,
+            self.phase, t, t_rel, progress, c, sig_phi, x[7:10] / DPH, sig[7:10] / DPH, acc, acc_s,
             self.coarse_c_b_n, self.coarse_time, ib0_att, counters, self.counters["restarts"], self._motion_recent,
         )
 
