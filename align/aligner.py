@@ -100,6 +100,18 @@ class ImuBatch:
         return self.t.size
 
 
+class _FastBatch:
+    """Already-checked arrays (the hot path of small pushes skips ImuBatch's conversions)."""
+
+    __slots__ = ("t", "gyro", "accel")
+
+    def __init__(self, t, gyro, accel):
+        self.t, self.gyro, self.accel = t, gyro, accel
+
+    def __len__(self):
+        return self.t.size
+
+
 @dataclass
 class Event:
     time_s: float
@@ -484,7 +496,9 @@ class Aligner:
     def __init__(self, config: Optional[AlignConfig] = None):
         self.config = config or AlignConfig()
         self.config.validate()
-        self.counters = {n: 0 for n in COUNTER_NAMES}
+        self._counters = {n: 0 for n in COUNTER_NAMES}
+        self._inbox: list = []  # small pushes wait here and are checked as one block
+        self._inbox_n = 0
         self.events: collections.deque = collections.deque(maxlen=256)
         self._new_events: list = []
         self._start()
@@ -493,7 +507,7 @@ class Aligner:
     def _start(self):
         cfg = self.config
         self.dt_epoch = 1.0 / cfg.epoch_hz
-        self.phase = "waiting"
+        self._phase = "waiting"
         self.t0: Optional[float] = None
         self._last_t: Optional[float] = None
         self._last_row: Optional[np.ndarray] = None
@@ -521,13 +535,41 @@ class Aligner:
         self._hist_n = 0
         self._motion_recent = False
 
+    #: pushes smaller than this wait in an inbox and are processed together (results are the
+    #: same as pushing them one by one: every step is order-preserving and chunk-invariant)
+    INBOX_SAMPLES = 32
+
+    @property
+    def phase(self) -> str:
+        self._flush()
+        return self._phase
+
+    @property
+    def counters(self) -> dict:
+        """Cumulative input and processing counters (the live dict)."""
+        self._flush()
+        return self._counters
+
+    def _flush(self):
+        if not self._inbox:
+            return
+        box, self._inbox, self._inbox_n = self._inbox, [], 0
+        if len(box) == 1:
+            t, g, a = box[0]
+        else:
+            t = np.concatenate([b[0] for b in box])
+            g = np.concatenate([b[1] for b in box])
+            a = np.concatenate([b[2] for b in box])
+        self._accept(t, g, a)
+
     def restart(self, reason: str = "command", config: Optional[AlignConfig] = None):
         """Start a new alignment (counters are kept); optionally with a new configuration."""
+        self._flush()
         t = self._last_t if self._last_t is not None else float("nan")
         if config is not None:
             config.validate()
             self.config = config
-        self.counters["restarts"] += 1
+        self._counters["restarts"] += 1
         self._event(t, "restart", f"alignment restarted: {reason}")
         self._start()
 
@@ -538,12 +580,13 @@ class Aligner:
 
     def drain_events(self):
         """Events since the last call (phase changes, restarts, input faults)."""
+        self._flush()
         ev, self._new_events = self._new_events, []
         return ev
 
     def _set_phase(self, phase, t):
-        if phase != self.phase:
-            self.phase = phase
+        if phase != self._phase:
+            self._phase = phase
             self._event(t, "phase", f"phase {phase}")
 
     # ------------------------------------------------------------------ input
@@ -551,6 +594,12 @@ class Aligner:
         """Add samples: ``push(ImuBatch)`` or ``push(t (n,), gyro (n, 3), accel (n, 3))``."""
         if isinstance(t, ImuBatch):
             b = t
+        elif (
+            isinstance(t, np.ndarray) and t.ndim == 1 and isinstance(gyro, np.ndarray)
+            and isinstance(accel, np.ndarray) and gyro.shape == (t.size, 3) and accel.shape == (t.size, 3)
+            and t.dtype == np.float64 and gyro.dtype == np.float64 and accel.dtype == np.float64
+        ):
+            b = _FastBatch(t, gyro, accel)
         else:
             if gyro is None or accel is None:
                 raise TypeError("push needs an ImuBatch or t, gyro, accel")
@@ -562,15 +611,18 @@ class Aligner:
             b = ImuBatch(tt, gyro, accel)
         if len(b) == 0:
             return
-        self.counters["samples_in"] += len(b)
-        self._accept(b.t, b.gyro, b.accel)
+        self._counters["samples_in"] += len(b)
+        self._inbox.append((b.t, b.gyro, b.accel))
+        self._inbox_n += len(b)
+        if self._inbox_n >= self.INBOX_SAMPLES:
+            self._flush()
 
     def _accept(self, t, g, a):
         cfg = self.config
         finite = np.isfinite(t) & np.isfinite(g).all(axis=1) & np.isfinite(a).all(axis=1)
         n_nf = int((~finite).sum())
         if n_nf:
-            self.counters["nonfinite"] += n_nf
+            self._counters["nonfinite"] += n_nf
             self._event(t[finite][0] if finite.any() else (self._last_t or float("nan")), "fault",
                         f"{n_nf} sample(s) with NaN/inf dropped")
         with np.errstate(invalid="ignore"):
@@ -579,7 +631,7 @@ class Aligner:
             )
         bad = finite & ~plaus
         if bad.any():
-            self.counters["implausible"] += int(bad.sum())
+            self._counters["implausible"] += int(bad.sum())
             self._event(t[bad][0], "fault", f"{int(bad.sum())} sample(s) beyond sensor full scale dropped")
         ok = finite & plaus
         t, g, a = t[ok], g[ok], a[ok]
@@ -602,7 +654,7 @@ class Aligner:
         if hit.size:
             s = max(int(hit[0]) - cfg.time_reset_samples + 1, 0)
             self._ingest(t[:s], g[:s], a[:s], fwd[:s], prev_max[:s])
-            self.counters["time_resets"] += 1
+            self._counters["time_resets"] += 1
             self._back_run = 0
             self.restart("sensor clock went backwards: the source restarted")
             return t[s:], g[s:], a[s:]
@@ -620,11 +672,11 @@ class Aligner:
             prev_rows = np.vstack([self._last_row[None, :] if self._last_row is not None else np.full((1, 6), np.nan),
                                    np.hstack([g, a])[:-1]])
             same = np.all(np.hstack([g, a]) == prev_rows, axis=1) & rep
-            self.counters["duplicates"] += int(same.sum())
-            self.counters["time_repeats"] += int((rep & ~same).sum())
+            self._counters["duplicates"] += int(same.sum())
+            self._counters["time_repeats"] += int((rep & ~same).sum())
             self._event(t[rep][0], "fault", f"{int(rep.sum())} sample(s) with a repeated time stamp dropped")
         if back.any():
-            self.counters["time_backwards"] += int(back.sum())
+            self._counters["time_backwards"] += int(back.sum())
             self._event(t[back][0], "fault", f"{int(back.sum())} sample(s) with a backward time stamp dropped")
         t, g, a = t[fwd], g[fwd], a[fwd]
         if t.size == 0:
@@ -640,7 +692,7 @@ class Aligner:
             if i > start:
                 self._feed(t[start:i], g[start:i], a[start:i], dts[start:i])
             if i < t.size:
-                self.counters["gap_restarts"] += 1
+                self._counters["gap_restarts"] += 1
                 self.restart(f"input gap of {dts[i]:.3f} s (> max_gap_s {cfg.max_gap_s} s)")
                 dts[i] = 0.0
             start = i
@@ -649,7 +701,7 @@ class Aligner:
         """Accept ordered, gap-checked samples into the alignment."""
         cfg = self.config
         n = t.size
-        self.counters["samples_accepted"] += n
+        self._counters["samples_accepted"] += n
         # nominal interval and bridged drop-outs
         pos = dts[dts > 0]
         if self._nominal_dt is None and pos.size:
@@ -661,14 +713,14 @@ class Aligner:
             nom = self._nominal_dt
             bridged = pos > 1.5 * nom
             if bridged.any():
-                self.counters["gaps_bridged"] += int(bridged.sum())
-                self.counters["samples_missing"] += int(np.sum(np.round(pos[bridged] / nom) - 1))
+                self._counters["gaps_bridged"] += int(bridged.sum())
+                self._counters["samples_missing"] += int(np.sum(np.round(pos[bridged] / nom) - 1))
             self._dt_window.extend(pos[~bridged].tolist())
             if len(self._dt_window) >= 200:
                 med = float(np.median(self._dt_window))
                 self._dt_window = []
                 if abs(med - nom) > 0.2 * nom:
-                    self.counters["rate_changes"] += 1
+                    self._counters["rate_changes"] += 1
                     self._event(t[-1], "info", f"IMU rate changed from {1 / nom:.1f} Hz to {1 / med:.1f} Hz")
                     self._nominal_dt = med
         with np.errstate(invalid="ignore"):
@@ -676,7 +728,7 @@ class Aligner:
                 np.abs(np.linalg.norm(a, axis=1) - self.ib0.g) > cfg.motion_accel_dev_mps2
             )
         if motion.any():
-            self.counters["motion_samples"] += int(motion.sum())
+            self._counters["motion_samples"] += int(motion.sum())
             if not self._motion_recent:
                 self._event(t[motion][0], "fault", "motion beyond a swaying pad: alignment accuracy at risk")
         self._motion_recent = bool(motion[-1]) if n else self._motion_recent
@@ -714,7 +766,7 @@ class Aligner:
         self._epochs(k_done, dtheta, dv)
 
     def _epochs(self, k_done, dtheta, dv):
-        self.counters["epochs"] += dtheta.shape[0]
+        self._counters["epochs"] += dtheta.shape[0]
         if self._nav is not None:
             self._nav_propagate(dtheta)
             return
@@ -747,7 +799,7 @@ class Aligner:
             if np.any(sel):
                 self.fine.push(j_idx[sel], a[sel], q_s[sel], q_e[sel])
         t = self.t0 + self.ib0.k * self.dt_epoch
-        if self.phase == "warmup" and self.ib0.data_s >= MIN_COARSE_DATA_S:
+        if self._phase == "warmup" and self.ib0.data_s >= MIN_COARSE_DATA_S:
             self._set_phase("coarse", t)
 
     def _transitions(self):
@@ -760,7 +812,7 @@ class Aligner:
                 self.coarse_time = t
                 self.fine = FineStage(self.config, self.ib0, c)
                 self._set_phase("fine", t)
-        if self.fine is not None and k >= self.k_aligned and self.phase == "fine":
+        if self.fine is not None and k >= self.k_aligned and self._phase == "fine":
             self._set_phase("aligned", t)
             if self.config.after_alignment == "propagate":
                 self._enter_nav()
@@ -803,12 +855,13 @@ class Aligner:
         """The current solution. By default it refers to the last epoch edge (deterministic
         whatever the push sizes); ``latest=True`` carries the attitude on to the newest sample
         with the gyros (for low-latency output)."""
+        self._flush()
         nan3 = np.full(3, np.nan)
         ib0 = self.ib0
-        counters = dict(self.counters)
+        counters = dict(self._counters)
         if self.t0 is None:
             return Solution("waiting", float("nan"), 0.0, 0.0, None, nan3, nan3, nan3, nan3, nan3,
-                            None, float("nan"), None, counters, self.counters["restarts"], False)
+                            None, float("nan"), None, counters, self._counters["restarts"], False)
         k = self._nav_k if self._nav is not None else ib0.k
         dth, dt_extra = self._since_last_edge(k) if latest else (np.zeros(3), 0.0)
         t_rel = k * self.dt_epoch + dt_extra
@@ -825,9 +878,9 @@ class Aligner:
             c = coarse.attitude_from_ib0(c_ib0_i, quat_to_dcm(carried(q, self._nav_drift)), t_rel, ib0.lat, ib0.lon)
             f = self._final
             return Solution(
-                self.phase, t, t_rel, 1.0, c, f.attitude_sigma_rad,
+                self._phase, t, t_rel, 1.0, c, f.attitude_sigma_rad,
                 f.gyro_drift_dph, f.gyro_drift_sigma_dph, f.accel_bias_ug, f.accel_bias_sigma_ug,
-                self.coarse_c_b_n, self.coarse_time, f.ib0_c_b_n, counters, self.counters["restarts"],
+                self.coarse_c_b_n, self.coarse_time, f.ib0_c_b_n, counters, self._counters["restarts"],
                 self._motion_recent,
             )
         q = carried(ib0.q)
@@ -835,22 +888,23 @@ class Aligner:
         ib0_att = None if c_ib0 is None else ib0.attitude(c_ib0, t_rel, q)
         progress = min(1.0, k / max(self.k_aligned, 1))
         if self.fine is None:
-            return Solution(self.phase, t, t_rel, progress, ib0_att, nan3, nan3, nan3, nan3, nan3,
-                            None, float("nan"), ib0_att, counters, self.counters["restarts"], self._motion_recent)
+            return Solution(self._phase, t, t_rel, progress, ib0_att, nan3, nan3, nan3, nan3, nan3,
+                            None, float("nan"), ib0_att, counters, self._counters["restarts"], self._motion_recent)
         c, sig_phi = self.fine.attitude(k, t_rel, q)
         x = self.fine.kf.x
         sig = self.fine.kf.sigma()
         acc = np.array([x[5], x[6], np.nan]) / UG
         acc_s = np.array([sig[5], sig[6], np.nan]) / UG
         return Solution(
-            self.phase, t, t_rel, progress, c, sig_phi, x[7:10] / DPH, sig[7:10] / DPH, acc, acc_s,
-            self.coarse_c_b_n, self.coarse_time, ib0_att, counters, self.counters["restarts"], self._motion_recent,
+            self._phase, t, t_rel, progress, c, sig_phi, x[7:10] / DPH, sig[7:10] / DPH, acc, acc_s,
+            self.coarse_c_b_n, self.coarse_time, ib0_att, counters, self._counters["restarts"], self._motion_recent,
         )
 
     # ------------------------------------------------------------------ paper's final step
     def recompute_ib0_drift_compensated(self, gyro_drift_rad_s=None, method: Optional[str] = None):
         """The paper's last step: the i_b0 alignment recomputed over the whole record with the
         estimated gyro drift removed. Returns C_b^n at the last processed edge, or None."""
+        self._flush()
         if not self._hist_dtheta:
             return None
         if gyro_drift_rad_s is None:
