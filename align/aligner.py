@@ -86,7 +86,10 @@ class ImuBatch:
     accel: np.ndarray
 
     def __post_init__(self):
-        self.t = np.asarray(self.t, dtype=float).reshape(-1)
+        t = np.asarray(self.t, dtype=float)
+        if t.ndim > 1 and not (t.ndim == 2 and t.shape[1] == 1):
+            raise ValueError(f"ImuBatch needs t of shape (n,) or (n, 1), got {t.shape}")
+        self.t = t.reshape(-1)
         self.gyro = np.asarray(self.gyro, dtype=float)
         self.accel = np.asarray(self.accel, dtype=float)
         n = self.t.size
@@ -137,6 +140,7 @@ class Solution:
     counters: dict
     restarts: int
     motion: bool
+    gyro_drift_cov_dph2: np.ndarray = field(default_factory=lambda: np.full((3, 3), np.nan))
 
     @property
     def valid(self) -> bool:
@@ -155,6 +159,14 @@ class Solution:
             "heading_deg": math.degrees(float(heading_from_yaw(e[2]))),
             "quaternion_wxyz": [float(x) for x in q],
         }
+
+    def gyro_drift_enu(self):
+        """Drift resolved in ENU (east, north, up) with 1-sigma: the east component is the one
+        no stationary alignment can observe."""
+        if self.c_b_n is None or not np.all(np.isfinite(self.gyro_drift_cov_dph2)):
+            return np.full(3, np.nan), np.full(3, np.nan)
+        c = self.c_b_n
+        return c @ self.gyro_drift_dph, np.sqrt(np.diag(c @ self.gyro_drift_cov_dph2 @ c.T))
 
     @property
     def euler_rad(self):
@@ -182,6 +194,8 @@ class Solution:
             },
             "gyro_drift_dph": lst(self.gyro_drift_dph),
             "gyro_drift_sigma_dph": lst(self.gyro_drift_sigma_dph),
+            "gyro_drift_enu_dph": lst(self.gyro_drift_enu()[0]),
+            "gyro_drift_enu_sigma_dph": lst(self.gyro_drift_enu()[1]),
             "accel_bias_ug": lst(self.accel_bias_ug),
             "accel_bias_sigma_ug": lst(self.accel_bias_sigma_ug),
             "coarse": None
@@ -697,32 +711,56 @@ class Aligner:
                 dts[i] = 0.0
             start = i
 
+    RATE_WINDOW = 200
+
+    def _count_bridged(self, piece, nom, sign=1):
+        b = piece > 1.5 * nom
+        nb = int(b.sum())
+        miss = int(np.sum(np.round(piece[b] / nom) - 1)) if nb else 0
+        self._counters["gaps_bridged"] += sign * nb
+        self._counters["samples_missing"] += sign * miss
+        return nb, miss
+
+    def _account_intervals(self, pos, t):
+        i = 0
+        while i < pos.size:
+            if self._nominal_dt is None:
+                piece = pos[i : i + 10 - len(self._dt_window)]
+                i += piece.size
+                self._dt_window.extend(piece.tolist())
+                if len(self._dt_window) >= 10:
+                    first = np.asarray(self._dt_window)
+                    self._nominal_dt = float(np.median(first))
+                    self._dt_window = []
+                    self._count_bridged(first, self._nominal_dt)
+                continue
+            nom = self._nominal_dt
+            piece = pos[i : i + self.RATE_WINDOW - len(self._dt_window)]
+            i += piece.size
+            self._count_bridged(piece, nom)
+            self._dt_window.extend(piece.tolist())
+            if len(self._dt_window) >= self.RATE_WINDOW:
+                win = np.asarray(self._dt_window)
+                self._dt_window = []
+                med = float(np.median(win))
+                if abs(med - nom) > 0.2 * nom:
+                    # the window was judged against the old rate: judge it again
+                    self._count_bridged(win, nom, sign=-1)
+                    self._count_bridged(win, med)
+                    self._counters["rate_changes"] += 1
+                    self._event(t[-1], "info", f"IMU rate changed from {1 / nom:.1f} Hz to {1 / med:.1f} Hz")
+                    self._nominal_dt = med
+
     def _feed(self, t, g, a, dts):
         """Accept ordered, gap-checked samples into the alignment."""
         cfg = self.config
         n = t.size
         self._counters["samples_accepted"] += n
-        # nominal interval and bridged drop-outs
+        # nominal interval, bridged drop-outs, rate changes (window by window, so the counts
+        # do not depend on how the stream was cut into pushes)
         pos = dts[dts > 0]
-        if self._nominal_dt is None and pos.size:
-            self._dt_window.extend(pos.tolist())
-            if len(self._dt_window) >= 10:
-                self._nominal_dt = float(np.median(self._dt_window))
-                self._dt_window = []
-        elif self._nominal_dt is not None and pos.size:
-            nom = self._nominal_dt
-            bridged = pos > 1.5 * nom
-            if bridged.any():
-                self._counters["gaps_bridged"] += int(bridged.sum())
-                self._counters["samples_missing"] += int(np.sum(np.round(pos[bridged] / nom) - 1))
-            self._dt_window.extend(pos[~bridged].tolist())
-            if len(self._dt_window) >= 200:
-                med = float(np.median(self._dt_window))
-                self._dt_window = []
-                if abs(med - nom) > 0.2 * nom:
-                    self._counters["rate_changes"] += 1
-                    self._event(t[-1], "info", f"IMU rate changed from {1 / nom:.1f} Hz to {1 / med:.1f} Hz")
-                    self._nominal_dt = med
+        if pos.size:
+            self._account_intervals(pos, t)
         with np.errstate(invalid="ignore"):
             motion = (np.abs(g).max(axis=1) > cfg.motion_rate_rad_s) | (
                 np.abs(np.linalg.norm(a, axis=1) - self.ib0.g) > cfg.motion_accel_dev_mps2
@@ -881,7 +919,7 @@ class Aligner:
                 self._phase, t, t_rel, 1.0, c, f.attitude_sigma_rad,
                 f.gyro_drift_dph, f.gyro_drift_sigma_dph, f.accel_bias_ug, f.accel_bias_sigma_ug,
                 self.coarse_c_b_n, self.coarse_time, f.ib0_c_b_n, counters, self._counters["restarts"],
-                self._motion_recent,
+                self._motion_recent, f.gyro_drift_cov_dph2,
             )
         q = carried(ib0.q)
         c_ib0 = ib0.solve()
@@ -892,12 +930,14 @@ class Aligner:
                             None, float("nan"), ib0_att, counters, self._counters["restarts"], self._motion_recent)
         c, sig_phi = self.fine.attitude(k, t_rel, q)
         x = self.fine.kf.x
-        sig = self.fine.kf.sigma()
+        p = self.fine.kf.P
+        sig = np.sqrt(np.diag(p))
         acc = np.array([x[5], x[6], np.nan]) / UG
         acc_s = np.array([sig[5], sig[6], np.nan]) / UG
         return Solution(
             self._phase, t, t_rel, progress, c, sig_phi, x[7:10] / DPH, sig[7:10] / DPH, acc, acc_s,
             self.coarse_c_b_n, self.coarse_time, ib0_att, counters, self._counters["restarts"], self._motion_recent,
+            p[7:10, 7:10] / DPH**2,
         )
 
     # ------------------------------------------------------------------ paper's final step

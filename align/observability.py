@@ -31,6 +31,8 @@ class ObservabilityReport:
     unobservable_directions: np.ndarray  # (10, 10 - rank) in scaled units
     degree: np.ndarray  # per state, 0 .. 1
     sigma_final: np.ndarray  # SI
+    p_final: np.ndarray  # SI covariance after the run
+    nav_degree: dict  # the sensor errors' components in ENU: eps_E/N/U, nabla_E/N
 
     def table(self):
         return [
@@ -78,12 +80,30 @@ def degree_of_observability(f_seq, q_psd, r_sigma, sigma0, dt):
         ikh = np.eye(N_STATES) - k @ h
         p = ikh @ p @ ikh.T + k @ r @ k.T
     sig = np.sqrt(np.diag(p))
-    return 1.0 - sig, sig * s
+    return 1.0 - sig, sig * s, p * np.outer(s, s)
 
 
-def analyse(f_segments, f_seq, q_psd, r_sigma, sigma0, dt, t_scale=600.0):
+def nav_frame_degree(p_final, sigma0, c_b_n):
+    """Degree of observability of the sensor errors' ENU components (drift east/north/up,
+    accelerometer bias east/north), from the final and prior covariances."""
+    s = np.asarray(sigma0, dtype=float)
+    c = np.asarray(c_b_n, dtype=float)
+    p0 = np.diag(s**2)
+    out = {}
+    pe, pe0 = c @ p_final[7:10, 7:10] @ c.T, c @ p0[7:10, 7:10] @ c.T
+    for i, n in enumerate("ENU"):
+        out[f"eps_{n}"] = float(1.0 - np.sqrt(pe[i, i] / pe0[i, i]))
+    c2 = c[:2, :2]
+    pa, pa0 = c2 @ p_final[5:7, 5:7] @ c2.T, c2 @ p0[5:7, 5:7] @ c2.T
+    for i, n in enumerate("EN"):
+        out[f"nabla_{n}"] = float(1.0 - np.sqrt(pa[i, i] / pa0[i, i]))
+    return out
+
+
+def analyse(f_segments, f_seq, q_psd, r_sigma, sigma0, dt, c_b_n=None, t_scale=600.0):
     """Rank of the SOM over ``f_segments`` and per-state degree over the sequence ``f_seq``."""
     som = stripped_observability_matrix(f_segments, scale=sigma0, t_scale=t_scale)
     rank, sv, null = som_rank(som)
-    degree, sig = degree_of_observability(f_seq, q_psd, r_sigma, sigma0, dt)
-    return ObservabilityReport(rank, sv, null, degree, sig)
+    degree, sig, p = degree_of_observability(f_seq, q_psd, r_sigma, sigma0, dt)
+    nav = nav_frame_degree(p, sigma0, np.eye(3) if c_b_n is None else c_b_n)
+    return ObservabilityReport(rank, sv, null, degree, sig, p, nav)

@@ -9,6 +9,7 @@ import sys
 
 COMMAND_MODULES = [
     "rocketalign.tools.cmd_core",
+    "rocketalign.tools.cmd_paper",
     "rocketalign.tools.cmd_demo",
     "rocketalign.tools.cmd_sim_imu",
     "rocketalign.tools.cmd_replay",

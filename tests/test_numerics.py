@@ -1,0 +1,216 @@
+"""Unit tests of the core's building blocks: FIR, strapdown increments, loci solvers, Kalman
+model, observability."""
+
+import math
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from rocketalign.align import coarse, earth
+from rocketalign.align import observability as ob
+from rocketalign.align.fir import StreamingFir, design_kaiser_lowpass
+from rocketalign.align.kalman import (
+    H_VELOCITY,
+    FineAlignmentKf,
+    discretize,
+    process_noise_psd,
+    system_matrix,
+)
+from rocketalign.align.lever_arm import lever_arm_centrifugal, lever_arm_tangential
+from rocketalign.align.rotations import dcm_from_euler, dcm_from_rotvec, quat_from_rotvec, quat_to_dcm, rotvec_from_dcm
+from rocketalign.align.strapdown import epoch_increments
+from rocketalign.sim.motion import kinematics
+from rocketalign.sim.scenario import preset
+
+LAT, LON = math.radians(32.0), math.radians(118.0)
+G = float(earth.normal_gravity(LAT))
+DPH = math.pi / 180 / 3600
+UG = 9.80665e-6
+AS = math.pi / 180 / 3600
+
+
+# ---------------------------------------------------------------- FIR (eq. 10-14)
+def test_kaiser_fir_meets_sway_attenuation_and_is_linear_phase():
+    d = design_kaiser_lowpass(10.0, 0.01, 0.14, 60.0)
+    assert d.numtaps % 2 == 1
+    assert np.allclose(d.taps, d.taps[::-1])  # symmetric: linear phase, delay (N-1)/2
+    assert d.taps.sum() == pytest.approx(1.0, abs=1e-12)  # unity DC gain
+    sway_hz = [1 / 7.0, 1 / 6.0, 1 / 5.0]
+    assert np.all(d.response_db(sway_hz) <= -60.0)
+    assert d.stopband_atten_db() >= 60.0
+    assert abs(d.response_db([0.005])[0]) < 0.01  # passband
+    # the paper's minimum, 40 dB, with a shorter filter
+    d40 = design_kaiser_lowpass(10.0, 0.01, 0.14, 40.0)
+    assert np.all(d40.response_db(sway_hz) <= -40.0) and d40.numtaps < d.numtaps
+
+
+def test_streaming_fir_is_block_size_independent_and_delays_by_design():
+    d = design_kaiser_lowpass(10.0, 0.01, 0.14, 60.0)
+    x = np.random.default_rng(0).normal(size=(3000, 3))
+    whole = StreamingFir(d)(x)
+    f = StreamingFir(d)
+    parts = np.concatenate([f(x[i:j]) for i, j in [(0, 1), (1, 17), (17, 900), (900, 3000)]])
+    assert np.allclose(parts, whole, atol=1e-14)
+    # a slow ramp comes out delayed by exactly (N-1)/2 samples
+    ramp = np.tile(np.arange(3000.0)[:, None], (1, 3)) * 1e-3
+    y = StreamingFir(d)(ramp)
+    k = np.arange(d.numtaps, 3000)
+    assert np.allclose(y[k], ramp[k - d.delay_samples], atol=1e-12)
+
+
+# ---------------------------------------------------------------- strapdown increments
+def test_epoch_increments_match_the_true_rotation_and_velocity():
+    sc = preset("ideal", duration_s=30.0)
+    ph = sc.phases(2)
+    t = np.arange(0.0, 30.0 + 1e-9, 0.01)
+    kin = kinematics(t, sc, ph)
+    edges = np.arange(0.0, 30.0 + 1e-9, 0.1)
+    dth, dv = epoch_increments(t, kin.omega_ib_b, kin.f_b, edges, lever_arm_mode="none")
+    # reference: body rotation between edges from the closed-form attitude (C_b^i)
+    lat, lon = math.radians(sc.lat_deg), math.radians(sc.lon_deg)
+    ke = kinematics(edges, sc, ph)
+    cbi = np.swapaxes(earth.c_i_e(edges), -1, -2) @ earth.c_e_n(lat, lon).T @ ke.c_b_n
+    ref = rotvec_from_dcm(np.swapaxes(cbi[:-1], 1, 2) @ cbi[1:])
+    # trapezoid of instantaneous rates: O(dt^2) per epoch, periodic, so it does not accumulate
+    assert np.abs(dth - ref).max() < 5e-9  # rad per epoch
+    assert np.abs(np.cumsum(dth - ref, axis=0)).max() < 1e-7
+    # velocity increment against a fine trapezoid of C_b^b0 f over the epoch
+    fine_t = np.linspace(0.0, 0.1, 2001)
+    kf = kinematics(fine_t, sc, ph)
+    cf = np.swapaxes(earth.c_i_e(fine_t), -1, -2) @ earth.c_e_n(lat, lon).T @ kf.c_b_n
+    f_b0 = np.einsum("ji,kjl,kl->ki", cf[0], cf, kf.f_b)
+    dv_ref = np.sum(0.5 * (f_b0[1:] + f_b0[:-1]) * np.diff(fine_t)[:, None], axis=0)
+    assert np.allclose(dv[0], dv_ref, atol=2e-7)
+
+
+def test_full_lever_arm_removes_the_whole_of_equation_9():
+    sc = preset("ideal", duration_s=20.0)
+    ph = sc.phases(4)
+    t = np.arange(0.0, 20.0 + 1e-9, 0.01)
+    with_arm = kinematics(t, sc, ph)
+    centre = kinematics(t, sc.replace(lever_arm_m=(0.0, 0.0, 0.0)), ph)
+    edges = np.arange(0.0, 20.0 + 1e-9, 0.1)
+    _, dv_full = epoch_increments(t, with_arm.omega_ib_b, with_arm.f_b, edges, sc.lever_arm_m, "full")
+    _, dv_centre = epoch_increments(t, centre.omega_ib_b, centre.f_b, edges, lever_arm_mode="none")
+    _, dv_cent = epoch_increments(t, with_arm.omega_ib_b, with_arm.f_b, edges, sc.lever_arm_m, "centrifugal")
+    _, dv_none = epoch_increments(t, with_arm.omega_ib_b, with_arm.f_b, edges, sc.lever_arm_m, "none")
+    err_full = np.abs(dv_full - dv_centre).max()
+    err_cent = np.abs(dv_cent - dv_centre).max()
+    err_none = np.abs(dv_none - dv_centre).max()
+    assert err_full < 5e-7  # m/s per epoch: the sway centre's own increment
+    assert err_full < 1e-4 * err_cent < err_none  # the paper's split leaves the tangential term
+    # eq. (9) terms themselves
+    w = with_arm.omega_ib_b
+    r = np.asarray(sc.lever_arm_m)
+    assert np.allclose(lever_arm_centrifugal(w, r), w * (w @ r)[:, None] - r * (w * w).sum(1)[:, None])
+    assert np.allclose(
+        with_arm.f_b - centre.f_b,
+        lever_arm_tangential(with_arm.omega_ib_b_dot, r) + lever_arm_centrifugal(w, r),
+        atol=1e-12,
+    )
+
+
+def test_epoch_edges_between_samples_and_irregular_sampling():
+    # constant rotation about z; samples jittered; edges fall between samples
+    rng = np.random.default_rng(1)
+    t = np.cumsum(rng.uniform(0.008, 0.012, 400))
+    w = np.tile([0.0, 0.0, 0.02], (t.size, 1))
+    f = np.tile([0.0, 0.0, 9.8], (t.size, 1))
+    edges = np.arange(t[0], t[-1], 0.1)
+    dth, dv = epoch_increments(t, w, f, edges)
+    assert np.allclose(dth, [0.0, 0.0, 0.002], atol=1e-15)
+    assert np.allclose(dv, [0.0, 0.0, 0.98], atol=1e-12)
+
+
+# ---------------------------------------------------------------- coarse alignment
+def _synthetic_loci(c_ib0_i, times):
+    vi = coarse.velocity_locus_i(times, LAT, LON, G)
+    return vi, vi @ c_ib0_i  # rows: V~^ib0 = C_i^ib0 V^i  -> row form V^T C_ib0^i
+
+
+def test_two_epoch_solution_is_exact_on_exact_loci():
+    c = Rotation.from_euler("xyz", [0.3, -1.1, 2.0]).as_matrix()
+    vi, vb = _synthetic_loci(c, np.array([60.0, 120.0]))
+    got = coarse.solve_two_epoch(vi[0], vi[1], vb[0], vb[1])
+    assert np.allclose(got, c, atol=1e-9)
+    assert np.allclose(coarse.solve_two_epoch(vi[0], vi[1], vb[0], vb[1], orthonormal=True), c, atol=1e-9)
+
+
+def test_wahba_matches_scipy_align_vectors():
+    c = Rotation.from_euler("xyz", [0.3, -1.1, 2.0]).as_matrix()
+    times = np.linspace(1.0, 300.0, 40)
+    vi, vb = _synthetic_loci(c, times)
+    vb = vb + np.random.default_rng(2).normal(scale=1e-3, size=vb.shape)
+    got = coarse.solve_wahba(coarse.wahba_outer(vi, vb))
+    ref, _ = Rotation.align_vectors(vi, vb)
+    assert np.allclose(got, ref.as_matrix(), atol=1e-12)
+    assert np.allclose(got @ got.T, np.eye(3), atol=1e-14)
+
+
+# ---------------------------------------------------------------- Kalman model (eq. 15-24)
+def test_system_matrix_against_the_error_dynamics():
+    c = dcm_from_euler(np.radians([0.1, -0.05, 30.0]))
+    f_n = np.array([1e-3, -2e-3, G])
+    f = system_matrix(LAT, 0.0, c, f_n)
+    w = earth.omega_ie_n(LAT)
+    x = np.array([0.01, -0.02, 1e-5, -2e-5, 3e-4, 1e-4, -2e-4, 1e-7, -2e-7, 3e-7])
+    dv, phi, nab, eps = x[:2], x[2:5], np.r_[x[5:7], 0.0], x[7:]
+    # dV' = f^n x phi - 2 w x dV + C nabla;  phi' = phi x w_in + d(w_in) - C eps
+    rm, rn = earth.radii_of_curvature(LAT)
+    dv3 = np.r_[dv, 0.0]
+    d_win = np.array([-dv[1] / rm, dv[0] / rn, dv[0] * math.tan(LAT) / rn])
+    dv_dot = np.cross(f_n, phi) - np.cross(2 * w, dv3) + c @ nab
+    phi_dot = np.cross(phi, w) + d_win - c @ eps
+    assert np.allclose(f @ x, np.r_[dv_dot[:2], phi_dot, np.zeros(5)], rtol=1e-12, atol=1e-18)
+    # the paper's row 2 typo: F22 is -V_U/R_M, not F21
+    f_v = system_matrix(LAT, 0.0, c, f_n, v_n=(0.0, 0.0, 2.0))
+    assert f_v[1, 1] == pytest.approx(-2.0 / rm) and f_v[1, 0] != f_v[1, 1]
+
+
+def test_discretization_and_joseph_update():
+    f = system_matrix(LAT, 0.0, np.eye(3), [0.0, 0.0, G])
+    phi, qd = discretize(f, process_noise_psd(1e-6, 1e-4), 1.0)
+    series, term = np.eye(10), np.eye(10)
+    for n in range(1, 12):
+        term = term @ f / n
+        series = series + term
+    assert np.allclose(phi, series, rtol=1e-10, atol=1e-14)
+    assert np.all(np.linalg.eigvalsh(qd) >= -1e-30)
+    sig = np.array([0.01, 0.01, 1e-4, 1e-4, 1e-2, 1e-4, 1e-4, 1e-7, 1e-7, 1e-7])
+    kf = FineAlignmentKf(sig, 1e-3)
+    kf.predict(phi, qd)
+    kf.update([0.001, -0.002])
+    p = kf.P
+    assert np.allclose(p, p.T) and np.all(np.linalg.eigvalsh(p) > 0)
+    assert kf.sigma()[0] < 2e-3  # a velocity measurement pins the velocity
+    assert H_VELOCITY.shape == (2, 10)
+
+
+def test_observability_fixed_base_rank_7_and_what_sway_adds():
+    sig = np.array([0.01, 0.01, 20 * AS, 20 * AS, math.radians(1), 20 * UG, 20 * UG] + [0.02 * DPH] * 3)
+    c = dcm_from_euler(np.radians([0.0, 0.0, 30.0]))
+    f_fixed = system_matrix(LAT, 0.0, c, [0.0, 0.0, G])
+    rank, sv, null = ob.som_rank(ob.stripped_observability_matrix([f_fixed], scale=sig, t_scale=600.0))
+    assert rank == 7
+    assert sv[7] / sv[6] < 1e-12  # a clean gap: exactly unobservable
+    # the unobservable subspace: east drift and both horizontal accelerometer errors, through
+    # the tilts and heading they feed (no velocity component)
+    assert np.allclose(null[:2], 0.0, atol=1e-9)
+    east_drift_dir = c.T @ [1.0, 0.0, 0.0]  # eps_E in body axes
+    proj = null[7:10].T @ (east_drift_dir * sig[7:10] / sig[7])
+    assert np.linalg.norm(proj) > 0.1
+    # sway: C_b^n changes, formally rank 10, but the new directions are weak
+    sc = preset("paper")
+    kin = kinematics(np.arange(0.0, 60.0, 1.0), sc, sc.phases(1))
+    fs = [system_matrix(LAT, 0.0, cc, [0.0, 0.0, G]) for cc in kin.c_b_n]
+    rank_s, sv_s, _ = ob.som_rank(ob.stripped_observability_matrix(fs, scale=sig, t_scale=600.0))
+    assert rank_s == 10
+    assert sv_s[7:].max() / sv_s[6] < 0.2
+    # degree of observability over a 780 s fine alignment
+    q = process_noise_psd(math.radians(1e-4) / 60, 3e-3 / 60)
+    deg_fixed, _, _ = ob.degree_of_observability([f_fixed] * 780, q, 1e-3, sig, 1.0)
+    deg_sway, _, _ = ob.degree_of_observability(fs * 13, q, 1e-3, sig, 1.0)
+    assert np.all(deg_fixed[[0, 1, 4]] > 0.9)  # velocities and heading well observed
+    assert np.all(deg_fixed[5:7] < 0.05)  # accelerometer biases: not separable from tilt
+    assert np.all(np.abs(deg_sway - deg_fixed) < 0.01)  # sway adds almost nothing

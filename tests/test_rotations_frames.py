@@ -1,0 +1,115 @@
+"""Conventions, written once and tested once: quaternions, DCMs, PSINS Euler angles, and the
+one conversion to MAVLink's FRD/NED frames, each against a known attitude."""
+
+import math
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from rocketalign.align import frames
+from rocketalign.align.rotations import (
+    attitude_error,
+    dcm_from_euler,
+    dcm_from_rotvec,
+    dcm_to_quat,
+    euler_from_dcm,
+    heading_from_yaw,
+    orthonormalize,
+    quat_from_rotvec,
+    quat_mul,
+    quat_to_dcm,
+    rotvec_from_dcm,
+    rotvec_from_quat,
+)
+
+rng = np.random.default_rng(3)
+
+
+def test_quaternion_dcm_round_trip_and_product():
+    q = rng.normal(size=(50, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    c = quat_to_dcm(q)
+    assert np.allclose(c @ np.swapaxes(c, 1, 2), np.eye(3), atol=1e-14)
+    q2 = dcm_to_quat(c)
+    assert np.allclose(np.abs(np.sum(q * q2, axis=1)), 1.0, atol=1e-12)
+    # product composes DCMs in the same order
+    p = q[::-1]
+    assert np.allclose(quat_to_dcm(quat_mul(p, q)), quat_to_dcm(p) @ quat_to_dcm(q), atol=1e-13)
+    # agrees with scipy (scalar-last) on what a quaternion means
+    r = Rotation.from_quat(q[:, [1, 2, 3, 0]])
+    assert np.allclose(r.as_matrix(), c, atol=1e-13)
+
+
+def test_rotation_vector_exact_and_small_angle():
+    rv = np.array([[0.3, -0.2, 0.1], [1e-9, 2e-9, -3e-9], [0.0, 0.0, 0.0], [0.0, 0.0, 3.0]])
+    assert np.allclose(quat_to_dcm(quat_from_rotvec(rv)), Rotation.from_rotvec(rv).as_matrix(), atol=1e-15)
+    assert np.allclose(rotvec_from_quat(quat_from_rotvec(rv)), rv, atol=1e-15)
+    assert np.allclose(rotvec_from_dcm(dcm_from_rotvec(rv[:2])), rv[:2], rtol=1e-9, atol=1e-16)
+
+
+def test_psins_euler_convention():
+    # a2mat: C_b^n = Rz(yaw) Rx(pitch) Ry(roll)
+    att = np.radians([10.0, -20.0, 30.0])
+    c = dcm_from_euler(att)
+    sp, cp = math.sin(att[0]), math.cos(att[0])
+    sr, cr = math.sin(att[1]), math.cos(att[1])
+    sy, cy = math.sin(att[2]), math.cos(att[2])
+    psins = np.array(
+        [
+            [cr * cy - sp * sr * sy, -cp * sy, sr * cy + sp * cr * sy],
+            [cr * sy + sp * sr * cy, cp * cy, sr * sy - sp * cr * cy],
+            [-cp * sr, sp, cp * cr],
+        ]
+    )
+    assert np.allclose(c, psins, atol=1e-15)
+    assert np.allclose(euler_from_dcm(c), att, atol=1e-14)
+    # yaw 30° counter-clockwise from north is heading 330°
+    assert math.isclose(math.degrees(heading_from_yaw(math.radians(30.0))), 330.0)
+    # body forward (y) at yaw 90° points west in ENU
+    assert np.allclose(dcm_from_euler(np.radians([0, 0, 90.0])) @ [0, 1, 0], [-1, 0, 0], atol=1e-15)
+
+
+def test_attitude_error_convention():
+    c_true = dcm_from_euler(np.radians([0.1, -0.2, 30.0]))
+    phi = np.array([1e-5, -2e-5, 3e-4])
+    c_est = (np.eye(3) - np.array([[0, -phi[2], phi[1]], [phi[2], 0, -phi[0]], [-phi[1], phi[0], 0]])) @ c_true
+    c_est = orthonormalize(c_est)
+    got, d = attitude_error(c_est, c_true)
+    assert np.allclose(got, phi, rtol=1e-3, atol=1e-12)
+    # a heading error phi_U shows as yaw error -phi_U (est yaw smaller when phi_U > 0)
+    assert d[2] == pytest.approx(-phi[2], rel=1e-2)
+
+
+def test_mavlink_frames_known_attitudes():
+    # level, nose to the east: MAVLink yaw +90° (clockwise from north)
+    c = dcm_from_euler(np.radians([0.0, 0.0, -90.0]))
+    q, roll, pitch, yaw = frames.mavlink_attitude(c)
+    assert math.degrees(yaw) == pytest.approx(90.0, abs=1e-9)
+    assert abs(roll) < 1e-12 and abs(pitch) < 1e-12
+    assert np.allclose(q, [math.cos(math.radians(45)), 0, 0, math.sin(math.radians(45))], atol=1e-12)
+    # nose up 10° (PSINS pitch about the right axis) is MAVLink pitch +10°
+    _, roll, pitch, yaw = frames.mavlink_attitude(dcm_from_euler(np.radians([10.0, 0.0, 0.0])))
+    assert math.degrees(pitch) == pytest.approx(10.0, abs=1e-9) and abs(roll) < 1e-12
+    # PSINS roll +5° tips the up axis towards the right: right side down, MAVLink roll +5°
+    _, roll, pitch, yaw = frames.mavlink_attitude(dcm_from_euler(np.radians([0.0, 5.0, 0.0])))
+    assert math.degrees(roll) == pytest.approx(5.0, abs=1e-9)
+    # quaternion from MAVLink's own Euler composition (Z-Y-X, body FRD relative to NED)
+    att = np.radians([3.0, -4.0, 50.0])
+    q, roll, pitch, yaw = frames.mavlink_attitude(dcm_from_euler(att))
+    ref = Rotation.from_euler("ZYX", [yaw, pitch, roll]).as_quat()  # x y z w
+    assert np.allclose(np.abs(np.dot(q, ref[[3, 0, 1, 2]])), 1.0, atol=1e-12)
+    # and back again
+    assert np.allclose(frames.internal_attitude_from_mavlink(q), dcm_from_euler(att), atol=1e-12)
+
+
+def test_frd_rfu_vectors_and_mounting():
+    # at rest an accelerometer reads +g up (RFU z) = -g along FRD z (down)
+    assert np.allclose(frames.frd_to_rfu([0.0, 0.0, -9.8]), [0.0, 0.0, 9.8])
+    assert np.allclose(frames.frd_to_rfu([1.0, 2.0, 3.0]), [2.0, 1.0, -3.0])
+    v = rng.normal(size=(5, 3))
+    assert np.allclose(frames.rfu_to_frd(frames.frd_to_rfu(v)), v)
+    # an IMU mounted yawed 90° in the vehicle: the vehicle's heading differs by 90°
+    c_imu = dcm_from_euler(np.radians([0.0, 0.0, 0.0]))
+    _, _, _, yaw = frames.mavlink_attitude(c_imu, mounting_deg=(0.0, 0.0, 90.0))
+    assert math.degrees(yaw) == pytest.approx(90.0, abs=1e-9)
