@@ -13,6 +13,25 @@ import numpy as np
 
 from .strapdown import LEVER_ARM_MODES
 
+def dataclass_from_dict(cls, d: dict):
+    """Build a settings dataclass from a mapping (lists become tuples); unknown keys are
+    errors, so a typo cannot silently fall back to a default. Validates when it can."""
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = set(d) - names
+    if unknown:
+        raise ValueError(f"unknown {cls.__name__} settings: {sorted(unknown)}; known: {sorted(names)}")
+    obj = cls(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items()})
+    if hasattr(obj, "validate"):
+        obj.validate()
+    return obj
+
+
+def dataclass_to_dict(obj) -> dict:
+    """The inverse of :func:`dataclass_from_dict` (tuples become lists, None is left out)."""
+    d = dataclasses.asdict(obj)
+    return {k: (list(v) if isinstance(v, tuple) else v) for k, v in d.items() if v is not None}
+
+
 COARSE_METHODS = ("wahba_gravity", "wahba_velocity", "wahba_position", "two_epoch", "two_epoch_raw")
 FIR_FRAMES = ("ib0", "body", "off")
 AFTER_ALIGNMENT = ("propagate", "continue")
@@ -66,19 +85,11 @@ class AlignConfig:
         return c
 
     def to_dict(self) -> dict:
-        d = dataclasses.asdict(self)
-        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in d.items()}
+        return dataclass_to_dict(self)
 
     @classmethod
     def from_dict(cls, d: dict) -> "AlignConfig":
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = set(d) - names
-        if unknown:
-            raise ValueError(f"unknown alignment settings: {sorted(unknown)}")
-        kw = {k: (tuple(float(x) for x in v) if isinstance(v, (list, tuple)) else v) for k, v in d.items()}
-        c = cls(**kw)
-        c.validate()
-        return c
+        return dataclass_from_dict(cls, d)
 
     def validate(self) -> None:
         def fin(name):

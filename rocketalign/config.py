@@ -19,7 +19,7 @@ from pathlib import Path
 
 import tomli_w
 
-from .align.config import AlignConfig
+from .align.config import AlignConfig, dataclass_from_dict, dataclass_to_dict
 from .gateway.can_settings import CanSettings
 from .gateway.mavlink_settings import GatewaySettings
 from .sim.scenario import Scenario
@@ -27,21 +27,8 @@ from .sim.scenario import Scenario
 SECTIONS = {"align": AlignConfig, "scenario": Scenario, "gateway": GatewaySettings, "can": CanSettings}
 
 
-def _section_from_dict(cls, d):
-    names = {f.name: f for f in dataclasses.fields(cls)}
-    unknown = set(d) - set(names)
-    if unknown:
-        raise ValueError(f"unknown keys in [{cls.__name__}]: {sorted(unknown)}")
-    kw = {k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items()}
-    obj = cls(**kw)
-    if hasattr(obj, "validate"):
-        obj.validate()
-    return obj
-
-
-def _section_to_dict(obj):
-    d = dataclasses.asdict(obj)
-    return {k: (list(v) if isinstance(v, tuple) else v) for k, v in d.items() if v is not None}
+_section_from_dict = dataclass_from_dict
+_section_to_dict = dataclass_to_dict
 
 
 @dataclass

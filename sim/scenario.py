@@ -13,6 +13,8 @@ from typing import Optional
 
 import numpy as np
 
+from ..align.config import dataclass_from_dict, dataclass_to_dict
+
 
 @dataclass
 class Scenario:
@@ -52,21 +54,11 @@ class Scenario:
         return dataclasses.replace(self, **kw)
 
     def to_dict(self) -> dict:
-        d = dataclasses.asdict(self)
-        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in d.items()}
+        return dataclass_to_dict(self)
 
     @classmethod
     def from_dict(cls, d: dict) -> "Scenario":
-        names = {f.name: f for f in dataclasses.fields(cls)}
-        unknown = set(d) - set(names)
-        if unknown:
-            raise ValueError(f"unknown scenario keys: {sorted(unknown)}")
-        kw = {}
-        for k, v in d.items():
-            kw[k] = tuple(float(x) for x in v) if isinstance(v, (list, tuple)) else v
-        sc = cls(**kw)
-        sc.validate()
-        return sc
+        return dataclass_from_dict(cls, d)
 
     def validate(self) -> None:
         for name in ("sway_amp_deg", "sway_period_s", "lever_arm_m", "gyro_drift_dph", "accel_bias_ug"):

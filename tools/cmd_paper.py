@@ -21,6 +21,7 @@ def register(sub):
     p.add_argument("--yaws", default="30,0", help="nominal yaws [deg], comma-separated (default 30,0)")
     p.add_argument("--out", default="paper-out", help="output folder for PNG, markdown and JSON")
     p.add_argument("--step", type=float, default=1.0, help="time step of the error curves [s]")
+    p.add_argument("--duration", type=float, default=900.0, help="run length [s] (default 900, as DESIGN.md)")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=cmd_paper)
 
@@ -85,7 +86,7 @@ def paper_markdown(summaries: dict) -> str:
                 f"| paper's final step: i_b0 recomputed with the drift removed | 900s | {r['pitch_arcsec']:.2f} | "
                 f"{r['roll_arcsec']:.2f} | {r['heading_arcmin']:.3f} | | | |"
             )
-        lines += ["", "Improvement ratios (RMS of the earlier level / RMS of the later level, at 900 s):", ""]
+        lines += ["", "Improvement ratios (RMS of the earlier level / RMS of the later level, at the end):", ""]
         lines += ["| step | pitch | roll | heading |", "|---|---|---|---|"]
         for k, v in s["improvement_ratios"].items():
             lines.append(f"| {k} | {v['pitch_arcsec']:.2f}× | {v['roll_arcsec']:.2f}× | {v['heading_arcmin']:.2f}× |")
@@ -110,12 +111,12 @@ def cmd_paper(args):
     bar = _progress(len(yaws) * len(seeds), args.no_progress, "paper")
     summaries, t0 = {}, time.perf_counter()
     for yaw in yaws:
-        sc = preset("paper", yaw0_deg=yaw)
+        sc = preset("paper", yaw0_deg=yaw, duration_s=args.duration)
         runs = {}
         for seed in seeds:
             runs[seed] = experiments.level_runs(sc, seed, args.step)
             bar.update(1)
-        summaries[yaw] = experiments.summarise(runs, sc)
+        summaries[yaw] = experiments.summarise(runs, sc, times=(min(120.0, args.duration), args.duration))
         tag = f"yaw{yaw:g}"
         figures.fig_drift(runs, sc, out / f"fig5_drift_{tag}.png")
         figures.fig_errors(runs, 2, out / f"fig7_heading_{tag}.png", f"Heading error, yaw {yaw:g}° (cf. Fig. 7)", "arcmin")

@@ -155,7 +155,7 @@ def summarise(runs_by_seed: dict, sc: Scenario, times=(120.0, 900.0)) -> dict:
     c_nom = dcm_from_euler(np.radians([sc.pitch0_deg, sc.roll0_deg, sc.yaw0_deg]))
     d_end = np.array([runs_by_seed[s]["ours"].drift[-1] for s in runs_by_seed])
     s_end = np.array([runs_by_seed[s]["ours"].drift_sigma[-1] for s in runs_by_seed])
-    d720 = np.array([at_time(runs_by_seed[s]["ours"], 720.0, "drift") for s in runs_by_seed])
+    d720 = np.array([at_time(runs_by_seed[s]["ours"], min(720.0, times[-1]), "drift") for s in runs_by_seed])
     out["drift"] = {
         "truth_dph": truth.tolist(),
         "estimate_mean_dph": d_end.mean(0).tolist(),
