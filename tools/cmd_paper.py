@@ -119,6 +119,7 @@ def cmd_paper(args):
         summaries[yaw] = experiments.summarise(runs, sc, times=(min(120.0, args.duration), args.duration))
         tag = f"yaw{yaw:g}"
         figures.fig_drift(runs, sc, out / f"fig5_drift_{tag}.png")
+        figures.fig_drift_enu(runs, sc, out / f"fig5b_drift_enu_{tag}.png")
         figures.fig_errors(runs, 2, out / f"fig7_heading_{tag}.png", f"Heading error, yaw {yaw:g}° (cf. Fig. 7)", "arcmin")
         figures.fig_errors(runs, 0, out / f"fig8_pitch_{tag}.png", f"Pitch error, yaw {yaw:g}° (cf. Fig. 8)", "arcsec")
         figures.fig_errors(runs, 1, out / f"fig9_roll_{tag}.png", f"Roll error, yaw {yaw:g}° (cf. Fig. 9)", "arcsec")

@@ -47,6 +47,8 @@ class RunRecord:
     ib0: np.ndarray  # (n, 3) the same for the i_b0 solution
     drift: np.ndarray  # (n, 3) °/h
     drift_sigma: np.ndarray  # (n, 3)
+    drift_enu: np.ndarray  # (n, 3) °/h, east north up
+    drift_enu_sigma: np.ndarray  # (n, 3)
     phase: list
     coarse: dict
     recomputed: dict  # the paper's final step: i_b0 recomputed with the drift removed
@@ -67,7 +69,7 @@ def run_record(sc: Scenario, seed: int, cfg: AlignConfig, step_s: float = 1.0, i
         data = imu.next_chunk(imu.n_total)
     al = Aligner(cfg)
     n_step = max(1, int(round(step_s * sc.rate_hz)))
-    ts, fin, i0, dr, ds, ph = [], [], [], [], [], []
+    ts, fin, i0, dr, ds, de, des, ph = [], [], [], [], [], [], [], []
     for a in range(0, data.t.size, n_step):
         b = min(a + n_step, data.t.size)
         al.push(data.t[a:b], data.gyro[a:b], data.accel[a:b])
@@ -80,6 +82,9 @@ def run_record(sc: Scenario, seed: int, cfg: AlignConfig, step_s: float = 1.0, i
         i0.append(_errs(s.ib0_c_b_n, ct))
         dr.append(s.gyro_drift_dph)
         ds.append(s.gyro_drift_sigma_dph)
+        enu, enu_s = s.gyro_drift_enu()
+        de.append(enu)
+        des.append(enu_s)
         ph.append(s.phase)
     s = al.solution()
     coarse = {}
@@ -91,7 +96,8 @@ def run_record(sc: Scenario, seed: int, cfg: AlignConfig, step_s: float = 1.0, i
     if c_rec is not None:
         e = _errs(c_rec, imu.truth_at(s.time_s)[0][0])
         rec = {"pitch_arcsec": e[0], "roll_arcsec": e[1], "heading_arcmin": e[2]}
-    return RunRecord(np.array(ts), np.array(fin), np.array(i0), np.array(dr), np.array(ds), ph, coarse, rec, s)
+    return RunRecord(np.array(ts), np.array(fin), np.array(i0), np.array(dr), np.array(ds), np.array(de),
+                     np.array(des), ph, coarse, rec, s)
 
 
 def level_runs(sc: Scenario, seed: int, step_s: float = 1.0, levels=("none", "paper", "ours")) -> dict:

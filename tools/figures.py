@@ -53,6 +53,39 @@ def fig_drift(runs_by_seed, sc: Scenario, path: Path):
     plt.close(fig)
 
 
+def fig_drift_enu(runs_by_seed, sc: Scenario, path: Path):
+    """Drift estimates resolved in ENU: the north component converges, the east one cannot
+    (it is indistinguishable from a heading error), the up one only weakly."""
+    from ..align.rotations import dcm_from_euler
+
+    plt = _plt()
+    c = dcm_from_euler(np.radians([sc.pitch0_deg, sc.roll0_deg, sc.yaw0_deg]))
+    truth = c @ np.asarray(sc.gyro_drift_dph)
+    fig, axes = plt.subplots(3, 1, figsize=(8, 8), sharex=True)
+    names = ("east (unobservable)", "north (observable)", "up (weakly observable)")
+    for si, seed in enumerate(sorted(runs_by_seed)):
+        r = runs_by_seed[seed]["ours"]
+        ok = np.isfinite(r.drift_enu[:, 0])
+        for i, ax in enumerate(axes):
+            ax.plot(r.t[ok] / 60, r.drift_enu[ok, i], lw=0.8, color="tab:green", alpha=1.0 if si == 0 else 0.35,
+                    label="estimate" if si == 0 else None)
+            if si == 0:
+                ax.fill_between(r.t[ok] / 60, r.drift_enu[ok, i] - r.drift_enu_sigma[ok, i],
+                                r.drift_enu[ok, i] + r.drift_enu_sigma[ok, i], color="tab:green", alpha=0.15,
+                                label="±1σ (seed %d)" % seed)
+    for i, ax in enumerate(axes):
+        ax.axhline(truth[i], color="k", ls="--", lw=1, label="truth")
+        ax.set_ylabel(f"ε {names[i]} [°/h]", fontsize=8)
+        ax.set_ylim(truth[i] - 0.04, truth[i] + 0.04)
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="upper right", fontsize=8)
+    axes[-1].set_xlabel("time [min]")
+    fig.suptitle("Gyro drift estimates resolved in east-north-up")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 def fig_fir(sc: Scenario, seed: int, cfg: AlignConfig, path: Path, span_s=(60.0, 90.0)):
     """Fig. 6: 30 s of specific force (i_b0 axes, centrifugal term removed) before and after the
     FIR, the output shifted back by its group delay."""
