@@ -64,9 +64,30 @@ def bench_memory(duration_s=3600.0, rate_hz=200.0):
             "peak_rss_mb": _rss_mb(), "rss_before_mb": rss0, "phase": s.phase}
 
 
+def bench_memory_isolated(duration_s=3600.0, rate_hz=200.0):
+    """bench_memory in a fresh interpreter, so its peak RSS is its own."""
+    import json
+    import subprocess
+    import sys
+
+    code = (
+        "import json; from rocketalign.tools.bench import bench_memory; "
+        f"print(json.dumps(bench_memory({duration_s!r}, {rate_hz!r})))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=1800)
+    base = subprocess.run(
+        [sys.executable, "-c", "import resource, rocketalign.tools.bench; "
+         "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)"],
+        capture_output=True, text=True, check=True, timeout=300,
+    )
+    res = json.loads(out.stdout.strip().splitlines()[-1])
+    res["interpreter_and_imports_rss_mb"] = float(base.stdout.strip())
+    return res
+
+
 def run_all(quick=False):
     return {
         "offline_900s_100Hz": bench_offline(),
         "streaming_one_sample_pushes": bench_streaming(),
-        "memory": bench_memory(600.0 if quick else 3600.0),
+        "memory": bench_memory_isolated(600.0 if quick else 3600.0),
     }
