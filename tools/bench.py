@@ -19,6 +19,15 @@ from .common import align_config_for
 
 
 def _rss_mb():
+    """Peak resident set of this process [MB]: VmHWM (ru_maxrss survives exec on Linux, so a
+    child started by a big parent would report the parent's peak)."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
@@ -76,8 +85,7 @@ def bench_memory_isolated(duration_s=3600.0, rate_hz=200.0):
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=1800)
     base = subprocess.run(
-        [sys.executable, "-c", "import resource, rocketalign.tools.bench; "
-         "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)"],
+        [sys.executable, "-c", "from rocketalign.tools.bench import _rss_mb; print(_rss_mb())"],
         capture_output=True, text=True, check=True, timeout=300,
     )
     res = json.loads(out.stdout.strip().splitlines()[-1])
