@@ -551,7 +551,7 @@ class Aligner:
 
     #: pushes smaller than this wait in an inbox and are processed together (results are the
     #: same as pushing them one by one: every step is order-preserving and chunk-invariant)
-    INBOX_SAMPLES = 32
+    INBOX_SAMPLES = 128
 
     @property
     def phase(self) -> str:
