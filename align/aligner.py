@@ -626,7 +626,11 @@ class Aligner:
         if len(b) == 0:
             return
         self._counters["samples_in"] += len(b)
-        self._inbox.append((b.t, b.gyro, b.accel))
+        if not self._inbox and len(b) >= self.INBOX_SAMPLES:
+            self._accept(b.t, b.gyro, b.accel)
+            return
+        # copies: the caller may reuse its buffers before the inbox is processed
+        self._inbox.append((b.t.copy(), b.gyro.copy(), b.accel.copy()))
         self._inbox_n += len(b)
         if self._inbox_n >= self.INBOX_SAMPLES:
             self._flush()

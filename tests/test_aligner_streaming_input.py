@@ -225,3 +225,16 @@ def test_restart_with_new_config_and_command(run):
     assert al.phase == "waiting" and al.counters["restarts"] == 1
     al.push(d.t[5000:15000], d.gyro[5000:15000], d.accel[5000:15000])
     assert al.solution().coarse_time_s == pytest.approx(d.t[5000] + 60.0)
+
+
+def test_pushed_buffers_may_be_reused_by_the_caller(run):
+    imu, d = run
+    n = 15000
+    ref = Aligner(cfg_short())
+    ref.push(d.t[:n], d.gyro[:n], d.accel[:n])
+    al = Aligner(cfg_short())
+    bt, bg, ba = np.empty(3), np.empty((3, 3)), np.empty((3, 3))  # one reused decode buffer
+    for i in range(0, n, 3):
+        bt[:], bg[:], ba[:] = d.t[i : i + 3], d.gyro[i : i + 3], d.accel[i : i + 3]
+        al.push(bt, bg, ba)
+    assert ang(al.solution().c_b_n, ref.solution().c_b_n) < 1e-12
