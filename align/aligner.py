@@ -3,7 +3,7 @@ a whole log pushed at once (batch is one big push).
 
 Pipeline (paper Fig. 4, with the choices measured in tools/experiments):
 
-    samples --checks--> epoch increments (strapdown.py; centrifugal lever arm, eq. (9))
+    samples --checks--> epoch increments (strapdown.py; lever arm, eq. (9), exactly integrated)
             --> C_b^ib0 from the gyros; dv projected into i_b0
             --> Kaiser FIR in i_b0 (fir.py; its group delay D is undone by re-indexing)
             --> i_b0 velocity locus --> coarse C_ib0^i (coarse.py, eq. (1)-(7))

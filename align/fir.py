@@ -10,6 +10,15 @@ attenuation is verified on the designed taps and the length grown until it is me
 
 Group delay: a linear-phase FIR delays every frequency by the same (N-1)/2 samples; the
 aligner compensates it by pairing output sample k with input time k - (N-1)/2.
+
+Where and at what rate the aligner filters, by measurement (``rocketalign experiment``, paper
+scenario, 8 runs): the specific force is projected into the i_b0 frame first and filtered
+there. In i_b0 axes gravity is almost constant (it turns at the earth rate) and the lever-arm
+acceleration is the second derivative of a bounded periodic term, so a low-pass leaves gravity
+and removes the sway. Filtered in body axes instead, the sway-modulated gravity components are
+smeared and the attitude error grows to ~12" tilt and ~20' heading at 900 s (against 2" and the
+heading floor in i_b0). The filter runs on 0.1 s velocity increments (10 Hz): at the IMU's
+100 Hz the result is the same to 0.01" and the run takes 1.6x as long.
 """
 
 from __future__ import annotations
