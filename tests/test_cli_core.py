@@ -97,3 +97,20 @@ def test_observability_command(capsys):
 def test_console_script_entry_point():
     r = subprocess.run([sys.executable, "-m", "rocketalign", "--version"], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0 and "rocketalign" in r.stdout
+
+
+def test_scenario_from_a_toml_file_and_options(tmp_path):
+    from rocketalign.gateway.csvlog import read_truth
+
+    cfg = tmp_path / "sc.toml"
+    cfg.write_text("[scenario]\nlat_deg = 45.0\nyaw0_deg = 10.0\nrate_hz = 50.0\nduration_s = 20.0\n"
+                   "gyro_drift_dph = [0.02, 0.0, 0.0]\n")
+    out = tmp_path / "r.csv"
+    assert main(["sim", "--config", str(cfg), "--yaw", "20", "--out", str(out)]) == 0
+    t, eul, q, meta = read_truth(out)
+    assert meta["scenario"]["lat_deg"] == 45.0 and meta["scenario"]["rate_hz"] == 50.0
+    assert meta["scenario"]["yaw0_deg"] == 20.0  # the command line wins over the file
+    assert meta["gyro_drift_dph"] == [0.02, 0.0, 0.0]
+    assert t.size == 20 * 50 + 1
+    cfg.write_text("[scenario]\nlatitude = 3\n")
+    assert main(["sim", "--config", str(cfg), "--out", str(out)]) == 2
