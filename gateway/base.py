@@ -18,6 +18,8 @@ from typing import Iterable, Optional
 
 from ..align.aligner import Event, ImuBatch, Solution
 
+__all__ = ["ImuSource", "SolutionSink", "ImuBatch", "Solution", "Event", "SOURCE_SCHEMES", "open_source"]
+
 
 class ImuSource(ABC):
     """A stream of IMU samples from one IMU."""

@@ -10,7 +10,6 @@ Unknown keys are errors (a typo must not silently fall back to a default).
 
 from __future__ import annotations
 
-import dataclasses
 import os
 import tempfile
 import tomllib

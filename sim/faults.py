@@ -8,7 +8,7 @@ counted, so tests can check that the receiver reports exactly what was injected.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Optional
 
 import numpy as np

@@ -8,7 +8,7 @@ errors in µg here at the edge; :mod:`rocketalign.sim.motion` converts to SI.
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Optional
 
 import numpy as np

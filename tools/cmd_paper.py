@@ -8,7 +8,6 @@ import math
 import time
 from pathlib import Path
 
-import numpy as np
 
 from ..sim.scenario import preset
 from . import experiments, figures

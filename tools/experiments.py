@@ -5,7 +5,7 @@ files are written by the ``paper`` / ``experiment`` commands."""
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 

@@ -1,0 +1,318 @@
+"""The aligner's two stages on the epoch stream: the i_b0 stage (attitude from the gyros,
+projection, FIR, loci, coarse solve) and the fine stage (the 10-state Kalman filter)."""
+
+from __future__ import annotations
+
+import math
+from typing import Optional
+
+import numpy as np
+
+from . import coarse, earth
+from .config import AlignConfig
+from .fir import StreamingFir, design_kaiser_lowpass
+from .kalman import FineAlignmentKf, discretize, process_noise_psd
+from .kalman import system_matrix
+from .rotations import dcm_from_rotvec, quat_from_rotvec, quat_to_dcm
+
+DPH = math.pi / 180.0 / 3600.0
+UG = 1e-6 * earth.G0
+ARCSEC = math.pi / 180.0 / 3600.0
+#: the loci must hold this much data before a coarse solution is given
+MIN_COARSE_DATA_S = 10.0
+
+
+def _qmul(p, q):
+    pw, px, py, pz = p
+    qw, qx, qy, qz = q
+    return (
+        pw * qw - px * qx - py * qy - pz * qz,
+        pw * qx + px * qw + py * qz - pz * qy,
+        pw * qy - px * qz + py * qw + pz * qx,
+        pw * qz + px * qy - py * qx + pz * qw,
+    )
+
+
+def _propagate(q0, dq):
+    """Sequential q_k+1 = q_k * dq_k; returns (edges (K+1, 4))."""
+    out = np.empty((dq.shape[0] + 1, 4))
+    q = tuple(float(x) for x in q0)
+    out[0] = q
+    for i, d in enumerate(dq.tolist()):
+        w, x, y, z = _qmul(q, d)
+        n = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
+        q = (w * n, x * n, y * n, z * n)
+        out[i + 1] = q
+    return out
+
+
+class Ib0Stage:
+    """C_b^ib0 from the gyros, dv projected into i_b0, the FIR prefilter, and the loci.
+
+    ``push(dtheta, dv)`` takes the increments of consecutive real epochs. Two streams leave it:
+
+    * the i_b0 loci (coarse alignment) are accumulated from the projected increments, through
+      the FIR when ``coarse_prefilter`` is set (needed when the tangential lever-arm term is
+      left in the data) and straight otherwise (no start-up transient, no delay);
+    * the prefiltered stream for the Kalman filter, delayed by the FIR's D epochs, is
+      returned as ``(j, a, q_start, q_end)``: delayed epoch indices, their i_b0 velocity
+      increments, and C_b^ib0 (as quaternions) at their two edges.
+    """
+
+    def __init__(self, cfg: AlignConfig, dt_epoch: float, gyro_comp_rad_s=(0.0, 0.0, 0.0)):
+        self.cfg = cfg
+        self.dt = dt_epoch
+        self.lat = math.radians(cfg.lat_deg)
+        self.lon = math.radians(cfg.lon_deg)
+        self.g = float(earth.normal_gravity(self.lat, cfg.height_m))
+        self.gyro_comp = np.asarray(gyro_comp_rad_s, dtype=float)
+        if cfg.fir_frame == "off":
+            self.fir = None
+            self.delay = 0
+            self.warmup_epochs = 0
+        else:
+            self.design = design_kaiser_lowpass(1.0 / dt_epoch, cfg.fir_pass_hz, cfg.fir_stop_hz, cfg.fir_atten_db)
+            self.fir = StreamingFir(self.design, 3)
+            self.delay = self.design.delay_samples
+            self.warmup_epochs = self.design.numtaps - 1
+        self.coarse_filtered = bool(cfg.coarse_prefilter) and self.fir is not None
+        self.k = 0  # real epochs processed
+        self.q = np.array([1.0, 0.0, 0.0, 0.0])  # C_b^ib0 at real edge k
+        # C_b^ib0 at the most recent real edges (oldest first); enough for the delayed stream
+        self._qbuf = self.q[None, :].copy()
+        self._qbuf_first = 0
+        # loci (coarse alignment)
+        self.j_start: Optional[int] = None  # first epoch in the loci
+        self.j = None  # edge the loci have reached
+        self.V = np.zeros(3)
+        self.P = np.zeros(3)
+        self.B_g = np.zeros((3, 3))
+        self.B_v = np.zeros((3, 3))
+        self.B_p = np.zeros((3, 3))
+        self.hist_j: list = []
+        self.hist_V: list = []
+        self._hist_every = max(1, int(round(1.0 / dt_epoch)))
+        self._solve_cache = None
+
+    def edge_time(self, k):
+        """Seconds since t0 of real edge k."""
+        return np.asarray(k, dtype=float) * self.dt
+
+    def q_at_edges(self, idx):
+        idx = np.asarray(idx) - self._qbuf_first
+        if np.any(idx < 0) or np.any(idx >= self._qbuf.shape[0]):
+            raise IndexError("attitude history does not reach that edge")
+        return self._qbuf[idx]
+
+    def push(self, dtheta, dv):
+        kn = dtheta.shape[0]
+        if kn == 0:
+            return None
+        dq = quat_from_rotvec(dtheta - self.gyro_comp * self.dt)
+        q_edges = _propagate(self.q, dq)  # real edges k .. k+kn
+        q_start = q_edges[:-1]
+        self.q = q_edges[-1]
+        k0 = self.k
+        self.k += kn
+        self._qbuf = np.concatenate([self._qbuf, q_edges[1:]])
+        real_idx = np.arange(k0, k0 + kn)
+
+        if self.fir is None:
+            a_raw = np.einsum("kij,kj->ki", quat_to_dcm(q_start), dv)
+            a_f, j_f = a_raw, real_idx
+        elif self.cfg.fir_frame == "ib0":
+            a_raw = np.einsum("kij,kj->ki", quat_to_dcm(q_start), dv)
+            a_f, j_f = self.fir(a_raw), real_idx - self.delay
+        else:  # "body": filter in body axes, project with the attitude D epochs back
+            a_raw = np.einsum("kij,kj->ki", quat_to_dcm(q_start), dv)
+            y = self.fir(dv)
+            j_f = real_idx - self.delay
+            a_f = np.zeros_like(y)
+            ok = j_f >= 0
+            if np.any(ok):
+                a_f[ok] = np.einsum("kij,kj->ki", quat_to_dcm(self.q_at_edges(j_f[ok])), y[ok])
+        # filtered row i is delayed epoch j_f[i]; valid once the FIR has seen a full window
+        valid = real_idx >= self.warmup_epochs
+        out = None
+        if np.any(valid):
+            jv, av = j_f[valid], a_f[valid]
+            out = (jv, av, self.q_at_edges(jv), self.q_at_edges(jv + 1))
+            if self.coarse_filtered:
+                self._accumulate(jv, av)
+        if not self.coarse_filtered:
+            self._accumulate(real_idx, a_raw)
+        keep = self.delay + 2
+        if self._qbuf.shape[0] > keep:
+            self._qbuf = self._qbuf[-keep:]
+        self._qbuf_first = self.k + 1 - self._qbuf.shape[0]
+        return out
+
+    def _accumulate(self, j_idx, a):
+        """Add epochs j_idx with i_b0 velocity increments a to the loci of eq. (3)-(6)."""
+        if self.j_start is None:
+            self.j_start = int(j_idx[0])
+            self.j = self.j_start
+        t_a = float(self.edge_time(self.j_start))
+        vi_end = coarse.velocity_locus_interval(t_a, self.edge_time(j_idx + 1), self.lat, self.lon, self.g)
+        vi_start = coarse.velocity_locus_interval(t_a, self.edge_time(j_idx), self.lat, self.lon, self.g)
+        v_edges = self.V + np.cumsum(a, axis=0)  # V~^ib0 at edges j+1
+        v_prev = np.vstack([self.V[None, :], v_edges[:-1]])
+        p_edges = self.P + np.cumsum(0.5 * (v_prev + v_edges) * self.dt, axis=0)
+        pi = coarse.position_locus_interval(t_a, self.edge_time(j_idx + 1), self.lat, self.lon, self.g)
+        self.B_g += coarse.wahba_outer(vi_end - vi_start, a)
+        self.B_v += coarse.wahba_outer(vi_end, v_edges)
+        self.B_p += coarse.wahba_outer(pi, p_edges)
+        self.V = v_edges[-1].copy()
+        self.P = p_edges[-1].copy()
+        self.j = int(j_idx[-1]) + 1
+        sel = ((j_idx + 1 - self.j_start) % self._hist_every) == 0
+        if np.any(sel):
+            self.hist_j.extend((j_idx[sel] + 1).tolist())
+            self.hist_V.extend(v_edges[sel].tolist())
+
+    @property
+    def data_s(self) -> float:
+        """Seconds of data in the loci."""
+        return 0.0 if self.j_start is None else (self.j - self.j_start) * self.dt
+
+    def solve(self, method: Optional[str] = None):
+        """C_ib0^i from the loci so far, or None when there is too little data."""
+        method = method or self.cfg.coarse_method
+        key = (self.j, method)
+        if self._solve_cache is not None and self._solve_cache[0] == key:
+            return self._solve_cache[1]
+        c = self._solve(method)
+        self._solve_cache = (key, c)
+        return c
+
+    def _solve(self, method):
+        if self.data_s < MIN_COARSE_DATA_S:
+            return None
+        if method == "wahba_gravity":
+            return coarse.solve_wahba(self.B_g)
+        if method == "wahba_velocity":
+            return coarse.solve_wahba(self.B_v)
+        if method == "wahba_position":
+            return coarse.solve_wahba(self.B_p)
+        # paper (7): epochs t_k1 ~ t_k2 / 2 and t_k2 = now
+        if len(self.hist_j) < 2:
+            return None
+        t_a = float(self.edge_time(self.j_start))
+        target = self.j_start + (self.j - self.j_start) / 2.0
+        i1 = int(np.argmin(np.abs(np.asarray(self.hist_j) - target)))
+        vi = coarse.velocity_locus_interval(
+            t_a, self.edge_time(np.array([self.hist_j[i1], self.j])), self.lat, self.lon, self.g
+        )
+        return coarse.solve_two_epoch(
+            vi[0], vi[1], np.asarray(self.hist_V[i1]), self.V, orthonormal=(method == "two_epoch")
+        )
+
+    def attitude(self, c_ib0_i, t_rel=None, q=None):
+        """C_b^n at t_rel seconds since t0 (default: the last real edge) from C_ib0^i, eq. (1)."""
+        t_rel = float(self.edge_time(self.k)) if t_rel is None else float(t_rel)
+        q = self.q if q is None else q
+        return coarse.attitude_from_ib0(c_ib0_i, quat_to_dcm(q), t_rel, self.lat, self.lon)
+
+
+class FineStage:
+    """The 10-state Kalman filter on the delayed filtered stream, closed loop on the
+    misalignment (fed into C_ib0^i) and the velocity, open loop on the sensor errors."""
+
+    def __init__(self, cfg: AlignConfig, ib0: Ib0Stage, c_ib0_i):
+        self.cfg = cfg
+        self.ib0 = ib0
+        self.c_ib0_i = np.array(c_ib0_i, dtype=float)
+        self.lat, self.lon, self.g = ib0.lat, ib0.lon, ib0.g
+        self.dt = ib0.dt
+        self.m = int(round(cfg.epoch_hz / cfg.kf_rate_hz))
+        self.dt_kf = self.m * self.dt
+        self.g_n = earth.gravity_n(self.lat, cfg.height_m)
+        self.w_ie_n = earth.omega_ie_n(self.lat)
+        self.v = np.zeros(3)
+        sigma0 = np.array(
+            [cfg.kf_velocity_sigma0_mps] * 2
+            + [cfg.kf_tilt_sigma0_arcsec * ARCSEC] * 2
+            + [math.radians(cfg.kf_heading_sigma0_deg)]
+            + [cfg.kf_accel_bias_sigma0_ug * UG] * 2
+            + [cfg.kf_gyro_drift_sigma0_dph * DPH] * 3
+        )
+        self.kf = FineAlignmentKf(sigma0, cfg.kf_velocity_meas_sigma_mps)
+        self.q_psd = process_noise_psd(
+            math.radians(cfg.kf_gyro_arw_deg_rth) / 60.0, cfg.kf_accel_vrw_mps_rth / 60.0
+        )
+        self.j_update = max(ib0.k - ib0.delay, 0)  # delayed edge of the last update
+        self._pend_j: list = []
+        self._pend_a: list = []
+        self._pend_q: list = []
+        self.last_f = None
+        self.n_updates = 0
+        self.last_innovation = np.zeros(2)
+        self.last_innovation_cov = np.eye(2)
+        self._corr_cache = None
+
+    def push(self, j_idx, a, q_s, q_e):
+        self._pend_j.append(j_idx)
+        self._pend_a.append(a)
+        self._pend_q.append(q_e)
+        n = sum(x.size for x in self._pend_j)
+        if n < self.m:
+            return
+        jj = np.concatenate(self._pend_j)
+        aa = np.concatenate(self._pend_a)
+        qq = np.concatenate(self._pend_q)
+        nb = n // self.m
+        for b in range(nb):
+            sl = slice(b * self.m, (b + 1) * self.m)
+            self._step(jj[sl], aa[sl], qq[sl])
+        rest = slice(nb * self.m, n)
+        self._pend_j = [jj[rest]]
+        self._pend_a = [aa[rest]]
+        self._pend_q = [qq[rest]]
+
+    def _step(self, jj, aa, q_end):
+        t_mid = (jj + 0.5) * self.dt
+        c_in = coarse.c_i_n(t_mid, self.lat, self.lon)  # (m, 3, 3)
+        dv_n = np.einsum("kij,kj->ki", c_in @ self.c_ib0_i, aa)
+        f_n = dv_n.sum(axis=0) / self.dt_kf
+        h = len(jj) // 2  # the block's middle edge is the end of epoch h-1
+        j_mid = int(jj[h - 1]) + 1 if h > 0 else int(jj[0]) + 1
+        q_mid = q_end[h - 1] if h > 0 else q_end[0]
+        c_b_n = coarse.attitude_from_ib0(self.c_ib0_i, quat_to_dcm(q_mid), j_mid * self.dt, self.lat, self.lon)
+        f = system_matrix(self.lat, self.cfg.height_m, c_b_n, f_n, self.v)
+        phi, qd = discretize(f, self.q_psd, self.dt_kf)
+        self.kf.predict(phi, qd)
+        self.v = self.v + dv_n.sum(axis=0) + (self.g_n - 2.0 * np.cross(self.w_ie_n, self.v)) * self.dt_kf
+        self.last_innovation, self.last_innovation_cov = self.kf.update(self.v[:2])
+        x = self.kf.x
+        self.v[:2] -= x[0:2]
+        j_end = int(jj[-1]) + 1
+        c_n_i = coarse.c_i_n(j_end * self.dt, self.lat, self.lon).T
+        self.c_ib0_i = dcm_from_rotvec(c_n_i @ x[2:5]) @ self.c_ib0_i
+        self.kf.reset_states(range(5))
+        self.j_update = j_end
+        self.last_f = f
+        self.n_updates += 1
+
+    def correction_to(self, k):
+        """Mean and covariance of the error state propagated from the last update to real edge k."""
+        key = (k, self.n_updates)
+        if self._corr_cache is not None and self._corr_cache[0] == key:
+            return self._corr_cache[1]
+        self._corr_cache = (key, self._correction_to(k))
+        return self._corr_cache[1]
+
+    def _correction_to(self, k):
+        x = self.kf.x
+        p = self.kf.P
+        dt = (k - self.j_update) * self.dt
+        if self.last_f is None or dt <= 0:
+            return x, p
+        phi, qd = discretize(self.last_f, self.q_psd, dt)
+        return phi @ x, phi @ p @ phi.T + qd
+
+    def attitude(self, k, t_rel, q):
+        """C_b^n at t_rel (attitude q, near real edge k) with the drift accumulated since the
+        last update removed, and the misalignment 1-sigma."""
+        x, p = self.correction_to(k)
+        c = self.ib0.attitude(self.c_ib0_i, t_rel, q)
+        return dcm_from_rotvec(x[2:5]) @ c, np.sqrt(np.diag(p)[2:5])
