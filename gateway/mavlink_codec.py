@@ -1,0 +1,214 @@
+"""Framing, policy and packing on top of pymavlink's generated parser.
+
+:class:`FrameDecoder` turns the bytes of one stream (one peer, one connection) into accepted
+messages with ``MAVLink.parse_buffer``-style parsing, and makes pymavlink's parser robust
+against hostile input:
+
+* after a bad frame (checksum, length, flags) it rescans from the byte after the bad frame's
+  start marker, so a corrupted length byte cannot swallow the good frames behind it;
+* pymavlink returns an unknown message id *before* checking its checksum, so an "unknown id"
+  may be noise hiding good frames: its bytes are rescanned, and it is counted as a frame of
+  another dialect only when a frame (or the end of the data) follows it. Unknown ids are never
+  delivered (with signing required they would otherwise be the one unverified way in);
+* on datagram links the bytes left at the end of a datagram are a truncated frame: they are
+  rescanned and dropped, never glued to the next datagram;
+* MAVLink 1 frames are rejected unless the link allows them (never when signing is required);
+* signatures are checked by :mod:`signing` according to the link's policy.
+
+Every outcome is counted in a counters dict shared by all streams of a link. Everything that
+parsed as a frame, accepted or not, goes to the ``tap`` (the tlog).
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from typing import Callable, Optional
+
+from . import dialect
+
+MAGIC_V1 = 0xFE
+MAGIC_V2 = 0xFD
+IFLAG_SIGNED = 0x01
+_MAGICS = (MAGIC_V1, MAGIC_V2)
+_MAGIC_RE = re.compile(rb"[\xfd\xfe]")
+
+DECODER_COUNTERS = (
+    "frames", "accepted", "bad_bytes", "crc_errors", "truncated", "unknown_ids", "mavlink1",
+    "signing_rejected", "unsigned", "bad_signature", "replayed", "signed_unverified",
+)
+
+
+def new_counters() -> dict:
+    return {k: 0 for k in DECODER_COUNTERS}
+
+
+@dataclass
+class LinkPolicy:
+    """What one link accepts."""
+
+    signing: Optional[object] = None  # a signing.Signing, or None: no verification
+    mode: str = "permissive"  # "required" | "permissive" (only meaningful with a key)
+    accept_mavlink1: bool = False
+
+    @property
+    def required(self) -> bool:
+        return self.signing is not None and self.mode == "required"
+
+
+class FrameDecoder:
+    """One stream's parser. ``feed(data, datagram=True)`` returns the accepted messages."""
+
+    def __init__(self, counters: dict, policy: Optional[LinkPolicy] = None, tap: Optional[Callable] = None,
+                 rejected_types: Optional[dict] = None):
+        self.ml = dialect.load()
+        self.mav = dialect.new_mavlink()
+        self.counters = counters
+        self.policy = policy or LinkPolicy()
+        self.tap = tap
+        self.rejected_types = rejected_types if rejected_types is not None else {}
+        self._resync = False  # inside a run of garbage after a bad frame
+        self._bad_cls = self.ml.MAVLink_bad_data
+        self._unknown_cls = self.ml.MAVLink_unknown
+        self._reset_len = self.ml.HEADER_LEN_V1 + 2
+        self._budget = 0
+
+    def _rewind(self, frame: bytes) -> None:
+        """Continue parsing at the byte after the bad frame's start marker."""
+        if self._budget <= 0:
+            # a flood of false starts (e.g. all 0xFD): skip whole claimed frames, as pymavlink
+            # does, so the work per byte stays bounded
+            self.counters["bad_bytes"] += len(frame)
+            return
+        self._budget -= 1
+        mav = self.mav
+        rest = bytes(frame[1:]) + bytes(mav.buf[mav.buf_index:])
+        mav.buf = bytearray(rest)
+        mav.buf_index = 0
+        mav.expected_length = self._reset_len
+        self.counters["bad_bytes"] += 1
+
+    def feed(self, data: bytes, datagram: bool = True) -> list:
+        out = []
+        mav = self.mav
+        self._budget = 32 + len(data) // 16
+        mav.buf.extend(data)
+        self._drain(out)
+        if datagram and mav.buf_len():
+            # the datagram ended inside a frame: it was truncated. Drop its start marker and
+            # rescan the rest (a spurious marker may hide whole frames behind it)
+            self.counters["truncated"] += 1
+            while mav.buf_len():
+                mav.buf_index += 1
+                mav.expected_length = self._reset_len
+                self.counters["bad_bytes"] += 1
+                self._drain(out)
+            self._clear()
+        return out
+
+    def _drain(self, out) -> None:
+        mav = self.mav
+        while True:
+            # skip bytes that cannot start a frame at C speed (pymavlink does it byte by byte)
+            i = mav.buf_index
+            if i < len(mav.buf) and mav.buf[i] not in _MAGICS:
+                m = _MAGIC_RE.search(mav.buf, i)
+                j = m.start() if m else len(mav.buf)
+                self.counters["bad_bytes"] += j - i
+                mav.buf_index = j
+            m = mav.parse_char(b"")
+            if m is None:
+                return
+            self._classify(m, out)
+
+    def _clear(self):
+        mav = self.mav
+        mav.buf = bytearray()
+        mav.buf_index = 0
+        mav.expected_length = self._reset_len
+
+    def _classify(self, m, out):
+        c = self.counters
+        cls = type(m)
+        if cls is self._bad_cls:
+            data = m.data
+            if m.reason == "Bad prefix":
+                c["bad_bytes"] += len(data)
+                return
+            if not self._resync:  # count the corrupted frame, not every false start after it
+                c["crc_errors"] += 1
+                self._resync = True
+            self._rewind(data)
+            return
+        buf = m._msgbuf
+        if cls is self._unknown_cls:
+            # pymavlink did not check its CRC, so it may be noise that looked like a header and
+            # now hides good frames: rescan its bytes either way. It counts as a frame of another
+            # dialect when a frame (or the end of the data) follows it.
+            mav = self.mav
+            nxt = mav.buf[mav.buf_index] if mav.buf_len() else None
+            if nxt in (None, MAGIC_V1, MAGIC_V2):
+                c["frames"] += 1
+                c["unknown_ids"] += 1
+                if self.tap is not None:
+                    self.tap(buf)
+                self.counters["bad_bytes"] -= 1  # (the rewind below counts its marker as bad)
+            self._resync = True  # its payload may hold false starts: do not count them as CRC errors
+            self._rewind(buf)
+            return
+        self._resync = False
+        c["frames"] += 1
+        if self.tap is not None:
+            self.tap(buf)
+        pol = self.policy
+        if buf[0] == MAGIC_V1:
+            if pol.required or not pol.accept_mavlink1:
+                c["mavlink1"] += 1
+                self._reject(m, "unsigned" if pol.required else None)
+                return
+        elif pol.signing is not None:
+            hdr = m._header
+            if hdr.incompat_flags & IFLAG_SIGNED:
+                reason = pol.signing.verify(buf, hdr.srcSystem, hdr.srcComponent)
+                if reason is not None:
+                    c[reason] += 1
+                    self._reject(m, reason)
+                    return
+                m._signed = True
+            elif pol.mode == "required":
+                c["unsigned"] += 1
+                self._reject(m, "unsigned")
+                return
+        elif m._header.incompat_flags & IFLAG_SIGNED:
+            c["signed_unverified"] += 1
+        c["accepted"] += 1
+        out.append(m)
+
+    def _reject(self, m, reason):
+        if reason is not None:
+            self.counters["signing_rejected"] += 1
+        name = m.get_type()
+        self.rejected_types[name] = self.rejected_types.get(name, 0) + 1
+
+
+class Packer:
+    """Packs messages of our system/component with a running sequence number (and signs them)."""
+
+    def __init__(self, system_id: int, component_id: int, signing=None):
+        self.ml = dialect.load()
+        self.mav = dialect.new_mavlink(system_id, component_id)
+        self.signing = signing
+        if signing is not None:
+            signing.setup_outgoing(self.mav)
+        self.packed = 0
+
+    def pack(self, msg) -> bytes:
+        mav = self.mav
+        if self.signing is not None:
+            self.signing.before_pack(mav)
+        buf = msg.pack(mav)
+        mav.seq = (mav.seq + 1) & 0xFF
+        if self.signing is not None:
+            self.signing.after_pack(mav)
+        self.packed += 1
+        return bytes(buf)
