@@ -1,0 +1,627 @@
+"""The gateway process: IMU sources -> Aligner -> ground stations, in one selector loop.
+
+* Any number of IMU sources, opened with :func:`rocketalign.gateway.base.open_source` (so the
+  CAN source plugs in through its ``can:`` scheme). A source with a ``fileno()`` joins the
+  selector; one without is read by a small pump thread that hands batches over a queue.
+* Samples are pushed into the Aligner as soon as a read returns (one batch per read, not per
+  message). ATTITUDE_QUATERNION/ATTITUDE are due at their rate and go out right after the next
+  sample arrives (at most half a period late), from ``aligner.solution(latest=True)``, which is
+  computed at most once per loop pass - so the attitude a ground station gets is carried to the
+  newest sample and its age is the processing time, not the output period.
+* Other messages go out on their own timers (SET_MESSAGE_INTERVAL changes them at run time).
+
+The rule for a source that vanishes and returns (documented in the README):
+
+* no sample from the active source for ``imu_timeout_s``: the IMU is *lost*: STATUSTEXT
+  (CRITICAL), HEARTBEAT system status CRITICAL, SYS_STATUS gyro/accel/AHRS unhealthy, and no
+  ATTITUDE* is sent (an attitude that is not being propagated is not valid);
+* with more than one ``--imu`` the next source that delivers becomes active. With
+  ``imu_failover = "restart"`` (default) the alignment restarts, since another source may be
+  another IMU; with ``"seamless"`` (all sources are paths to the same IMU, same clock) its
+  recent samples continue the stream and the core bridges the switch like any short gap;
+* when samples return, STATUSTEXT (NOTICE) says after how long; the core then applies its own
+  gap rule: a gap up to ``max_gap_s`` is bridged, a longer one restarts the alignment (the
+  rotation during the gap is unknown), also after alignment.
+"""
+
+from __future__ import annotations
+
+import collections
+import copy
+import json
+import math
+import os
+import queue
+import selectors
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+
+from ..align.aligner import Aligner
+from . import dialect
+from .base import open_source
+from .mavlink_codec import FrameDecoder, LinkPolicy, Packer, new_counters
+from .mavlink_link import open_link
+from .tlog import TlogWriter
+from .vehicle import Vehicle
+
+SERVICE_S = 0.05
+SEVERITY = {"EMERGENCY": 0, "ALERT": 1, "CRITICAL": 2, "ERROR": 3, "WARNING": 4, "NOTICE": 5, "INFO": 6, "DEBUG": 7}
+EVENT_SEVERITY = {"phase": "INFO", "restart": "WARNING", "fault": "WARNING", "info": "INFO"}
+MAX_DATAGRAM = 1400
+RECENT_S = 2.0
+
+
+@dataclass
+class Stream:
+    msg_id: int
+    name: str
+    rate_attr: str  # GatewaySettings attribute with the default rate
+    sync: bool = False  # sent right after the next sample once due
+    override: object = "default"  # SET_MESSAGE_INTERVAL: None (off) or an interval [s]
+    next_due: float = 0.0
+
+
+@dataclass
+class SourceState:
+    spec: str
+    last: Optional[float] = None  # monotonic time of the last batch
+    samples: int = 0
+    window: int = 0
+    rate_hz: float = 0.0
+    lost: bool = False
+    recent: collections.deque = field(default_factory=collections.deque)  # (mono, batch) while standby
+
+    def age_s(self, now: float) -> float:
+        return math.inf if self.last is None else now - self.last
+
+
+@dataclass
+class GcsLink:
+    spec: str
+    link: object
+    policy: LinkPolicy
+    counters: dict = field(default_factory=new_counters)
+    rejected: dict = field(default_factory=dict)
+    decoders: dict = field(default_factory=dict)
+    reported_rejected: int = 0
+
+
+class _SourcePump(threading.Thread):
+    """Reads a source that offers no descriptor and hands its batches to the loop."""
+
+    def __init__(self, idx, source, q, wake_fd):
+        super().__init__(daemon=True, name=f"imu-source-{idx}")
+        self.idx, self.source, self.q, self.wake_fd = idx, source, q, wake_fd
+        self.stop = threading.Event()
+        self.errors = 0
+
+    def run(self):
+        while not self.stop.is_set():
+            try:
+                batches = self.source.read(0.05)
+            except Exception:  # a source must not raise on input; if it does, count and go on
+                self.errors += 1
+                time.sleep(0.05)
+                continue
+            if batches:
+                self.q.put((self.idx, batches))
+                try:
+                    os.write(self.wake_fd, b"x")
+                except OSError:
+                    pass
+
+
+class Gateway:
+    def __init__(self, config, imu_specs=None, gcs_specs=None, config_path=None, tlog_path=None,
+                 signing=None, log=None):
+        self.config = copy.deepcopy(config)  # what runs now
+        self.pending = copy.deepcopy(config)  # what the parameters say (persisted)
+        self.config_path = Path(config_path) if config_path else None
+        self.settings = self.config.gateway
+        self.params_pending = False
+        self.signing = signing
+        self._log = log
+        self.start_ns = time.monotonic_ns()
+        self.stop_requested = False
+        self.ml = dialect.load()
+        s = self.settings
+        self.packer = Packer(s.system_id, s.component_id, signing)
+        self.tlog = TlogWriter(tlog_path) if tlog_path else None
+        tap = self.tlog.write if self.tlog else None
+        self.aligner = Aligner(self.config.align)
+        self.mounting = tuple(self.config.gateway.mounting_deg)
+        self.last_gyro = None
+        self.last_pushed_t = -math.inf
+        self.ever_had_samples = False
+        self._sol = None
+        self._restarting = False
+        self.sel = selectors.DefaultSelector()
+        self.sources, self.source_states, self._pumps = [], [], []
+        self._queue: queue.Queue = queue.Queue()
+        self._wake_r, self._wake_w = os.pipe()
+        os.set_blocking(self._wake_r, False)
+        self.sel.register(self._wake_r, selectors.EVENT_READ, ("pump", -1))
+        for i, spec in enumerate(imu_specs if imu_specs is not None else s.imu):
+            src = open_source(spec, self.config)
+            if hasattr(src, "attach"):
+                src.attach(self.packer, signing, tap, tap)
+            self.sources.append(src)
+            self.source_states.append(SourceState(spec))
+            fd = getattr(src, "fileno", None)
+            fd = fd() if callable(fd) else -1
+            if isinstance(fd, int) and fd >= 0:
+                self.sel.register(fd, selectors.EVENT_READ, ("src", i))
+            else:
+                pump = _SourcePump(i, src, self._queue, self._wake_w)
+                self._pumps.append(pump)
+        if not self.sources:
+            raise ValueError("the gateway needs at least one IMU source (--imu)")
+        self.active = 0
+        self.gcs = []
+        for i, spec in enumerate(gcs_specs if gcs_specs is not None else s.gcs):
+            link = open_link(spec, s)
+            pol = LinkPolicy(signing, s.policy_for(spec, imu=False), s.accept_mavlink1)
+            self.gcs.append(GcsLink(spec, link, pol))
+            self.sel.register(link.fileno(), selectors.EVENT_READ, ("gcs", i))
+        self._tap = tap
+        self.vehicle = Vehicle(self)
+        ml = self.ml
+        self.streams = {st.msg_id: st for st in (
+            Stream(ml.MAVLINK_MSG_ID_HEARTBEAT, "HEARTBEAT", "heartbeat_hz"),
+            Stream(ml.MAVLINK_MSG_ID_SYS_STATUS, "SYS_STATUS", "status_hz"),
+            Stream(ml.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, "ATTITUDE_QUATERNION", "attitude_hz", sync=True),
+            Stream(ml.MAVLINK_MSG_ID_ATTITUDE, "ATTITUDE", "attitude_hz", sync=True),
+            Stream(ml.MAVLINK_MSG_ID_ROCKETALIGN_DRIFT_ESTIMATE, dialect.DRIFT_ESTIMATE, "drift_hz"),
+            Stream(ml.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT, "NAMED_VALUE_FLOAT", "drift_hz"),
+            Stream(ml.MAVLINK_MSG_ID_DEBUG_VECT, "DEBUG_VECT", "drift_hz"),
+            Stream(ml.MAVLINK_MSG_ID_ROCKETALIGN_ALIGN_STATUS, dialect.ALIGN_STATUS, "status_hz"),
+            Stream(ml.MAVLINK_MSG_ID_ROCKETALIGN_INPUT_STATUS, dialect.INPUT_STATUS, "status_hz"),
+        )}
+        self._reported_decode: dict = {}
+        self._next_service = 0.0
+        self._next_rate = time.monotonic() + 1.0
+        for p in self._pumps:
+            p.start()
+
+    # ------------------------------------------------------------------ logging and reports
+    def log(self, text: str) -> None:
+        if self._log is not None:
+            self._log(text)
+
+    def report(self, severity: str, text: str, limit: bool = True) -> None:
+        """STATUSTEXT to every ground station (repeats of a fault kind rate-limited) + log."""
+        for sev, t in self.vehicle.texts.add(SEVERITY[severity], text, time.monotonic(), limit):
+            self._send_text(sev, t)
+
+    def _send_text(self, sev: int, text: str) -> None:
+        name = next(k for k, v in SEVERITY.items() if v == sev)
+        self.log(f"[{name}] {text}")
+        self.broadcast(self.vehicle.statustexts(sev, text))
+
+    # ------------------------------------------------------------------ output
+    def broadcast(self, msgs) -> None:
+        if not msgs:
+            return
+        bufs = [self.packer.pack(m) for m in msgs]
+        if self._tap is not None:
+            for b in bufs:
+                self._tap(b)
+        # several frames per datagram, but never more than fits an Ethernet MTU
+        out, size = [], 0
+        for b in bufs:
+            if size and size + len(b) > MAX_DATAGRAM:
+                self._send_all(b"".join(out))
+                out, size = [], 0
+            out.append(b)
+            size += len(b)
+        if out:
+            self._send_all(b"".join(out))
+
+    def _send_all(self, data: bytes) -> None:
+        for g in self.gcs:
+            g.link.send(data)
+
+    def solution(self):
+        if self._sol is None:
+            self._sol = self.aligner.solution(latest=True)
+        return self._sol
+
+    def interval_s(self, msg_id: int) -> Optional[float]:
+        """Current interval of a stream [s], None if off."""
+        st = self.streams[msg_id]
+        if st.override != "default":
+            return st.override
+        hz = float(getattr(self.settings, st.rate_attr))
+        return None if hz <= 0 else 1.0 / hz
+
+    def set_interval(self, msg_id: int, interval: Optional[float]) -> None:
+        """SET_MESSAGE_INTERVAL: None = off, 0.0 = back to the configured rate."""
+        st = self.streams[msg_id]
+        st.override = "default" if interval == 0.0 else interval
+        st.next_due = time.monotonic()
+
+    def rates_changed(self) -> None:
+        now = time.monotonic()
+        for st in self.streams.values():
+            st.next_due = min(st.next_due, now)
+
+    def attitude_valid(self, sol) -> bool:
+        return sol is not None and sol.valid and self.input_fresh()
+
+    def build_stream(self, msg_id: int) -> list:
+        v, ml = self.vehicle, self.ml
+        if msg_id == ml.MAVLINK_MSG_ID_HEARTBEAT:
+            return [v.heartbeat()]
+        if msg_id == ml.MAVLINK_MSG_ID_ROCKETALIGN_INPUT_STATUS:
+            return v.input_status()
+        sol = self.solution()
+        if msg_id == ml.MAVLINK_MSG_ID_SYS_STATUS:
+            return [v.sys_status(sol)]
+        if msg_id == ml.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
+            return [v.attitude_quaternion(sol)] if self.attitude_valid(sol) else []
+        if msg_id == ml.MAVLINK_MSG_ID_ATTITUDE:
+            return [v.attitude(sol)] if self.attitude_valid(sol) else []
+        if msg_id == ml.MAVLINK_MSG_ID_ROCKETALIGN_DRIFT_ESTIMATE:
+            return [v.drift_estimate(sol)]
+        if msg_id == ml.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT:
+            return v.named_values(sol)
+        if msg_id == ml.MAVLINK_MSG_ID_DEBUG_VECT:
+            return v.debug_vects(sol)
+        if msg_id == ml.MAVLINK_MSG_ID_ROCKETALIGN_ALIGN_STATUS:
+            return [v.align_status(sol)]
+        return []
+
+    def _emit_due(self, now: float, fresh_sample: bool) -> None:
+        out = []
+        for st in self.streams.values():
+            iv = self.interval_s(st.msg_id)
+            if iv is None or now < st.next_due:
+                continue
+            if st.sync and not fresh_sample and now < st.next_due + min(0.5 * iv, 0.02):
+                continue  # wait for the next sample (at most half a period) so the attitude is fresh
+            out.extend(self.build_stream(st.msg_id))
+            st.next_due += iv
+            if st.next_due <= now:
+                st.next_due = now + iv
+        self.broadcast(out)
+
+    def _timeout(self, now: float) -> float:
+        t = self._next_service
+        for st in self.streams.values():
+            iv = self.interval_s(st.msg_id)
+            if iv is not None:
+                t = min(t, st.next_due + (min(0.5 * iv, 0.02) if st.sync else 0.0))
+        return min(max(t - now, 0.0), SERVICE_S)
+
+    # ------------------------------------------------------------------ input
+    def _handle_core_events(self) -> None:
+        restarted = False
+        for ev in self.aligner.drain_events():
+            text = f"align phase: {ev.message.split()[-1]}" if ev.kind == "phase" else ev.message
+            self.report(EVENT_SEVERITY.get(ev.kind, "INFO"), text, limit=ev.kind in ("fault", "info"))
+            restarted |= ev.kind == "restart"
+        if restarted and self.params_pending and not self._restarting:
+            self.restart_alignment("changed parameters applied to the new alignment")
+
+    def restart_alignment(self, reason: str) -> None:
+        """A new alignment with the pending parameters (ALN_*, FIR_*, KF_*, MNT_*)."""
+        self._restarting = True
+        try:
+            self.config.align = copy.deepcopy(self.pending.align)
+            self.config.gateway.mounting_deg = tuple(self.pending.gateway.mounting_deg)
+            self.mounting = tuple(self.config.gateway.mounting_deg)
+            self.params_pending = False
+            self.aligner.restart(reason, config=self.config.align)
+            self._sol = None
+            self._handle_core_events()
+        finally:
+            self._restarting = False
+
+    def _push(self, batch) -> None:
+        self.aligner.push(batch)
+        fin = np.isfinite(batch.gyro).all(axis=1)
+        if fin.any():
+            self.last_gyro = batch.gyro[np.flatnonzero(fin)[-1]]
+        if len(batch):
+            self.last_pushed_t = max(self.last_pushed_t, float(np.nanmax(batch.t)) if np.isfinite(batch.t).any() else -math.inf)
+
+    def _on_batches(self, i: int, batches) -> bool:
+        now = time.monotonic()
+        st = self.source_states[i]
+        n = sum(len(b) for b in batches)
+        if st.lost:
+            st.lost = False
+            self.report("NOTICE", f"IMU {i} back after {now - st.last:.1f} s", limit=False)
+        st.last = now
+        st.samples += n
+        st.window += n
+        if i != self.active:
+            st.recent.extend((now, b) for b in batches)
+            while st.recent and now - st.recent[0][0] > RECENT_S:
+                st.recent.popleft()
+            return False
+        for b in batches:
+            self._push(b)
+        self.ever_had_samples = True
+        self._sol = None
+        self._handle_core_events()
+        return True
+
+    def _source_events(self, i: int, src) -> None:
+        drain = getattr(src, "drain_events", None)
+        if drain is not None:
+            for sev, text in drain():
+                self.report(sev, f"IMU {i}: {text}", limit=False)
+
+    def _read_source(self, i: int) -> bool:
+        src = self.sources[i]
+        batches = src.read(0.0)
+        self._source_events(i, src)
+        return self._on_batches(i, batches) if batches else False
+
+    def _drain_pump(self) -> bool:
+        try:
+            os.read(self._wake_r, 65536)
+        except OSError:
+            pass
+        got = False
+        while True:
+            try:
+                i, batches = self._queue.get_nowait()
+            except queue.Empty:
+                return got
+            got |= self._on_batches(i, batches)
+
+    def _read_gcs(self, i: int) -> None:
+        g = self.gcs[i]
+        chunks = g.link.recv()
+        for sid in g.link.drain_closed():
+            g.decoders.pop(sid, None)
+        for sid, data in chunks:
+            self.ingest_gcs(i, sid, data, g.link.datagram)
+        n = g.counters["signing_rejected"] + g.counters["mavlink1"] + g.counters["unknown_ids"]
+        if n > g.reported_rejected:
+            kinds = ", ".join(f"{k} {v}" for k, v in sorted(g.rejected.items()))
+            self.report("WARNING", f"GCS link {i}: {n} frames rejected ({kinds})")
+            g.reported_rejected = n
+
+    def ingest_gcs(self, i: int, sid, data: bytes, datagram: bool) -> None:
+        """Decode bytes of one stream of ground-station link ``i`` and act on the messages."""
+        g = self.gcs[i]
+        dec = g.decoders.get(sid)
+        if dec is None:
+            dec = g.decoders[sid] = FrameDecoder(g.counters, g.policy, self._tap, g.rejected)
+        for m in dec.feed(data, datagram):
+            self.vehicle.handle(m)
+
+    # ------------------------------------------------------------------ state for the vehicle
+    def input_fresh(self) -> bool:
+        return self.source_states[self.active].age_s(time.monotonic()) <= self.settings.imu_timeout_s
+
+    def active_source_counters(self) -> dict:
+        return self.sources[self.active].counters()
+
+    def input_totals(self) -> dict:
+        t = {"link_errors": 0, "decode_errors": 0, "signing_rejected": 0, "foreign_imu": 0}
+        for src in self.sources:
+            c = src.counters()
+            dec = c.get("crc_errors", 0) + c.get("truncated", 0)
+            t["decode_errors"] += dec
+            t["link_errors"] += dec + c.get("unknown_ids", 0) + c.get("mavlink1", 0) + c.get("signing_rejected", 0)
+            t["signing_rejected"] += c.get("signing_rejected", 0)
+            t["foreign_imu"] += c.get("foreign_imu", 0)
+        for g in self.gcs:
+            t["signing_rejected"] += g.counters["signing_rejected"]
+        return t
+
+    # ------------------------------------------------------------------ housekeeping
+    def _service(self, now: float) -> None:
+        self._next_service = now + SERVICE_S
+        for i, src in enumerate(self.sources):
+            svc = getattr(src, "service", None)
+            if svc is not None and not any(p.idx == i for p in self._pumps):
+                svc(now)
+        for g in self.gcs:
+            g.link.service(now)
+        st = self.source_states[self.active]
+        if st.last is not None and not st.lost and st.age_s(now) > self.settings.imu_timeout_s:
+            st.lost = True
+            self._sol = None
+            self.report("CRITICAL", f"IMU {self.active} lost: no samples for {st.age_s(now):.1f} s", limit=False)
+        for j, other in enumerate(self.source_states):  # standby sources going quiet
+            if j != self.active and other.last is not None and not other.lost and other.age_s(now) > self.settings.imu_timeout_s:
+                other.lost = True
+        if st.lost:
+            self._failover(now)
+        if now >= self._next_rate:
+            dt = now - (self._next_rate - 1.0)
+            for s in self.source_states:
+                s.rate_hz, s.window = s.window / dt, 0
+            self._next_rate = now + 1.0
+            self._report_decode_errors()
+        for sev, text in self.vehicle.texts.flush(now):
+            self._send_text(sev, text)
+        if self.tlog is not None:
+            self.tlog.service(now)
+        if self.signing is not None:
+            self.signing.save()
+
+    def _failover(self, now: float) -> None:
+        for k in range(1, len(self.sources)):
+            j = (self.active + k) % len(self.sources)
+            st = self.source_states[j]
+            if st.age_s(now) <= self.settings.imu_timeout_s:
+                old, self.active = self.active, j
+                self.report("WARNING", f"IMU {old} silent: IMU {j} ({st.spec}) now active", limit=False)
+                if self.settings.imu_failover == "seamless":
+                    for _, b in st.recent:
+                        keep = b.t > self.last_pushed_t
+                        if keep.any():
+                            self._push(type(b)(b.t[keep], b.gyro[keep], b.accel[keep]))
+                    self._handle_core_events()
+                else:
+                    self.restart_alignment(f"IMU source switched from {old} to {j}")
+                st.recent.clear()
+                self._sol = None
+                return
+
+    def _report_decode_errors(self) -> None:
+        keys = ("crc_errors", "truncated", "bad_bytes", "unknown_ids", "mavlink1", "signing_rejected",
+                "incomplete", "foreign_imu")
+        for i, src in enumerate(self.sources):
+            c = src.counters()
+            prev = self._reported_decode.get(i, {})
+            d = {k: c.get(k, 0) - prev.get(k, 0) for k in keys}
+            self._reported_decode[i] = {k: c.get(k, 0) for k in keys}
+            parts = [f"{v} {k.replace('_', ' ')}" for k, v in d.items() if v > 0 and k != "foreign_imu"]
+            if parts:
+                self.report("WARNING", f"IMU {i} input: " + ", ".join(parts))
+
+    # ------------------------------------------------------------------ the loop
+    def step(self, timeout_s: float) -> None:
+        fresh = False
+        for key, _ in self.sel.select(timeout_s):
+            kind, i = key.data
+            if kind == "src":
+                fresh |= self._read_source(i)
+            elif kind == "gcs":
+                self._read_gcs(i)
+            else:
+                fresh |= self._drain_pump()
+        now = time.monotonic()
+        self._emit_due(now, fresh)
+        if now >= self._next_service:
+            self._service(now)
+
+    def run(self, duration_s: Optional[float] = None) -> None:
+        end = None if duration_s is None else time.monotonic() + duration_s
+        while not self.stop_requested:
+            now = time.monotonic()
+            if end is not None and now >= end:
+                break
+            self.step(self._timeout(now))
+
+    def addresses(self) -> dict:
+        return {"imu": [getattr(s, "address", s.spec) for s in self.sources], "gcs": [g.link.address for g in self.gcs]}
+
+    def summary(self) -> dict:
+        sol = self.aligner.solution()
+        return {
+            "solution": sol.to_dict(),
+            "sources": [{"spec": s.spec, **_plain(s.counters())} for s in self.sources],
+            "gcs": [{"spec": g.spec, **g.counters, "rejected": dict(g.rejected), "link": g.link.status()} for g in self.gcs],
+            "vehicle": dict(self.vehicle.counters),
+            "statustext": {"sent": self.vehicle.texts.sent, "suppressed": self.vehicle.texts.suppressed},
+            "signing": None if self.signing is None else self.signing.status(),
+            "tlog": None if self.tlog is None else self.tlog.status(),
+            "frames_out": self.packer.packed,
+        }
+
+    def write_ready(self, path) -> None:
+        """The endpoints actually bound (port 0 resolved), for scripts and tests."""
+        p = Path(path)
+        tmp = p.with_suffix(p.suffix + ".tmp")
+        tmp.write_text(json.dumps({"pid": os.getpid(), **self.addresses()}))
+        os.replace(tmp, p)
+
+    def close(self) -> None:
+        for p in self._pumps:
+            p.stop.set()
+        for p in self._pumps:
+            p.join(timeout=1.0)
+        for s in self.sources:
+            s.close()
+        for g in self.gcs:
+            g.link.close()
+        if self.tlog is not None:
+            self.tlog.close()
+        if self.signing is not None:
+            self.signing.save(force=True)
+        self.sel.close()
+        for fd in (self._wake_r, self._wake_w):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+
+
+def _plain(d):
+    return {k: v for k, v in d.items()}
+
+
+def stop_process(proc, timeout_s: float = 10.0) -> Optional[int]:
+    """End a child process we started: SIGTERM, then SIGKILL if it does not go."""
+    import subprocess
+
+    if proc is not None and proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5)
+    return None if proc is None else proc.returncode
+
+
+class GatewayProcess:
+    """``rocketalign gateway`` as a child process (for the demo, benchmarks and tests).
+
+    ``with GatewayProcess(["--imu", "udpin:127.0.0.1:0", "--gcs", ...]) as gw:`` starts it,
+    waits until its links are bound (``gw.ready``: the endpoints actually in use, port 0
+    resolved) and stops it (SIGTERM, then SIGKILL) at the end; ``gw.summary()`` is what it
+    wrote with ``--json`` when it stopped.
+    """
+
+    def __init__(self, args, workdir=None, timeout_s: float = 30.0, output=None):
+        import subprocess
+        import sys
+        import tempfile
+
+        self._tmp = None
+        if workdir is None:
+            self._tmp = tempfile.TemporaryDirectory(prefix="rocketalign-gw-")
+            workdir = self._tmp.name
+        self.workdir = Path(workdir)
+        self.ready_path = self.workdir / f"ready-{id(self)}.json"
+        self.summary_path = self.workdir / f"summary-{id(self)}.json"
+        cmd = [sys.executable, "-m", "rocketalign", "gateway", *map(str, args),
+               "--ready-file", str(self.ready_path), "--json", str(self.summary_path)]
+        self.output = output if output is not None else subprocess.DEVNULL
+        self.proc = subprocess.Popen(cmd, stdout=self.output, stderr=subprocess.PIPE)
+        end = time.monotonic() + timeout_s
+        while not self.ready_path.exists():
+            if self.proc.poll() is not None or time.monotonic() > end:
+                err = self.proc.stderr.read().decode(errors="replace")[-3000:] if self.proc.poll() is not None else ""
+                self.stop()
+                raise RuntimeError(f"gateway did not start ({' '.join(cmd)}): {err}")
+            time.sleep(0.02)
+        self.ready = json.loads(self.ready_path.read_text())
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+    def port(self, kind: str = "imu", index: int = 0) -> int:
+        return int(self.ready[kind][index].rsplit(":", 1)[1])
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def stop(self, timeout_s: float = 10.0) -> Optional[int]:
+        return stop_process(self.proc, timeout_s)
+
+    def summary(self) -> dict:
+        return json.loads(self.summary_path.read_text()) if self.summary_path.exists() else {}
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.stop()
+        if self._tmp is not None:
+            self._tmp.cleanup()
