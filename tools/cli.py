@@ -13,6 +13,7 @@ COMMAND_MODULES = [
     "rocketalign.tools.cmd_demo",
     "rocketalign.tools.cmd_sim_imu",
     "rocketalign.tools.cmd_replay",
+    "rocketalign.tools.cmd_gateway",
 ]
 
 
