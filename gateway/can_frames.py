@@ -415,8 +415,10 @@ DECODER_COUNTER_NAMES = (
 
 # the 4-bit counter places a frame within [newest - _BEHIND, newest + 15 - _BEHIND]
 _BEHIND = 4
-# a sample count this far from the expected one is a restart of the sensor's counter
+# a sample count this far ahead of the expected one, or more than _LATE_MAX behind it (CAN
+# does not reorder deeper than a frame or two), is a restart of the sensor's counter
 _RESYNC = 1024
+_LATE_MAX = 8
 
 
 class _Slot:
@@ -551,7 +553,7 @@ class DbcImuDecoder:
             self._feed_fd(v, data)
         else:
             self._feed_classic(kind, v, data)
-        if self._pending and self._fcount - self._hold_start >= self.window:
+        while self._pending and self._fcount - self._hold_start >= self.window:
             self._release(force=True)
 
     def _flags(self, v, u):
@@ -646,8 +648,8 @@ class DbcImuDecoder:
             if d >= COUNT_MODULO // 2:
                 d -= COUNT_MODULO
             n = self._newest + d
-            if self._next is not None and abs(n - self._next) > _RESYNC:
-                self._resync(n)
+            if self._next is not None and not (self._next - _LATE_MAX <= n <= self._next + _RESYNC):
+                self._resync(n, nib)
             elif nib is not None:
                 n_nib = self._map_nibble(nib)
                 if n_nib != n:
@@ -675,17 +677,25 @@ class DbcImuDecoder:
         if self._next is not None:
             self._next += off
 
-    def _resync(self, n):
-        """The sensor's counter restarted (or jumped): start the sequence afresh."""
+    def _resync(self, n, nib=None):
+        """The sensor's counter restarted (or jumped): start the sequence afresh. The frames just
+        collected under this frame's counter nibble belong to this sample (send order)."""
         self.counters["counter_resyncs"] += 1
         self.events.append(("fault", f"IMU sample count jumped to {n % COUNT_MODULO}: resynchronised"))
-        self._release(force=True)
+        while self._pending:
+            self._release(force=True)
+        keep = self._slots.get(nib) if nib is not None else None
         self._slots.clear()
+        if keep is not None:
+            keep.n = n
+            self._slots[nib] = keep
         self._frames_of.clear()
         self._done.clear()
         self._next = None
         self._newest = n
         self._max_seq = -1
+        if keep is not None:
+            self._frames_of[n] = len(keep.frames)
         self.timebase.reset()
 
     # ------------------------------------------------------------------ sequencing
@@ -740,6 +750,9 @@ class DbcImuDecoder:
             for m in range(self._next, first):
                 self._give_up(m)
             self._next = first
+            # only the gap that has waited is given up; a later one gets its own window
+            force = False
+            self._hold_start = self._fcount
 
     def _give_up(self, n):
         """Sample n will not be completed: count it and the frames it lacked."""
@@ -798,11 +811,14 @@ class DbcImuDecoder:
     # ------------------------------------------------------------------ output
     def flush(self, end_of_stream: bool = False) -> None:
         """The stream went quiet (or ended): release held samples, give up incomplete ones."""
-        self._release(force=True)
+        while self._pending:
+            self._release(force=True)
         if self._slots:
             ns = [s.n for s in self._slots.values()]
             lo = self._next if self._next is not None else min(ns)
             hi = max(ns)
+            for m in [m for m in ns if m < lo]:  # cannot happen in order; counted all the same
+                self._give_up(m)
             if hi >= lo:
                 for m in range(lo, hi + 1):
                     self._give_up(m)

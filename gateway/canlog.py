@@ -17,6 +17,7 @@
 
 from __future__ import annotations
 
+import gc
 import math
 import os
 import sys
@@ -315,6 +316,8 @@ def replay_frames(path, spec: str, speed: float = 1.0, settings=None) -> dict:
 
     stream = can.MessageSync(scaled(), timestamps=True) if speed > 0 else scaled()
     t_first = None
+    gc_was = gc.isenabled()
+    gc.disable()  # a collection in the middle of a timed replay is a late frame
     try:
         for m in stream:
             now = time.perf_counter()
@@ -330,6 +333,8 @@ def replay_frames(path, spec: str, speed: float = 1.0, settings=None) -> dict:
             if speed > 0:
                 late.append(time.perf_counter() - (t_first + (m.timestamp - ts0)))
     finally:
+        if gc_was:
+            gc.enable()
         bus.shutdown()
     dur = time.perf_counter() - t_start if t_start is not None else 0.0
     lat = np.array(late) * 1e3 if late else np.zeros(1)
@@ -366,7 +371,10 @@ def write_sim_candump(path, chunk, can_format: str = "dbc", channel: str = "vcan
     one sample ``frame_spacing_s`` apart (about one classic frame's bus time at 1 Mbit/s).
     Returns the number of frames written."""
     t = np.asarray(chunk.t, dtype=float)
-    dt = float(np.median(np.diff(t))) if t.size > 1 else 0.01
+    rate = 1.0 / float(np.median(np.diff(t))) if t.size > 1 else 100.0
+    if abs(rate - round(rate)) < 1e-6 * rate:
+        rate = float(round(rate))  # the simulator's 1/rate_hz exactly, as the live endpoint uses
+    dt = 1.0 / rate
     fmt = (can_format or "dbc").lower()
     if fmt == "dronecan":
         from .dronecan_imu import RawImuNode
