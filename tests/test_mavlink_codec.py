@@ -120,9 +120,10 @@ def test_random_junk_before_each_frame_recovers_every_frame(packer):
 
 def test_flood_of_start_markers_is_bounded():
     c = new_counters()
-    t = time.perf_counter()
-    FrameDecoder(c).feed(b"\xfd" * 65000)
-    assert time.perf_counter() - t < 1.0 and c["accepted"] == 0
+    d = FrameDecoder(c)
+    d.feed(b"\xfd" * 65000)
+    # rescans stop at the per-datagram budget; the rest is skipped whole frames at a time
+    assert d._budget <= 0 and c["accepted"] == 0 and c["bad_bytes"] == 65000
 
 
 def test_mavlink1_rejected_by_default_and_allowed_by_setting():

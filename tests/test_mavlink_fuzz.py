@@ -1,0 +1,20 @@
+"""A short run of the decoder fuzz (the benchmark runs it for a million inputs): hostile bytes
+and hostile field values through every input path of a real Gateway never raise, never leave
+a parser stuck, and never make counters go backwards."""
+
+from hypothesis import HealthCheck, given, settings, strategies as st
+
+from rocketalign.tools.bench_mavlink import fuzz_gateway, fuzz_input
+
+
+@settings(max_examples=400, deadline=None, database=None, suppress_health_check=list(HealthCheck))
+@given(st.binary(min_size=1, max_size=600))
+def test_fuzz_every_input_path(data):
+    fuzz_input(data)
+
+
+def test_fuzz_gateway_is_real_and_still_works():
+    gw = fuzz_gateway()
+    fuzz_input(b"\x02" + b"\x00" * 40)  # a PARAM_SET with an empty name through the GCS path
+    assert gw.vehicle.counters["param_sets"] >= 1
+    assert gw.sources[0].decoder_counters["accepted"] > 0
