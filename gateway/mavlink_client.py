@@ -131,12 +131,18 @@ class MavlinkClient:
     def request_message(self, msg_id: int, timeout_s: float = 3.0):
         """MAV_CMD_REQUEST_MESSAGE; returns (ack, the message or None)."""
         name = dialect.message_name(msg_id)
-        ack = self.command_long(self.ml.MAV_CMD_REQUEST_MESSAGE, (msg_id,), timeout_s)
+        ack, got = self.command_reply(self.ml.MAV_CMD_REQUEST_MESSAGE, (msg_id,), name, timeout_s)
+        return ack, got
+
+    def command_reply(self, command: int, params, reply: str, timeout_s: float = 3.0):
+        """A command whose answer is a message following its ACK: (ack, message or None)."""
+        n0 = self.counts[reply]
+        ack = self.command_long(command, params, timeout_s)
         if ack is None or ack.result != self.ml.MAV_RESULT_ACCEPTED:
             return ack, None
-        m = self.last.get(name) if name in self.last and self.counts[name] else None
-        got = self.wait_for(name, timeout_s) if m is None else m
-        return ack, got
+        if self.counts[reply] > n0:  # came in the same datagram as the ACK
+            return ack, self.last[reply]
+        return ack, self.wait_for(reply, timeout_s)
 
     def param_list(self, timeout_s: float = 5.0) -> dict:
         self.send(self.mav.param_request_list_encode(self.target[0], self.target[1]))

@@ -92,6 +92,8 @@ class FrameDecoder:
         out = []
         mav = self.mav
         self._budget = 32 + len(data) // 16
+        if datagram:
+            self._resync = False  # a datagram stands alone: its first bad frame counts
         mav.buf.extend(data)
         self._drain(out)
         if datagram and mav.buf_len():

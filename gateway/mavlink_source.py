@@ -11,7 +11,8 @@
   counted (``incomplete``) and dropped;
 * body FRD is turned into the core's RFU with :func:`rocketalign.align.frames.frd_to_rfu`, and
   ``time_usec`` into seconds of the IMU's own clock;
-* sequence numbers of the locked IMU give ``seq_lost`` / ``seq_reordered`` / ``seq_repeats``;
+* sequence numbers of the locked IMU (all its messages share them) give ``seq_lost`` /
+  ``seq_reordered`` / ``seq_repeats``;
 * NaN/inf fields are passed on (the core drops and counts such rows), and counted per sensor
   here (``gyro_nonfinite``, ``accel_nonfinite``) so health can be told per sensor.
 
@@ -81,24 +82,32 @@ class HighresImuDecoder:
                     self._foreign.add(ident)
                     self.events.append(("WARNING", "2nd IMU %d/%d id %d ignored" % ident))
                 return
-        seq = hdr.seq
-        if self._last_seq is not None:
-            d = (seq - self._last_seq - 1) & 0xFF
-            if d == 0xFF:
-                self.counters["seq_repeats"] += 1
-            elif d >= 128:  # behind the newest: it came late (its slot was counted lost)
-                self.counters["seq_reordered"] += 1
-                if self.counters["seq_lost"]:
-                    self.counters["seq_lost"] -= 1
-            else:
-                self.counters["seq_lost"] += d
-                self._last_seq = seq
-        else:
-            self._last_seq = seq
+        self.note_seq(hdr.seq)
         if self.require_fields and (m.fields_updated & FIELDS_GYRO_ACCEL) != FIELDS_GYRO_ACCEL:
             self.counters["incomplete"] += 1
             return
         self._rows.append((m.time_usec, m.xgyro, m.ygyro, m.zgyro, m.xacc, m.yacc, m.zacc))
+
+    def note_seq(self, seq: int) -> None:
+        """Sequence number of a frame from the locked IMU (any message: they share the counter)."""
+        if self._last_seq is None:
+            self._last_seq = seq
+            return
+        d = (seq - self._last_seq - 1) & 0xFF
+        if d == 0xFF:
+            self.counters["seq_repeats"] += 1
+        elif d >= 128:  # behind the newest: it came late (its slot was counted lost)
+            self.counters["seq_reordered"] += 1
+            if self.counters["seq_lost"]:
+                self.counters["seq_lost"] -= 1
+        else:
+            self.counters["seq_lost"] += d
+            self._last_seq = seq
+
+    def note_other(self, m) -> None:
+        hdr = m._header
+        if self.locked is not None and hdr.srcSystem == self.locked[0] and hdr.srcComponent == self.locked[1]:
+            self.note_seq(hdr.seq)
 
     def take_batch(self) -> Optional[ImuBatch]:
         if not self._rows:
@@ -185,6 +194,7 @@ class MavlinkImuSource(ImuSource):
             if type(m) is hri:
                 imu.add(m)
             else:
+                imu.note_other(m)
                 self._other(m)
 
     def _other(self, m):

@@ -140,6 +140,7 @@ class Gateway:
         self.ever_had_samples = False
         self._sol = None
         self._restarting = False
+        self._catchup = False  # after a seamless failover: skip what the old source already gave
         self.sel = selectors.DefaultSelector()
         self.sources, self.source_states, self._pumps = [], [], []
         self._queue: queue.Queue = queue.Queue()
@@ -327,8 +328,9 @@ class Gateway:
         fin = np.isfinite(batch.gyro).all(axis=1)
         if fin.any():
             self.last_gyro = batch.gyro[np.flatnonzero(fin)[-1]]
-        if len(batch):
-            self.last_pushed_t = max(self.last_pushed_t, float(np.nanmax(batch.t)) if np.isfinite(batch.t).any() else -math.inf)
+        ft = batch.t[np.isfinite(batch.t)]
+        if ft.size:
+            self.last_pushed_t = float(ft[-1])  # follows the source's clock, also across a clock reset
 
     def _on_batches(self, i: int, batches) -> bool:
         now = time.monotonic()
@@ -345,12 +347,21 @@ class Gateway:
             while st.recent and now - st.recent[0][0] > RECENT_S:
                 st.recent.popleft()
             return False
+        self._feed_active(batches)
+        return True
+
+    def _feed_active(self, batches) -> None:
         for b in batches:
+            if self._catchup:
+                keep = b.t > self.last_pushed_t
+                if not keep.any():
+                    continue
+                self._catchup = False
+                b = type(b)(b.t[keep], b.gyro[keep], b.accel[keep])
             self._push(b)
         self.ever_had_samples = True
         self._sol = None
         self._handle_core_events()
-        return True
 
     def _source_events(self, i: int, src) -> None:
         drain = getattr(src, "drain_events", None)
@@ -459,11 +470,9 @@ class Gateway:
                 old, self.active = self.active, j
                 self.report("WARNING", f"IMU {old} silent: IMU {j} ({st.spec}) now active", limit=False)
                 if self.settings.imu_failover == "seamless":
-                    for _, b in st.recent:
-                        keep = b.t > self.last_pushed_t
-                        if keep.any():
-                            self._push(type(b)(b.t[keep], b.gyro[keep], b.accel[keep]))
-                    self._handle_core_events()
+                    # the same IMU over another path: continue where the old source stopped
+                    self._catchup = True
+                    self._feed_active([b for _, b in st.recent])
                 else:
                     self.restart_alignment(f"IMU source switched from {old} to {j}")
                 st.recent.clear()
@@ -511,16 +520,16 @@ class Gateway:
 
     def summary(self) -> dict:
         sol = self.aligner.solution()
-        return {
+        return _plain({
             "solution": sol.to_dict(),
-            "sources": [{"spec": s.spec, **_plain(s.counters())} for s in self.sources],
+            "sources": [{"spec": s.spec, **s.counters()} for s in self.sources],
             "gcs": [{"spec": g.spec, **g.counters, "rejected": dict(g.rejected), "link": g.link.status()} for g in self.gcs],
             "vehicle": dict(self.vehicle.counters),
             "statustext": {"sent": self.vehicle.texts.sent, "suppressed": self.vehicle.texts.suppressed},
             "signing": None if self.signing is None else self.signing.status(),
             "tlog": None if self.tlog is None else self.tlog.status(),
             "frames_out": self.packer.packed,
-        }
+        })
 
     def write_ready(self, path) -> None:
         """The endpoints actually bound (port 0 resolved), for scripts and tests."""
@@ -551,7 +560,16 @@ class Gateway:
 
 
 def _plain(d):
-    return {k: v for k, v in d.items()}
+    """JSON-safe copy: NaN/inf become None (a summary must always be writable)."""
+    if isinstance(d, dict):
+        return {str(k): _plain(v) for k, v in d.items()}
+    if isinstance(d, (list, tuple)):
+        return [_plain(v) for v in d]
+    if isinstance(d, float) and not math.isfinite(d):
+        return None
+    if isinstance(d, np.generic):
+        return _plain(d.item())
+    return d
 
 
 def stop_process(proc, timeout_s: float = 10.0) -> Optional[int]:

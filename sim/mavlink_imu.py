@@ -172,3 +172,12 @@ def run_mavlink_imu(endpoint, scenario, seed, speed, faults, args=None) -> int:
         with open(out, "w") as fh:
             json.dump(summary, fh, indent=2)
     return 0
+
+
+def spawn_sim_imu(endpoint: str, *options, output=None):
+    """``rocketalign sim-imu --mavlink ENDPOINT OPTIONS...`` as a child process (demo, tests)."""
+    import subprocess
+    import sys
+
+    cmd = [sys.executable, "-m", "rocketalign", "sim-imu", "--mavlink", endpoint, *map(str, options)]
+    return subprocess.Popen(cmd, stdout=output if output is not None else subprocess.DEVNULL, stderr=subprocess.PIPE)

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import json
 import math
-import subprocess
 import sys
 import tempfile
 import time
@@ -116,6 +115,7 @@ def demo_loopback(args):
     from ..config import Config
     from ..gateway.mavlink_client import MavlinkClient
     from ..gateway.process import GatewayProcess, stop_process
+    from ..sim.mavlink_imu import spawn_sim_imu
 
     sc = scenario(args)
     speed = 1.0 if args.realtime else args.speed
@@ -138,12 +138,10 @@ def demo_loopback(args):
             return 1
         try:
             imu_ep = gw.ready["imu"][0]
-            sim_cmd = [sys.executable, "-m", "rocketalign", "sim-imu", "--mavlink", f"udpout:127.0.0.1:{gw.port()}",
-                       "--scenario", "paper", "--seed", str(args.seed), "--speed", str(speed),
-                       "--duration", str(sc.duration_s), "--yaw", str(sc.yaw0_deg)]
             print(f"demo: simulated IMU (paper scenario, seed {args.seed}, {sc.duration_s:g} s at {sc.rate_hz:g} Hz, "
                   f"{'real time' if speed == 1 else f'{speed:g}x'}) -> gateway {imu_ep} -> listener {cl.address}")
-            sim = subprocess.Popen(sim_cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+            sim = spawn_sim_imu(f"udpout:127.0.0.1:{gw.port()}", "--scenario", "paper", "--seed", args.seed,
+                                "--speed", speed, "--duration", sc.duration_s, "--yaw", sc.yaw0_deg)
             hb = cl.wait_for("HEARTBEAT", 10.0)
             if hb is None:
                 print("demo: no HEARTBEAT from the gateway", file=sys.stderr)
@@ -168,7 +166,7 @@ def demo_loopback(args):
                     aq = cl.last.get("ATTITUDE_QUATERNION")
                     last_t = sc.t0_s + sc.duration_s
                     if aq is not None and abs(aq.time_boot_ms / 1000.0 - last_t) < 1e-3:
-                        cl.run_for(0.3)
+                        cl.request_message(cl.ml.MAVLINK_MSG_ID_ROCKETALIGN_ALIGN_STATUS)  # the final counters
                         break
             wall = time.perf_counter() - t_start
         finally:
@@ -184,8 +182,10 @@ def demo_loopback(args):
         print(f"demo: finished in {wall:.1f} s; listener received {sum(cl.counts.values())} messages "
               f"({cl.counts.get('ATTITUDE_QUATERNION', 0)} ATTITUDE_QUATERNION)")
         if st is not None:
+            from ..gateway.dialect import PHASES
+
             print(f"input  {st.samples_accepted}/{st.samples_in} samples accepted, restarts {st.restarts}, "
-                  f"phase {st.phase}")
+                  f"phase {PHASES[st.phase] if st.phase < len(PHASES) else st.phase}")
         print(f"error final   pitch {e['pitch_arcsec']:+7.2f}″  roll {e['roll_arcsec']:+7.2f}″  "
               f"heading {e['heading_arcmin']:+7.3f}′   (attitude received at t = {errors['time_s']:.2f} s)")
         print(f"floors        pitch {f['pitch_arcsec']:7.2f}″  roll {f['roll_arcsec']:7.2f}″  heading {f['heading_arcmin']:7.3f}′")
