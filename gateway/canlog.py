@@ -365,11 +365,15 @@ def candump_line(timestamp: float, channel: str, arbitration_id: int, data: byte
 
 
 def write_sim_candump(path, chunk, can_format: str = "dbc", channel: str = "vcan0", node_id: Optional[int] = None,
-                      frame_spacing_s: float = 1e-4) -> int:
+                      frame_spacing_s: float = 1e-4, speed: float = 1.0) -> int:
     """Write a simulator run (SimChunk) as the ``candump -L`` log candump would have recorded
     from the simulated IMU: time stamps are the sensor time at each sample's end, the frames of
     one sample ``frame_spacing_s`` apart (about one classic frame's bus time at 1 Mbit/s).
+    ``speed`` > 1 compresses the log's time stamps (a player then sends the run that much
+    faster); the sensor times inside the frames, which the alignment uses, stay as they are.
     Returns the number of frames written."""
+    if not speed > 0:
+        raise ValueError(f"speed must be positive, got {speed}")
     t = np.asarray(chunk.t, dtype=float)
     rate = 1.0 / float(np.median(np.diff(t))) if t.size > 1 else 100.0
     if abs(rate - round(rate)) < 1e-6 * rate:
@@ -386,14 +390,14 @@ def write_sim_candump(path, chunk, can_format: str = "dbc", channel: str = "vcan
         enc = ImuFrameEncoder(node_id=node_id or 1, fd=fmt == "dbc-fd")
         per = enc.encode_rates(t, chunk.gyro, chunk.accel, dt)
         ext, fd = False, fmt == "dbc-fd"
-    spacing = min(frame_spacing_s, dt / (max(len(p) for p in per) + 1)) if per else frame_spacing_s
+    spacing = min(frame_spacing_s, dt / speed / (max(len(p) for p in per) + 1)) if per else frame_spacing_s
     path = Path(path)
     tmp = path.with_name(path.name + ".tmp")
     n = 0
     with open(tmp, "w", newline="\n") as f:
         lines = []
         for k, frames in enumerate(per):
-            t_end = t[k] + 0.5 * dt
+            t_end = (t[k] + 0.5 * dt) / speed
             for j, (fid, data) in enumerate(frames):
                 lines.append(candump_line(t_end + j * spacing, channel, fid, data, ext, fd))
             n += len(frames)
