@@ -435,7 +435,39 @@ class _Slot:
         self.flags = 0
 
 
-class DbcImuDecoder:
+class FrameDecoderBase:
+    """What the frame decoders (ours, DroneCAN's) share: python-can Messages in, counted
+    unknown identifiers, events out."""
+
+    counters: dict
+    unknown_ids: dict
+    events: list
+
+    def feed_message(self, msg) -> None:
+        """A python-can Message (from a bus or a log)."""
+        if msg.is_error_frame:
+            self.counters["error_frames"] += 1
+            return
+        if msg.is_remote_frame:
+            self.counters["remote_frames"] += 1
+            return
+        self.feed(msg.arbitration_id, msg.data, msg.is_extended_id)
+
+    def feed(self, arbitration_id: int, data, is_extended: bool = False) -> None:
+        raise NotImplementedError
+
+    def _unknown(self, arbitration_id: int, is_extended: bool) -> None:
+        self.counters["unknown_id"] += 1
+        key = f"{arbitration_id:08X}x" if is_extended else f"{arbitration_id:03X}"
+        if key in self.unknown_ids or len(self.unknown_ids) < 64:
+            self.unknown_ids[key] = self.unknown_ids.get(key, 0) + 1
+
+    def drain_events(self) -> list:
+        ev, self.events = self.events, []
+        return ev
+
+
+class DbcImuDecoder(FrameDecoderBase):
     """Frames of our set from one IMU node -> ImuBatch, with every irregularity counted.
 
     Frames of one sample are paired by their sample counter. Each frame gets a sequence number
@@ -503,25 +535,12 @@ class DbcImuDecoder:
         self._no_data_classic = (fda.no_data,) * 3 + (fdv.no_data,) * 3
         self._no_data_fd = tuple(ff[k].no_data for k in ("da0", "da1", "da2", "dv0", "dv1", "dv2"))
 
-    def feed_message(self, msg) -> None:
-        """A python-can Message (from a bus or a log)."""
-        if msg.is_error_frame:
-            self.counters["error_frames"] += 1
-            return
-        if msg.is_remote_frame:
-            self.counters["remote_frames"] += 1
-            return
-        self.feed(msg.arbitration_id, msg.data, msg.is_extended_id)
-
     def feed(self, arbitration_id: int, data, is_extended: bool = False) -> None:
         c = self.counters
         c["frames_in"] += 1
         hit = None if is_extended else self._ids.get(arbitration_id)
         if hit is None:
-            c["unknown_id"] += 1
-            key = f"{arbitration_id:08X}x" if is_extended else f"{arbitration_id:03X}"
-            if key in self.unknown_ids or len(self.unknown_ids) < 64:
-                self.unknown_ids[key] = self.unknown_ids.get(key, 0) + 1
+            self._unknown(arbitration_id, is_extended)
             return
         kind, node, length, crc0 = hit
         if len(data) != length:
@@ -845,10 +864,6 @@ class DbcImuDecoder:
         if self.unknown_ids:
             out["unknown_ids"] = dict(self.unknown_ids)
         return out
-
-    def drain_events(self) -> list:
-        ev, self.events = self.events, []
-        return ev
 
 
 def make_decoder(can_format: str, node_id: int = 0, reorder_window_frames: int = 1, interval_s=None):

@@ -32,7 +32,7 @@ from dronecan.driver.common import AbstractDriver, CANFrame
 from fastcrc import crc16
 
 from ..align.frames import frd_to_rfu, rfu_to_frd
-from .can_frames import IncrementTimebase
+from .can_frames import FrameDecoderBase, IncrementTimebase
 
 RAW_IMU_DTID = 1003
 NODE_STATUS_DTID = 341
@@ -80,7 +80,7 @@ class _Transfer:
         self.nframes = 0
 
 
-class DroneCanImuDecoder:
+class DroneCanImuDecoder(FrameDecoderBase):
     """CAN frames -> RawIMU samples of one node -> ImuBatch, everything irregular counted.
 
     Transfers are keyed by source node and 5-bit transfer id, so the last frame of one transfer
@@ -108,15 +108,6 @@ class DroneCanImuDecoder:
         self._last_tid = None
         self._last_interval = None
 
-    def feed_message(self, msg) -> None:
-        if msg.is_error_frame:
-            self.counters["error_frames"] += 1
-            return
-        if msg.is_remote_frame:
-            self.counters["remote_frames"] += 1
-            return
-        self.feed(msg.arbitration_id, msg.data, msg.is_extended_id)
-
     def _note(self, node, key):
         d = self.nodes.setdefault(node, {"raw_imu": 0, "node_status": 0})
         d[key] = d.get(key, 0) + 1
@@ -126,10 +117,7 @@ class DroneCanImuDecoder:
         c = self.counters
         c["frames_in"] += 1
         if not is_extended:
-            c["unknown_id"] += 1
-            key = f"{arbitration_id:03X}"
-            if key in self.unknown_ids or len(self.unknown_ids) < 64:
-                self.unknown_ids[key] = self.unknown_ids.get(key, 0) + 1
+            self._unknown(arbitration_id, False)
             return
         if not data:
             c["bad_length"] += 1
@@ -276,10 +264,6 @@ class DroneCanImuDecoder:
         if self.unknown_ids:
             out["unknown_ids"] = dict(self.unknown_ids)
         return out
-
-    def drain_events(self) -> list:
-        ev, self.events = self.events, []
-        return ev
 
 
 # ------------------------------------------------------------------------------ sending side

@@ -198,12 +198,7 @@ def test_saturated_and_no_data_samples_reach_the_core_as_nan_and_are_counted():
     g[4, 0] = 100.0  # 100 rad/s at 100 Hz: beyond +-0.25 rad per sample
     a = np.tile([0.0, 0.0, 9.8], (6, 1))
     frames = enc.encode_rates(np.arange(6) * 0.01, g, a, 0.01, sensor_fault=[0, 0, 0, 0, 0, 1])
-    dec = cf.DbcImuDecoder()
-    for s in frames:
-        for fid, d in s:
-            dec.feed(fid, d)
-    dec.flush(end_of_stream=True)
-    b = dec.take()
+    dec, b = _run([f for s in frames for f in s])
     assert np.isnan(b.gyro[2, 1]) and np.isfinite(b.gyro[2, [0, 2]]).all()
     assert np.isnan(b.gyro[4]).all() and np.isfinite(b.accel[4]).all()
     assert np.isnan(b.gyro[5]).all() and np.isnan(b.accel[5]).all()
@@ -221,12 +216,7 @@ def test_rates_are_mean_rates_at_the_interval_midpoints():
     incr = rng.normal(0, 1e-4, (n, 3))
     enc = cf.ImuFrameEncoder()
     frames = enc.encode_increments(t_end, incr, incr * 10)
-    dec = cf.DbcImuDecoder()
-    for s in frames:
-        for fid, d in s:
-            dec.feed(fid, d)
-    dec.flush(end_of_stream=True)
-    b = dec.take()
+    dec, b = _run([f for s in frames for f in s])
     np.testing.assert_allclose(b.t, t_end - T / 2, atol=1e-9)
     assert dec.timebase.nominal == pytest.approx(T, rel=1e-9)
     sent = b.gyro * T

@@ -10,8 +10,9 @@ or directly on a Linux machine with ``ip link add dev vcan0 type vcan``):
 * the interface taken down and removed under a running source: reported, reopened, and the
   alignment follows the core's gap rule.
 
-The 900 s paper runs go 15x faster than real time: the frames carry sensor time, so the
-alignment is that of a real-time run; only the bus load grows (1500 CAN FD frames/s).
+The 900 s paper runs go 10x faster than real time: the frames carry sensor time, so the
+alignment is that of a real-time run; only the bus load grows (1000 CAN FD frames/s, which the
+single-CPU UML guest carries with margin; 15x loses frames there when the host is busy).
 """
 
 import json
@@ -29,7 +30,7 @@ import pytest
 from rocketalign.tools.bench_can import socketcan_available
 
 IFACE = "vcan0"
-SPEED = 15.0
+SPEED = 10.0
 
 pytestmark = pytest.mark.vcan
 
@@ -120,7 +121,7 @@ def watch_gateway(extra_args, run_sender, end_time_ms, timeout_s):
 
 @pytest.fixture(scope="module")
 def live_paper_run(tmp_path_factory):
-    """The paper run from the simulated CAN IMU process (CAN FD, 15x) into the gateway process,
+    """The paper run from the simulated CAN IMU process (CAN FD, 10x) into the gateway process,
     recorded by candump -L."""
     need_tool("candump")
     work = tmp_path_factory.mktemp("live")
