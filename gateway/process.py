@@ -141,6 +141,7 @@ class Gateway:
         self._sol = None
         self._restarting = False
         self._catchup = False  # after a seamless failover: skip what the old source already gave
+        self.core_errors = 0
         self.sel = selectors.DefaultSelector()
         self.sources, self.source_states, self._pumps = [], [], []
         self._queue: queue.Queue = queue.Queue()
@@ -358,7 +359,12 @@ class Gateway:
                     continue
                 self._catchup = False
                 b = type(b)(b.t[keep], b.gyro[keep], b.accel[keep])
-            self._push(b)
+            try:
+                self._push(b)
+            except Exception as e:  # never expected; if the core fails, start clean rather than stop
+                self.core_errors += 1
+                self.report("ERROR", f"internal error in the alignment: {type(e).__name__}: {e}", limit=False)
+                self.restart_alignment("internal error")
         self.ever_had_samples = True
         self._sol = None
         self._handle_core_events()
@@ -408,7 +414,11 @@ class Gateway:
         if dec is None:
             dec = g.decoders[sid] = FrameDecoder(g.counters, g.policy, self._tap, g.rejected)
         for m in dec.feed(data, datagram):
-            self.vehicle.handle(m)
+            try:
+                self.vehicle.handle(m)
+            except Exception as e:  # a bug of ours must not stop the alignment: count, say, go on
+                self.vehicle.counters["handler_errors"] += 1
+                self.report("ERROR", f"internal error on {m.get_type()}: {type(e).__name__}: {e}")
 
     # ------------------------------------------------------------------ state for the vehicle
     def input_fresh(self) -> bool:
@@ -529,6 +539,7 @@ class Gateway:
             "signing": None if self.signing is None else self.signing.status(),
             "tlog": None if self.tlog is None else self.tlog.status(),
             "frames_out": self.packer.packed,
+            "core_errors": self.core_errors,
         })
 
     def write_ready(self, path) -> None:

@@ -32,6 +32,7 @@ from .mavlink_params import BY_NAME, PARAMS, as_float32, describe, get_value, wi
 DPH = math.pi / 180.0 / 3600.0
 ARCSEC = math.pi / 180.0 / 3600.0
 U16, U32 = 0xFFFF, 0xFFFFFFFF
+I32_MAX = 0x7FFFFFFF
 CMD_REPEAT_WINDOW_S = 3.0  # a retransmitted command (confirmation > 0) is ACKed again, not re-run
 
 
@@ -102,7 +103,7 @@ class Vehicle:
         self.gcs_seen: dict = {}
         self.counters = {"commands": 0, "commands_unsupported": 0, "command_repeats": 0, "param_sets": 0,
                          "param_rejected": 0, "param_unknown": 0, "param_saves": 0, "param_save_errors": 0,
-                         "not_for_us": 0, "timesync": 0}
+                         "not_for_us": 0, "timesync": 0, "handler_errors": 0}
         self._health_prev = None
         self._cpu_prev = (time.monotonic(), time.process_time())
         self.load = 0.0
@@ -450,14 +451,14 @@ class Vehicle:
         ml = self.ml
         mid = self._stream_id(params[0])
         iv = params[1]
-        if mid is None or not math.isfinite(iv) or iv < -1 or (0 < iv < 1000):
-            return ml.MAV_RESULT_DENIED, []  # not a stream of ours, or faster than 1 kHz
+        if mid is None or not math.isfinite(iv) or iv < -1 or (0 < iv < 1000) or iv > I32_MAX:
+            return ml.MAV_RESULT_DENIED, []  # not a stream of ours, faster than 1 kHz, or beyond int32 µs
         self.gw.set_interval(mid, None if iv == -1 else (0.0 if iv == 0 else iv * 1e-6))
         return ml.MAV_RESULT_ACCEPTED, []
 
     def _message_interval(self, mid):
         iv = self.gw.interval_s(mid)
-        return self.mav.message_interval_encode(mid, -1 if iv is None else int(round(iv * 1e6)))
+        return self.mav.message_interval_encode(mid, -1 if iv is None else min(int(round(iv * 1e6)), I32_MAX))
 
     def _cmd_get_interval(self, params, src):
         mid = self._stream_id(params[0])

@@ -11,7 +11,8 @@
    messages lost and CPU per message, for comparison.
 3. A decoder fuzz: ``--fuzz N`` hostile inputs (default 1,000,000) through every input path of
    a real Gateway (IMU and ground-station decoders, HIGHRES_IMU decoding into the aligner,
-   parameter and command handling), with hypothesis, in two worker processes.
+   parameter and command handling), in two worker processes: with atheris (coverage-guided
+   libFuzzer; ``pip install atheris``) when installed, else with hypothesis.
 
 All traffic stays on 127.0.0.1; every loop is bounded; only processes started here are ended.
 """
@@ -40,6 +41,8 @@ def add_arguments(p):
     p.add_argument("--mavproxy", choices=("auto", "off"), default="auto", help="also measure MAVProxy forwarding 1 kHz")
     p.add_argument("--fuzz", type=int, default=1_000_000, metavar="N", help="decoder fuzz inputs (0: skip)")
     p.add_argument("--fuzz-workers", type=int, default=2)
+    p.add_argument("--fuzz-engine", choices=("auto", "atheris", "hypothesis"), default="auto",
+                   help="auto: atheris (coverage-guided) if installed, else hypothesis")
     p.add_argument("--json", metavar="OUT.json", help="write the figures as JSON")
 
 
@@ -325,6 +328,8 @@ def fuzz_input(data: bytes) -> None:
     if batch is not None:
         gw._on_batches(0, [batch])
     c = src.decoder_counters
+    assert gw.vehicle.counters["handler_errors"] == 0, "a message handler raised (see STATUSTEXT)"
+    assert gw.core_errors == 0, "the aligner raised on input"
     assert c["accepted"] <= c["frames"], c
     assert all(c[k] >= before[k] for k in before), (before, c)
     # the decoder is never left stuck: a good frame in the next datagram is always decoded
@@ -360,9 +365,62 @@ def _fuzz_worker(n: int, seed: int, out_q) -> None:
     out_q.put({"inputs": count[0], "seconds": time.perf_counter() - t0, "error": err})
 
 
-def bench_fuzz(n: int, workers: int) -> dict:
+def atheris_main() -> None:
+    """Entry of one atheris worker process (libFuzzer options on the command line)."""
+    import atheris
+
+    from ..align import aligner  # noqa: F401  (numpy, scipy and the core: imported uninstrumented)
+    from .. import config  # noqa: F401
+
+    with atheris.instrument_imports():
+        # instrumented for coverage feedback: the modules every input goes through
+        from ..gateway import mavlink_codec, mavlink_params, mavlink_source, process, signing, vehicle  # noqa: F401
+    fuzz_gateway()
+    atheris.Setup(sys.argv, fuzz_input)
+    atheris.Fuzz()
+
+
+def _have_atheris() -> bool:
+    try:
+        import atheris  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def bench_fuzz_atheris(n: int, workers: int, workdir: Path) -> dict:
+    per = -(-n // workers)
+    procs = []
+    t0 = time.perf_counter()
+    for w in range(workers):
+        art = workdir / f"fuzz{w}"
+        art.mkdir(exist_ok=True)
+        cmd = [sys.executable, "-c", "from rocketalign.tools.bench_mavlink import atheris_main; atheris_main()",
+               f"-runs={per}", f"-seed={1000 + w}", "-max_len=600", f"-artifact_prefix={art}/", "-print_final_stats=1"]
+        log = open(art / "fuzz.log", "w")  # a file, not a pipe: libFuzzer's chatter must never block it
+        procs.append((subprocess.Popen(cmd, cwd=art, stdout=subprocess.DEVNULL, stderr=log), log, art))
+    total, errors = 0, []
+    for p, log, art in procs:
+        p.wait()
+        log.close()
+        err = (art / "fuzz.log").read_text(errors="replace")
+        runs = [int(ln.split(":")[-1]) for ln in err.splitlines() if ln.startswith("stat::number_of_executed_units")]
+        total += runs[-1] if runs else 0
+        if p.returncode != 0:
+            errors.append(err[-1500:])
+    wall = time.perf_counter() - t0
+    return {"engine": "atheris (libFuzzer, coverage-guided)", "inputs": total, "workers": workers, "wall_s": wall,
+            "inputs_per_s": total / wall, "errors": errors}
+
+
+def bench_fuzz(n: int, workers: int, engine: str = "hypothesis", workdir: Path = None) -> dict:
     if n <= 0:
         return {"skipped": "--fuzz 0"}
+    if engine == "auto":
+        engine = "atheris" if _have_atheris() else "hypothesis"
+    if engine == "atheris":
+        with tempfile.TemporaryDirectory(prefix="rocketalign-fuzz-") as tmp:
+            return bench_fuzz_atheris(n, workers, Path(workdir or tmp))
     ctx = mp.get_context("fork")
     q = ctx.Queue()
     per = -(-n // workers)
@@ -400,10 +458,10 @@ def run_bench(args) -> dict:
                 print(f"  CPU per message: gateway {g1['cpu_us_per_message']:.1f} µs (decode + align + outputs), "
                       f"MAVProxy {res['cpu_us_per_message']:.1f} µs (decode + forward)", flush=True)
     if args.fuzz:
-        print(f"fuzz: {args.fuzz} inputs with hypothesis in {args.fuzz_workers} processes ...", flush=True)
-        res = bench_fuzz(args.fuzz, args.fuzz_workers)
+        print(f"fuzz: {args.fuzz} inputs ({args.fuzz_engine}) in {args.fuzz_workers} processes ...", flush=True)
+        res = bench_fuzz(args.fuzz, args.fuzz_workers, args.fuzz_engine)
         out["fuzz"] = res
-        print(f"  {res['inputs']} inputs in {res['wall_s']:.0f} s ({res['inputs_per_s']:.0f}/s), "
+        print(f"  {res['engine']}: {res['inputs']} inputs in {res['wall_s']:.0f} s ({res['inputs_per_s']:.0f}/s), "
               f"errors: {res['errors'] or 'none'}", flush=True)
         out["ok"] &= not res["errors"]
     out["machine"]["load_avg_end"] = os.getloadavg()
