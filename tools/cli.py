@@ -14,6 +14,7 @@ COMMAND_MODULES = [
     "rocketalign.tools.cmd_sim_imu",
     "rocketalign.tools.cmd_replay",
     "rocketalign.tools.cmd_gateway",
+    "rocketalign.tools.cmd_can",
 ]
 
 
