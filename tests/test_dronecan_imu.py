@@ -159,3 +159,17 @@ def test_timestamp_zero_is_rebuilt_from_the_intervals_and_no_integrals_give_poin
     assert b.t[5] == pytest.approx(0.6) and b.gyro[5, 1] == pytest.approx(0.5)
     c = dec.counters
     assert c["timestamp_unknown"] == 4 and c["point_samples"] == 1
+
+
+def test_can_fd_rawimu_single_frames_are_decoded():
+    t, g, a = samples(30)
+    per = RawImuNode(42, fd=True).encode(t, g, a, 0.01)
+    dec = DroneCanImuDecoder()
+    for s in per:
+        for fid, d in s:
+            assert len(d) == 64
+            dec.feed(fid, d, True)
+    b = dec.take()
+    np.testing.assert_allclose(b.t, t, atol=1e-9)
+    np.testing.assert_allclose(b.gyro, g, rtol=1e-6, atol=1e-8)
+    assert dec.counters["frames_used"] == 30 and dec.counters["samples_missing"] == 0
