@@ -161,9 +161,6 @@ class LogMessages:
                 reader.file.close()
             except Exception:
                 pass
-        if reader.object_count and self.messages < reader.object_count and not self.problems:
-            # the header counts every object (also non-CAN ones), so this is a hint, not an error
-            pass
 
     def report(self) -> dict:
         out = {"file": str(self.path), "bytes": self.size, "messages": self.messages, "skipped_lines": self.skipped}
