@@ -5,7 +5,13 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
+
+# The core multiplies 3x3 and 10x10 matrices: a multi-threaded BLAS only adds thread hand-offs,
+# and on a busy machine they made a 0.3 s run take 5 s. Set before numpy is first imported.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 
 COMMAND_MODULES = [
     "rocketalign.tools.cmd_core",
