@@ -1,3 +1,9 @@
+import os
+
+# small matrices: a multi-threaded BLAS only adds hand-offs (see tools/cli.py)
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
 import numpy as np
 import pytest
 
