@@ -114,11 +114,13 @@ class HighresImuDecoder:
             return None
         rows, self._rows = self._rows, []
         arr = np.array(rows, dtype=float)
-        gyro = frd_to_rfu(arr[:, 1:4])
-        accel = frd_to_rfu(arr[:, 4:7])
+        ga = frd_to_rfu(arr[:, 1:7].reshape(-1, 2, 3))  # gyro and accel in one call
+        gyro, accel = ga[:, 0], ga[:, 1]
+        bad = ~np.isfinite(ga).all(axis=2)
         self.counters["samples"] += len(rows)
-        self.counters["gyro_nonfinite"] += int((~np.isfinite(gyro).all(axis=1)).sum())
-        self.counters["accel_nonfinite"] += int((~np.isfinite(accel).all(axis=1)).sum())
+        if bad.any():
+            self.counters["gyro_nonfinite"] += int(bad[:, 0].sum())
+            self.counters["accel_nonfinite"] += int(bad[:, 1].sum())
         return ImuBatch(arr[:, 0] * 1e-6, gyro, accel)
 
 

@@ -50,6 +50,10 @@ from .tlog import TlogWriter
 from .vehicle import Vehicle
 
 SERVICE_S = 0.05
+PUSH_MAX_SAMPLES = 256
+PUSH_MAX_AGE_S = 0.02
+PREPUSH_S = 0.003
+INPUT_POLL_S = 0.01
 SEVERITY = {"EMERGENCY": 0, "ALERT": 1, "CRITICAL": 2, "ERROR": 3, "WARNING": 4, "NOTICE": 5, "INFO": 6, "DEBUG": 7}
 EVENT_SEVERITY = {"phase": "INFO", "restart": "WARNING", "fault": "WARNING", "info": "INFO"}
 MAX_DATAGRAM = 1400
@@ -64,6 +68,7 @@ class Stream:
     sync: bool = False  # sent right after the next sample once due
     override: object = "default"  # SET_MESSAGE_INTERVAL: None (off) or an interval [s]
     next_due: float = 0.0
+    interval: Optional[float] = None  # in force now (None: off)
 
 
 @dataclass
@@ -142,12 +147,23 @@ class Gateway:
         self._restarting = False
         self._catchup = False  # after a seamless failover: skip what the old source already gave
         self.core_errors = 0
+        # samples wait here until an output needs them (or PUSH_MAX_AGE_S): one push per output
+        # instead of one per datagram keeps the per-call cost of the core off the kHz path
+        self._pending: list = []
+        self._pending_n = 0
+        self._pending_since = 0.0
+        # two views of the descriptors: everything (while an attitude output waits for its sample),
+        # and everything but the IMU sources (in between, when they are read every INPUT_POLL_S)
         self.sel = selectors.DefaultSelector()
+        self.sel_quiet = selectors.DefaultSelector()
+        self._fd_sources: list = []
+        self._next_input_poll = 0.0
         self.sources, self.source_states, self._pumps = [], [], []
         self._queue: queue.Queue = queue.Queue()
         self._wake_r, self._wake_w = os.pipe()
         os.set_blocking(self._wake_r, False)
-        self.sel.register(self._wake_r, selectors.EVENT_READ, ("pump", -1))
+        for sel in (self.sel, self.sel_quiet):
+            sel.register(self._wake_r, selectors.EVENT_READ, ("pump", -1))
         for i, spec in enumerate(imu_specs if imu_specs is not None else s.imu):
             src = open_source(spec, self.config)
             if hasattr(src, "attach"):
@@ -158,6 +174,7 @@ class Gateway:
             fd = fd() if callable(fd) else -1
             if isinstance(fd, int) and fd >= 0:
                 self.sel.register(fd, selectors.EVENT_READ, ("src", i))
+                self._fd_sources.append(i)
             else:
                 pump = _SourcePump(i, src, self._queue, self._wake_w)
                 self._pumps.append(pump)
@@ -169,21 +186,23 @@ class Gateway:
             link = open_link(spec, s)
             pol = LinkPolicy(signing, s.policy_for(spec, imu=False), s.accept_mavlink1)
             self.gcs.append(GcsLink(spec, link, pol))
-            self.sel.register(link.fileno(), selectors.EVENT_READ, ("gcs", i))
+            for sel in (self.sel, self.sel_quiet):
+                sel.register(link.fileno(), selectors.EVENT_READ, ("gcs", i))
         self._tap = tap
         self.vehicle = Vehicle(self)
         ml = self.ml
         self.streams = {st.msg_id: st for st in (
-            Stream(ml.MAVLINK_MSG_ID_HEARTBEAT, "HEARTBEAT", "heartbeat_hz"),
-            Stream(ml.MAVLINK_MSG_ID_SYS_STATUS, "SYS_STATUS", "status_hz"),
             Stream(ml.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, "ATTITUDE_QUATERNION", "attitude_hz", sync=True),
             Stream(ml.MAVLINK_MSG_ID_ATTITUDE, "ATTITUDE", "attitude_hz", sync=True),
+            Stream(ml.MAVLINK_MSG_ID_HEARTBEAT, "HEARTBEAT", "heartbeat_hz"),
+            Stream(ml.MAVLINK_MSG_ID_SYS_STATUS, "SYS_STATUS", "status_hz"),
             Stream(ml.MAVLINK_MSG_ID_ROCKETALIGN_DRIFT_ESTIMATE, dialect.DRIFT_ESTIMATE, "drift_hz"),
             Stream(ml.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT, "NAMED_VALUE_FLOAT", "drift_hz"),
             Stream(ml.MAVLINK_MSG_ID_DEBUG_VECT, "DEBUG_VECT", "drift_hz"),
             Stream(ml.MAVLINK_MSG_ID_ROCKETALIGN_ALIGN_STATUS, dialect.ALIGN_STATUS, "status_hz"),
             Stream(ml.MAVLINK_MSG_ID_ROCKETALIGN_INPUT_STATUS, dialect.INPUT_STATUS, "status_hz"),
         )}
+        self._update_intervals()
         self._reported_decode: dict = {}
         self._next_service = 0.0
         self._next_rate = time.monotonic() + 1.0
@@ -229,25 +248,32 @@ class Gateway:
             g.link.send(data)
 
     def solution(self):
+        self.flush_input()
         if self._sol is None:
             self._sol = self.aligner.solution(latest=True)
         return self._sol
 
     def interval_s(self, msg_id: int) -> Optional[float]:
         """Current interval of a stream [s], None if off."""
-        st = self.streams[msg_id]
-        if st.override != "default":
-            return st.override
-        hz = float(getattr(self.settings, st.rate_attr))
-        return None if hz <= 0 else 1.0 / hz
+        return self.streams[msg_id].interval
+
+    def _update_intervals(self) -> None:
+        for st in self.streams.values():
+            if st.override != "default":
+                st.interval = st.override
+            else:
+                hz = float(getattr(self.settings, st.rate_attr))
+                st.interval = None if hz <= 0 else 1.0 / hz
 
     def set_interval(self, msg_id: int, interval: Optional[float]) -> None:
         """SET_MESSAGE_INTERVAL: None = off, 0.0 = back to the configured rate."""
         st = self.streams[msg_id]
         st.override = "default" if interval == 0.0 else interval
         st.next_due = time.monotonic()
+        self._update_intervals()
 
     def rates_changed(self) -> None:
+        self._update_intervals()
         now = time.monotonic()
         for st in self.streams.values():
             st.next_due = min(st.next_due, now)
@@ -280,22 +306,43 @@ class Gateway:
 
     def _emit_due(self, now: float, fresh_sample: bool) -> None:
         out = []
-        for st in self.streams.values():
-            iv = self.interval_s(st.msg_id)
+        for st in self.streams.values():  # (attitude streams first: they go out at once, alone)
+            iv = st.interval
             if iv is None or now < st.next_due:
                 continue
             if st.sync and not fresh_sample and now < st.next_due + min(0.5 * iv, 0.02):
                 continue  # wait for the next sample (at most half a period) so the attitude is fresh
-            out.extend(self.build_stream(st.msg_id))
+            msgs = self.build_stream(st.msg_id)
+            if st.sync:
+                self.broadcast(msgs)
+            else:
+                out.extend(msgs)
             st.next_due += iv
             if st.next_due <= now:
                 st.next_due = now + iv
         self.broadcast(out)
 
+    def _listen_at(self) -> float:
+        t = math.inf
+        for st in self.streams.values():
+            if st.sync and st.interval is not None:
+                t = min(t, st.next_due - PREPUSH_S)
+        return t
+
+    def _attitude_soon(self, now: float) -> bool:
+        """An attitude output falls due within PREPUSH_S: push what is pending now, so that only
+        the sample that triggers it is left for the latency-critical path."""
+        for st in self.streams.values():
+            if st.sync and st.interval is not None and st.next_due - now < PREPUSH_S:
+                return True
+        return False
+
     def _timeout(self, now: float) -> float:
         t = self._next_service
+        if self._pending:
+            t = min(t, self._pending_since + PUSH_MAX_AGE_S)
         for st in self.streams.values():
-            iv = self.interval_s(st.msg_id)
+            iv = st.interval
             if iv is not None:
                 t = min(t, st.next_due + (min(0.5 * iv, 0.02) if st.sync else 0.0))
         return min(max(t - now, 0.0), SERVICE_S)
@@ -312,6 +359,7 @@ class Gateway:
 
     def restart_alignment(self, reason: str) -> None:
         """A new alignment with the pending parameters (ALN_*, FIR_*, KF_*, MNT_*)."""
+        self.flush_input()  # what arrived before the restart belongs to the old alignment
         self._restarting = True
         try:
             self.config.align = copy.deepcopy(self.pending.align)
@@ -323,15 +371,6 @@ class Gateway:
             self._handle_core_events()
         finally:
             self._restarting = False
-
-    def _push(self, batch) -> None:
-        self.aligner.push(batch)
-        fin = np.isfinite(batch.gyro).all(axis=1)
-        if fin.any():
-            self.last_gyro = batch.gyro[np.flatnonzero(fin)[-1]]
-        ft = batch.t[np.isfinite(batch.t)]
-        if ft.size:
-            self.last_pushed_t = float(ft[-1])  # follows the source's clock, also across a clock reset
 
     def _on_batches(self, i: int, batches) -> bool:
         now = time.monotonic()
@@ -359,13 +398,36 @@ class Gateway:
                     continue
                 self._catchup = False
                 b = type(b)(b.t[keep], b.gyro[keep], b.accel[keep])
-            try:
-                self._push(b)
-            except Exception as e:  # never expected; if the core fails, start clean rather than stop
-                self.core_errors += 1
-                self.report("ERROR", f"internal error in the alignment: {type(e).__name__}: {e}", limit=False)
-                self.restart_alignment("internal error")
+            if not len(b):
+                continue
+            if not self._pending:
+                self._pending_since = time.monotonic()
+            self._pending.append(b)
+            self._pending_n += len(b)
+            g = b.gyro[-1]
+            if np.isfinite(g).all():
+                self.last_gyro = g
+            if math.isfinite(b.t[-1]):
+                self.last_pushed_t = float(b.t[-1])  # follows the source's clock, also across a clock reset
         self.ever_had_samples = True
+        self._sol = None
+        if self._pending_n >= PUSH_MAX_SAMPLES:
+            self.flush_input()
+
+    def flush_input(self) -> None:
+        """Push the samples received so far into the aligner (before any output uses it)."""
+        if not self._pending:
+            return
+        batches, self._pending, self._pending_n = self._pending, [], 0
+        b = batches[0] if len(batches) == 1 else type(batches[0])(
+            np.concatenate([x.t for x in batches]), np.concatenate([x.gyro for x in batches]),
+            np.concatenate([x.accel for x in batches]))
+        try:
+            self.aligner.push(b)
+        except Exception as e:  # never expected; if the core fails, start clean rather than stop
+            self.core_errors += 1
+            self.report("ERROR", f"internal error in the alignment: {type(e).__name__}: {e}", limit=False)
+            self.restart_alignment("internal error")
         self._sol = None
         self._handle_core_events()
 
@@ -477,6 +539,7 @@ class Gateway:
             j = (self.active + k) % len(self.sources)
             st = self.source_states[j]
             if st.age_s(now) <= self.settings.imu_timeout_s:
+                self.flush_input()
                 old, self.active = self.active, j
                 self.report("WARNING", f"IMU {old} silent: IMU {j} ({st.spec}) now active", limit=False)
                 if self.settings.imu_failover == "seamless":
@@ -502,9 +565,21 @@ class Gateway:
                 self.report("WARNING", f"IMU {i} input: " + ", ".join(parts))
 
     # ------------------------------------------------------------------ the loop
-    def step(self, timeout_s: float) -> None:
+    def step(self, timeout_s: Optional[float] = None) -> None:
+        """One pass of the loop: wait (at most ``timeout_s``, default: until the next deadline),
+        read, push, send what is due.
+
+        IMU sources are not read per datagram: between attitude outputs they are read every
+        INPUT_POLL_S (all datagrams waiting in the kernel at once); from PREPUSH_S before an
+        attitude output is due the loop wakes on every datagram, so the output goes out right
+        after the sample that triggers it, carried to that sample."""
+        now = time.monotonic()
+        listen = self._attitude_soon(now)
+        t = self._timeout(now) if timeout_s is None else timeout_s
+        if not listen:  # wake for the next input poll, or when it is time to listen
+            t = min(t, max(self._next_input_poll - now, 0.0), max(self._listen_at() - now, 0.0))
         fresh = False
-        for key, _ in self.sel.select(timeout_s):
+        for key, _ in (self.sel if listen else self.sel_quiet).select(t):
             kind, i = key.data
             if kind == "src":
                 fresh |= self._read_source(i)
@@ -513,7 +588,13 @@ class Gateway:
             else:
                 fresh |= self._drain_pump()
         now = time.monotonic()
+        if not listen and now >= self._next_input_poll:
+            self._next_input_poll = now + INPUT_POLL_S
+            for i in self._fd_sources:
+                fresh |= self._read_source(i)
         self._emit_due(now, fresh)
+        if self._pending and (now - self._pending_since >= PUSH_MAX_AGE_S or self._attitude_soon(now)):
+            self.flush_input()
         if now >= self._next_service:
             self._service(now)
 
@@ -523,12 +604,13 @@ class Gateway:
             now = time.monotonic()
             if end is not None and now >= end:
                 break
-            self.step(self._timeout(now))
+            self.step()
 
     def addresses(self) -> dict:
         return {"imu": [getattr(s, "address", s.spec) for s in self.sources], "gcs": [g.link.address for g in self.gcs]}
 
     def summary(self) -> dict:
+        self.flush_input()
         sol = self.aligner.solution()
         return _plain({
             "solution": sol.to_dict(),
@@ -563,6 +645,7 @@ class Gateway:
         if self.signing is not None:
             self.signing.save(force=True)
         self.sel.close()
+        self.sel_quiet.close()
         for fd in (self._wake_r, self._wake_w):
             try:
                 os.close(fd)

@@ -105,6 +105,7 @@ class Vehicle:
                          "param_rejected": 0, "param_unknown": 0, "param_saves": 0, "param_save_errors": 0,
                          "not_for_us": 0, "timesync": 0, "handler_errors": 0}
         self._health_prev = None
+        self._att_cache = (None, None)
         self._cpu_prev = (time.monotonic(), time.process_time())
         self.load = 0.0
         self.health = {"gyro": False, "accel": False, "ahrs": False, "fresh": False}
@@ -202,16 +203,21 @@ class Vehicle:
         r = frd_to_rfu(w)
         return float(r[0]), float(r[1]), float(r[2])
 
+    def _mavlink_attitude(self, sol):
+        """(q, roll, pitch, yaw, rates) of a solution, computed once for both attitude messages."""
+        if self._att_cache[0] is not sol:
+            q, roll, pitch, yaw = mavlink_attitude(sol.c_b_n, self.gw.mounting)
+            self._att_cache = (sol, ([float(x) for x in q], float(roll), float(pitch), float(yaw), self._rates_frd()))
+        return self._att_cache[1]
+
     def attitude_quaternion(self, sol):
-        q, roll, pitch, yaw = mavlink_attitude(sol.c_b_n, self.gw.mounting)
-        p, qr, rr = self._rates_frd()
-        return self.mav.attitude_quaternion_encode(self.time_boot_ms(sol), float(q[0]), float(q[1]), float(q[2]), float(q[3]),
-                                                   p, qr, rr, [1.0, 0.0, 0.0, 0.0])
+        q, _, _, _, (p, qr, rr) = self._mavlink_attitude(sol)
+        return self.mav.attitude_quaternion_encode(self.time_boot_ms(sol), q[0], q[1], q[2], q[3], p, qr, rr,
+                                                   [1.0, 0.0, 0.0, 0.0])
 
     def attitude(self, sol):
-        _, roll, pitch, yaw = mavlink_attitude(sol.c_b_n, self.gw.mounting)
-        p, qr, rr = self._rates_frd()
-        return self.mav.attitude_encode(self.time_boot_ms(sol), float(roll), float(pitch), float(yaw), p, qr, rr)
+        _, roll, pitch, yaw, (p, qr, rr) = self._mavlink_attitude(sol)
+        return self.mav.attitude_encode(self.time_boot_ms(sol), roll, pitch, yaw, p, qr, rr)
 
     @staticmethod
     def drift_frd(sol):

@@ -229,9 +229,9 @@ def test_imu_stopping_and_coming_back(tmp_path):
     cl.on_message = lambda m, now: seen.append((now, m))
     with GatewayProcess(["--imu", "udpin:127.0.0.1:0", "--gcs", f"udpout:{cl.address.split(':', 1)[1]}",
                          "--config", tmp_path / "gw.toml", "--quiet"], tmp_path) as gw:
-        # 10x real time; 15 sensor seconds of silence = 1.5 s on the wall; dropped and duplicated frames
-        sim = spawn_sim_imu(f"udpout:127.0.0.1:{gw.port()}", "--speed", 10, "--duration", 60, "--pause-at", 25,
-                            "--pause", 15, "--drop", 0.01, "--duplicate", 0.01, "--fault-seed", 3)
+        # 10x real time; 25 sensor seconds of silence = 2.5 s on the wall; dropped and duplicated frames
+        sim = spawn_sim_imu(f"udpout:127.0.0.1:{gw.port()}", "--speed", 10, "--duration", 70, "--pause-at", 25,
+                            "--pause", 25, "--drop", 0.01, "--duplicate", 0.01, "--fault-seed", 3)
         try:
             assert cl.wait_for(lambda m: m.get_type() == "STATUSTEXT" and "lost" in m.text, 20) is not None
             lost_at = time.monotonic()

@@ -1,8 +1,9 @@
 """``rocketalign bench-mavlink``: the gateway's speed figures, measured end to end on loopback.
 
 1. For each rate (default 1000 and 2000 Hz): a sender process streams the paper scenario's
-   samples as HIGHRES_IMU, one per datagram as an IMU bridge sends them, for ``--duration`` s
-   (default 60) to a gateway process; a listener (this process) receives ATTITUDE_QUATERNION.
+   samples as HIGHRES_IMU, one per datagram as an IMU bridge sends them, to a gateway process;
+   a listener (this process) receives ATTITUDE_QUATERNION. The first 12 s are the core's
+   warm-up (no attitude yet); the figures cover the ``--duration`` s (default 60) after it.
    Reported: messages lost (sent - taken by the gateway, and the kernel's drop count),
    IMU-to-ATTITUDE_QUATERNION latency p50/p99 (from the sample leaving the sender to the
    attitude that includes it arriving at the listener; the attitude's ``time_boot_ms`` is the
@@ -33,6 +34,7 @@ from pathlib import Path
 import numpy as np
 
 CLK_TCK = os.sysconf("SC_CLK_TCK")
+WARMUP_S = 12.0  # sensor seconds before the first attitude (the core's 10 s warm-up), not measured
 
 
 def add_arguments(p):
@@ -100,13 +102,9 @@ def _sender(addr, frames, heartbeat, rate_hz, send_times, start_evt, t_start):
     per_hb = int(rate_hz)
     pc = time.perf_counter
     for k, fr in enumerate(frames):
-        due = t0 + k * dt
-        while True:
-            now = pc()
-            if now >= due:
-                break
-            if due - now > 0.0003:
-                time.sleep(due - now - 0.0002)
+        delay = t0 + k * dt - pc()
+        if delay > 0:
+            time.sleep(delay)  # no spinning: the sender must not eat the gateway's CPU
         send_times[k] = pc()
         try:
             s.sendto(fr, addr)
@@ -137,7 +135,8 @@ def bench_gateway(rate_hz: float, duration_s: float, workdir: Path) -> dict:
     from ..gateway.process import GatewayProcess
     from .common import align_config_for
 
-    sc, t, frames, hb = make_frames(rate_hz, duration_s)
+    # the attitude exists once the core has 10 s of data: measure from 1 s after it appears
+    sc, t, frames, hb = make_frames(rate_hz, duration_s + WARMUP_S)
     cfg = Config()
     cfg.align = align_config_for(sc.replace(duration_s=900.0))
     cfg_path = workdir / f"gw_{int(rate_hz)}.toml"
@@ -158,11 +157,11 @@ def bench_gateway(rate_hz: float, duration_s: float, workdir: Path) -> dict:
     try:
         imu_port = gw.port()
         sender, send_times, t0 = _stream(("127.0.0.1", imu_port), frames, hb, rate_hz)
-        while pc() < t0:
-            lis.poll(0.01)
-        cpu0, w0 = cpu_seconds(gw.pid), pc()
-        while sender.is_alive() and pc() < t0 + duration_s + 30:
+        w0 = cpu0 = None
+        while sender.is_alive() and pc() < t0 + duration_s + WARMUP_S + 30:
             lis.poll(0.05)
+            if w0 is None and q_recv and pc() >= q_recv[0] + 1.0:
+                cpu0, w0 = cpu_seconds(gw.pid), pc()
         cpu1, w1 = cpu_seconds(gw.pid), pc()
         lis.run_for(0.5)
         drops = udp_drops(imu_port)
@@ -170,6 +169,8 @@ def bench_gateway(rate_hz: float, duration_s: float, workdir: Path) -> dict:
     finally:
         gw.stop()
         lis.close()
+    if w0 is None:
+        raise RuntimeError("no ATTITUDE_QUATERNION from the gateway")
     summary = gw.summary()
     src = (summary.get("sources") or [{}])[0]
     sent = int(np.isfinite(np.frombuffer(send_times, dtype=float)).sum())
@@ -179,22 +180,23 @@ def bench_gateway(rate_hz: float, duration_s: float, workdir: Path) -> dict:
     recv = np.asarray(q_recv)
     tms = np.asarray(q_tms, dtype=float)
     k = np.ceil((tms - 0.5) * rate_hz / 1000.0 - 1e-9).astype(int)
-    ok = (k >= 0) & (k < st.size) & (recv >= t0 + 1.0)  # skip the first second (imports warming up)
+    ok = (k >= 0) & (k < st.size) & (recv >= w0) & (recv <= w1)
     lat = (recv[ok] - st[k[ok]]) * 1e3
     lat = lat[np.isfinite(lat)]
     wall = w1 - w0
     taken = int(src.get("samples", 0))
+    in_window = int(((st >= w0) & (st <= w1)).sum())
     return {
         "rate_hz": rate_hz, "duration_s": duration_s, "sent": sent, "taken_by_gateway": taken,
         "lost": sent - taken, "kernel_drops": drops,
         "core_samples_missing": summary.get("solution", {}).get("counters", {}).get("samples_missing"),
         "seq_lost": src.get("seq_lost"),
-        "attitude_messages": int(recv.size), "attitude_rate_hz": float(ok.sum() / max(duration_s - 1.0, 1e-9)),
+        "attitude_messages": int(recv.size), "attitude_rate_hz": float(ok.sum() / wall), "window_s": wall,
         "latency_ms_p50": float(np.percentile(lat, 50)) if lat.size else None,
         "latency_ms_p99": float(np.percentile(lat, 99)) if lat.size else None,
         "latency_ms_max": float(lat.max()) if lat.size else None,
         "gateway_cpu_percent": 100.0 * (cpu1 - cpu0) / wall,
-        "cpu_us_per_message": 1e6 * (cpu1 - cpu0) / max(taken, 1),
+        "cpu_us_per_message": 1e6 * (cpu1 - cpu0) / max(in_window, 1),
     }
 
 
@@ -327,6 +329,7 @@ def fuzz_input(data: bytes) -> None:
     batch = src.imu.take_batch()
     if batch is not None:
         gw._on_batches(0, [batch])
+        gw.flush_input()
     c = src.decoder_counters
     assert gw.vehicle.counters["handler_errors"] == 0, "a message handler raised (see STATUSTEXT)"
     assert gw.core_errors == 0, "the aligner raised on input"

@@ -90,7 +90,7 @@ def cmd_gateway(args):
             if log and now >= next_status:
                 next_status = now + args.status_every
                 log(status_line(gw))
-            gw.step(gw._timeout(now))
+            gw.step()
     finally:
         summary = gw.summary()
         gw.close()
