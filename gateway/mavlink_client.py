@@ -13,7 +13,7 @@ import time
 from typing import Callable, Optional
 
 from . import dialect
-from .mavlink_codec import FrameDecoder, LinkPolicy, Packer, new_counters
+from .mavlink_codec import LinkPolicy, Packer, StreamDecoders, new_counters
 from .mavlink_link import open_link
 
 
@@ -27,7 +27,7 @@ class MavlinkClient:
         self.counters = new_counters()
         self.policy = LinkPolicy(signing, policy, accept_mavlink1=True)
         self.rejected: dict = {}
-        self._decoders: dict = {}
+        self.streams = StreamDecoders(self.counters, self.policy, None, self.rejected)
         self.last: dict = {}  # message type -> last message
         self.counts: collections.Counter = collections.Counter()
         self.first_seen: dict = {}  # message type -> monotonic time of the first one
@@ -44,25 +44,11 @@ class MavlinkClient:
     # ------------------------------------------------------------------ receiving
     def poll(self, timeout_s: float = 0.0) -> list:
         """Messages received within ``timeout_s`` (returns as soon as some arrived)."""
-        import select
-
-        if timeout_s > 0:
-            try:
-                select.select([self.link.fileno()], [], [], timeout_s)
-            except (OSError, ValueError):
-                pass
+        self.link.wait(timeout_s)
         now = time.monotonic()
-        out = []
-        chunks = self.link.recv()
-        for sid in self.link.drain_closed():
-            self._decoders.pop(sid, None)
-        for sid, data in chunks:
-            dec = self._decoders.get(sid)
-            if dec is None:
-                dec = self._decoders[sid] = FrameDecoder(self.counters, self.policy, None, self.rejected)
-            for m in dec.feed(data, self.link.datagram):
-                self._note(m, now)
-                out.append(m)
+        out = self.streams.read(self.link)
+        for m in out:
+            self._note(m, now)
         self.link.service(now)
         return out
 

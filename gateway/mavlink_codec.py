@@ -193,6 +193,39 @@ class FrameDecoder:
         self.rejected_types[name] = self.rejected_types.get(name, 0) + 1
 
 
+class StreamDecoders:
+    """A FrameDecoder per stream of a link (peer, connection), all counting into one dict."""
+
+    def __init__(self, counters: Optional[dict] = None, policy: Optional[LinkPolicy] = None,
+                 tap: Optional[Callable] = None, rejected_types: Optional[dict] = None):
+        self.counters = counters if counters is not None else new_counters()
+        self.policy = policy or LinkPolicy()
+        self.tap = tap
+        self.rejected_types = rejected_types if rejected_types is not None else {}
+        self._decoders: dict = {}
+
+    def set_tap(self, tap) -> None:
+        self.tap = tap
+        for d in self._decoders.values():
+            d.tap = tap
+
+    def feed(self, sid, data: bytes, datagram: bool) -> list:
+        dec = self._decoders.get(sid)
+        if dec is None:
+            dec = self._decoders[sid] = FrameDecoder(self.counters, self.policy, self.tap, self.rejected_types)
+        return dec.feed(data, datagram)
+
+    def read(self, link) -> list:
+        """Everything the link has now, decoded; streams that ended are forgotten."""
+        chunks = link.recv()
+        for sid in link.drain_closed():
+            self._decoders.pop(sid, None)
+        out = []
+        for sid, data in chunks:
+            out.extend(self.feed(sid, data, link.datagram))
+        return out
+
+
 class Packer:
     """Packs messages of our system/component with a running sequence number (and signs them)."""
 

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import importlib
 import random
+import select
 import socket
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
@@ -133,6 +134,14 @@ class Link(ABC):
 
     def service(self, now: float) -> None:
         """Periodic housekeeping (reconnects); called by the owner at least every 0.1 s."""
+
+    def wait(self, timeout_s: float) -> None:
+        """Block until the link has something for :meth:`recv` (or ``timeout_s`` passed)."""
+        if timeout_s > 0:
+            try:
+                select.select([self.fileno()], [], [], timeout_s)
+            except (OSError, ValueError):
+                pass
 
     def pending_out(self) -> int:
         """Bytes accepted by :meth:`send` but not yet handed to the kernel."""

@@ -22,7 +22,6 @@ transport. All samples decoded from one ``read`` go out as one batch.
 
 from __future__ import annotations
 
-import select
 import time
 from typing import Optional
 
@@ -32,7 +31,7 @@ from ..align.aligner import ImuBatch
 from ..align.frames import frd_to_rfu
 from . import dialect
 from .base import ImuSource
-from .mavlink_codec import FrameDecoder, LinkPolicy, Packer, new_counters
+from .mavlink_codec import LinkPolicy, Packer, StreamDecoders, new_counters
 from .mavlink_link import open_link
 from .mavlink_settings import GatewaySettings
 
@@ -141,7 +140,7 @@ class MavlinkImuSource(ImuSource):
         self.packer: Optional[Packer] = None
         self.tap_in = None
         self.tap_out = None
-        self._decoders: dict = {}
+        self.streams = StreamDecoders(self.decoder_counters, self.policy, None, self.rejected_types)
         self._hri = self.ml.MAVLink_highres_imu_message
         self._hb = self.ml.MAVLink_heartbeat_message
         self.other_messages: dict = {}
@@ -156,8 +155,7 @@ class MavlinkImuSource(ImuSource):
         if signing is not None:
             self.policy.signing = signing
         self.tap_in, self.tap_out = tap_in, tap_out
-        for d in self._decoders.values():
-            d.tap = tap_in
+        self.streams.set_tap(tap_in)
 
     def fileno(self) -> int:
         return self.link.fileno()
@@ -168,18 +166,10 @@ class MavlinkImuSource(ImuSource):
 
     # ------------------------------------------------------------------ input
     def read(self, timeout_s: float = 0.0) -> list:
-        if timeout_s > 0:
-            try:
-                select.select([self.link.fileno()], [], [], timeout_s)
-            except (OSError, ValueError):
-                pass
+        self.link.wait(timeout_s)
         now = time.monotonic()
         self.service(now)
-        chunks = self.link.recv()
-        for sid in self.link.drain_closed():
-            self._decoders.pop(sid, None)
-        for sid, data in chunks:
-            self.ingest(sid, data, self.link.datagram)
+        self._take(self.streams.read(self.link))
         batch = self.imu.take_batch()
         if batch is None:
             return []
@@ -187,12 +177,12 @@ class MavlinkImuSource(ImuSource):
         return [batch]
 
     def ingest(self, sid, data: bytes, datagram: bool) -> None:
-        """Decode bytes of one stream of the link (what ``read`` does with each chunk)."""
-        dec = self._decoders.get(sid)
-        if dec is None:
-            dec = self._decoders[sid] = FrameDecoder(self.decoder_counters, self.policy, self.tap_in, self.rejected_types)
+        """Decode bytes of one stream of the link (what ``read`` does with what arrives)."""
+        self._take(self.streams.feed(sid, data, datagram))
+
+    def _take(self, msgs) -> None:
         hri, imu = self._hri, self.imu
-        for m in dec.feed(data, datagram):
+        for m in msgs:
             if type(m) is hri:
                 imu.add(m)
             else:

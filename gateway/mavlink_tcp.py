@@ -112,6 +112,26 @@ class _TcpBase(Link):
             if len(data) < RECV_CHUNK:
                 return
 
+    def _events(self, out: list) -> None:
+        """Serve what the selector says is ready; non-connection keys go to :meth:`_other`."""
+        for key, ev in self.sel.select(0):
+            c = key.data
+            if not isinstance(c, _Conn):
+                self._other(c)
+                continue
+            if ev & selectors.EVENT_WRITE and not self._flush_conn(c):
+                continue
+            if ev & selectors.EVENT_READ and c.sock.fileno() in self.conns:
+                self._read_conn(c, out)
+
+    def _other(self, tag) -> None:
+        pass
+
+    def recv(self) -> list:
+        out = []
+        self._events(out)
+        return out
+
     def _queue(self, c: _Conn, data: bytes):
         if len(c.out) + len(data) > self.max_queue:
             self._drop(c, "slow_client_drops")
@@ -186,18 +206,8 @@ class TcpServerLink(_TcpBase):
                 continue
             self._add_conn(sock, peer)
 
-    def recv(self) -> list:
-        out = []
-        for key, ev in self.sel.select(0):
-            if key.data is None:
-                self._accept()
-                continue
-            c = key.data
-            if ev & selectors.EVENT_WRITE and not self._flush_conn(c):
-                continue
-            if ev & selectors.EVENT_READ and c.sock.fileno() in self.conns:
-                self._read_conn(c, out)
-        return out
+    def _other(self, tag) -> None:
+        self._accept()  # the listening socket
 
     def close(self) -> None:
         super().close()
@@ -250,17 +260,12 @@ class TcpClientLink(_TcpBase):
         self.backoff.reset()
         self._add_conn(s, s.getpeername())
 
+    def _other(self, tag) -> None:
+        self._finish_connect()  # the connect in progress
+
     def recv(self) -> list:
         out = []
-        for key, ev in self.sel.select(0):
-            if key.data == "connecting":
-                self._finish_connect()
-                continue
-            c = key.data
-            if ev & selectors.EVENT_WRITE and not self._flush_conn(c):
-                continue
-            if ev & selectors.EVENT_READ and c.sock.fileno() in self.conns:
-                self._read_conn(c, out)
+        self._events(out)
         if not self.conns and self._pending is None and self._next_try < time.monotonic():
             self._next_try = time.monotonic() + self.backoff.next()
         return out

@@ -44,7 +44,7 @@ import numpy as np
 from ..align.aligner import Aligner
 from . import dialect
 from .base import open_source
-from .mavlink_codec import FrameDecoder, LinkPolicy, Packer, new_counters
+from .mavlink_codec import LinkPolicy, Packer, StreamDecoders, new_counters
 from .mavlink_link import open_link
 from .tlog import TlogWriter
 from .vehicle import Vehicle
@@ -92,7 +92,7 @@ class GcsLink:
     policy: LinkPolicy
     counters: dict = field(default_factory=new_counters)
     rejected: dict = field(default_factory=dict)
-    decoders: dict = field(default_factory=dict)
+    streams: Optional[StreamDecoders] = None
     reported_rejected: int = 0
 
 
@@ -185,7 +185,9 @@ class Gateway:
         for i, spec in enumerate(gcs_specs if gcs_specs is not None else s.gcs):
             link = open_link(spec, s)
             pol = LinkPolicy(signing, s.policy_for(spec, imu=False), s.accept_mavlink1)
-            self.gcs.append(GcsLink(spec, link, pol))
+            g = GcsLink(spec, link, pol)
+            g.streams = StreamDecoders(g.counters, pol, tap, g.rejected)
+            self.gcs.append(g)
             for sel in (self.sel, self.sel_quiet):
                 sel.register(link.fileno(), selectors.EVENT_READ, ("gcs", i))
         self._tap = tap
@@ -458,11 +460,7 @@ class Gateway:
 
     def _read_gcs(self, i: int) -> None:
         g = self.gcs[i]
-        chunks = g.link.recv()
-        for sid in g.link.drain_closed():
-            g.decoders.pop(sid, None)
-        for sid, data in chunks:
-            self.ingest_gcs(i, sid, data, g.link.datagram)
+        self._handle_gcs(g.streams.read(g.link))
         n = g.counters["signing_rejected"] + g.counters["mavlink1"] + g.counters["unknown_ids"]
         if n > g.reported_rejected:
             kinds = ", ".join(f"{k} {v}" for k, v in sorted(g.rejected.items()))
@@ -471,11 +469,10 @@ class Gateway:
 
     def ingest_gcs(self, i: int, sid, data: bytes, datagram: bool) -> None:
         """Decode bytes of one stream of ground-station link ``i`` and act on the messages."""
-        g = self.gcs[i]
-        dec = g.decoders.get(sid)
-        if dec is None:
-            dec = g.decoders[sid] = FrameDecoder(g.counters, g.policy, self._tap, g.rejected)
-        for m in dec.feed(data, datagram):
+        self._handle_gcs(self.gcs[i].streams.feed(sid, data, datagram))
+
+    def _handle_gcs(self, msgs) -> None:
+        for m in msgs:
             try:
                 self.vehicle.handle(m)
             except Exception as e:  # a bug of ours must not stop the alignment: count, say, go on
