@@ -155,6 +155,8 @@ class FrameDecoder:
                 if self.tap is not None:
                     self.tap(buf)
                 self.counters["bad_bytes"] -= 1  # (the rewind below counts its marker as bad)
+            elif not self._resync:
+                c["crc_errors"] += 1  # a header no frame follows: a bad frame like any other
             self._resync = True  # its payload may hold false starts: do not count them as CRC errors
             self._rewind(buf)
             return
