@@ -41,7 +41,7 @@ from .config import AlignConfig
 from .rotations import quat_from_rotvec, quat_to_dcm
 from .solution import Event, ImuBatch, Solution, _FastBatch
 from .stages import DPH, MIN_COARSE_DATA_S, UG, FineStage, Ib0Stage, _propagate, _qmul
-from .strapdown import epoch_increments
+from .strapdown import epoch_increments, rotation_since
 
 __all__ = ["Aligner", "ImuBatch", "Event", "Solution", "align_arrays", "PHASES", "COUNTER_NAMES"]
 
@@ -445,14 +445,9 @@ class Aligner:
     def _since_last_edge(self, k):
         """Rotation vector and time from real edge k to the newest sample (for latest=True)."""
         t_edge = self.t0 + k * self.dt_epoch
-        t_last = self._pend_t[-1] if self._pend_t.size else t_edge
-        if t_last <= t_edge or self._pend_t.size < 2:
+        if self._pend_t.size < 2 or self._pend_t[-1] <= t_edge:
             return np.zeros(3), 0.0
-        dth, _ = epoch_increments(
-            self._pend_t, self._pend_g, self._pend_a, np.array([t_edge, t_last]),
-            self.config.lever_arm_m, self.config.lever_arm_mode,
-        )
-        return dth[0], float(t_last - t_edge)
+        return rotation_since(self._pend_t, self._pend_g, t_edge), float(self._pend_t[-1] - t_edge)
 
     def solution(self, latest: bool = False) -> Solution:
         """The current solution. By default it refers to the last epoch edge (deterministic

@@ -6,6 +6,8 @@ as in the paper (Zhu & Cheng 2013, section 4).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 #: WGS-84 semi-major axis [m]
@@ -86,6 +88,9 @@ def c_i_e(dt_s):
     Accepts a scalar or an array of elapsed times; returns (3, 3) or (n, 3, 3).
     """
     a = OMEGA_IE * np.asarray(dt_s, dtype=float)
+    if a.ndim == 0:
+        c, s = math.cos(a), math.sin(a)
+        return np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
     c, s = np.cos(a), np.sin(a)
     z, o = np.zeros_like(a), np.ones_like(a)
     m = np.stack([np.stack([c, s, z], -1), np.stack([-s, c, z], -1), np.stack([z, z, o], -1)], -2)

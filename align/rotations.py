@@ -17,6 +17,8 @@ Every function accepts stacked inputs along leading axes and is vectorized over 
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 
@@ -61,6 +63,15 @@ def quat_normalize(q):
 def quat_from_rotvec(rv):
     """Quaternion of a rotation vector [..., 3] (rad); exact, safe at zero angle."""
     rv = np.asarray(rv, dtype=float)
+    if rv.shape == (3,):
+        x, y, z = rv.tolist()
+        a2 = x * x + y * y + z * z
+        if a2 < 1e-12:
+            w, k = 1.0 - a2 / 8.0, 0.5 - a2 / 48.0
+        else:
+            a = math.sqrt(a2)
+            w, k = math.cos(0.5 * a), math.sin(0.5 * a) / a
+        return np.array([w, x * k, y * k, z * k])
     a2 = np.sum(rv * rv, axis=-1)
     a = np.sqrt(a2)
     small = a2 < 1e-12
@@ -85,6 +96,15 @@ def rotvec_from_quat(q):
 def quat_to_dcm(q):
     """C_b^n [..., 3, 3] from the attitude quaternion q_nb [..., 4]."""
     q = np.asarray(q, dtype=float)
+    if q.shape == (4,):  # one quaternion: plain floats are ~10x faster than stacked arrays
+        w, x, y, z = q.tolist()
+        return np.array(
+            [
+                [w * w + x * x - y * y - z * z, 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                [2 * (x * y + w * z), w * w - x * x + y * y - z * z, 2 * (y * z - w * x)],
+                [2 * (x * z - w * y), 2 * (y * z + w * x), w * w - x * x - y * y + z * z],
+            ]
+        )
     w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     return np.stack(
         [

@@ -100,3 +100,20 @@ def epoch_increments(t, gyro, accel, edges, lever_arm_m=(0.0, 0.0, 0.0), lever_a
         c_end = dcm_from_rotvec(dtheta)  # C_{b(end)}^{b(start)}
         dv = dv - (np.einsum("kij,kj->ki", c_end, v_la[1:]) - v_la[:-1])
     return dtheta, dv
+
+
+def rotation_since(t, gyro, t_from):
+    """Rotation vector from ``t_from`` to the last sample (rate samples ``t``, ``gyro`` with
+    ``t[0] <= t_from``): the same trapezoid and second-order coning term as
+    :func:`epoch_increments`, for a partial epoch. Cheap: used for every low-latency output."""
+    i = int(np.searchsorted(t, t_from, side="right"))
+    if i >= t.size:
+        return np.zeros(3)
+    w0 = gyro[i - 1] + (t_from - t[i - 1]) / (t[i] - t[i - 1]) * (gyro[i] - gyro[i - 1])
+    tt = np.concatenate(([t_from], t[i:]))
+    ww = np.vstack([w0, gyro[i:]])
+    alpha = 0.5 * (ww[1:] + ww[:-1]) * np.diff(tt)[:, None]
+    theta = np.cumsum(alpha, axis=0)
+    if alpha.shape[0] == 1:
+        return theta[-1]
+    return theta[-1] + 0.5 * np.cross(theta[:-1], alpha[1:]).sum(axis=0)

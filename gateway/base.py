@@ -22,7 +22,16 @@ __all__ = ["ImuSource", "SolutionSink", "ImuBatch", "Solution", "Event", "SOURCE
 
 
 class ImuSource(ABC):
-    """A stream of IMU samples from one IMU."""
+    """A stream of IMU samples from one IMU.
+
+    Optional methods the gateway process uses when a source has them:
+
+    * ``fileno()``: a descriptor to wait on; a source without one is read by a pump thread
+      (python-can buses, whose descriptor changes when they are reopened);
+    * ``service(now)``: periodic housekeeping (reconnects, heartbeats) at the loop's pace;
+    * ``drain_events()``: ``(severity, text)`` pairs since the last call, for STATUSTEXT;
+    * ``attach(...)``: hand the source the gateway's links (a MAVLink IMU may share them).
+    """
 
     #: endpoint string this source was opened with
     spec: str = ""

@@ -21,6 +21,8 @@ def register(sub):
     p.add_argument("--config", metavar="FILE.toml",
                    help="configuration file; parameter changes are written back to it (created if missing)")
     p.add_argument("--tlog", metavar="FILE.tlog", help="log every MAVLink frame in and out")
+    p.add_argument("--can-format", choices=("dbc", "dbc-fd", "dronecan"),
+                   help="frame set of can: IMU endpoints (default from [can] format: dbc)")
     sg = p.add_argument_group("MAVLink 2 signing")
     sg.add_argument("--signing-passphrase-file", metavar="FILE", help="key = SHA-256 of the file's first line")
     sg.add_argument("--signing-key-file", metavar="FILE", help="32-byte key (raw or 64 hex digits)")
@@ -65,6 +67,8 @@ def cmd_gateway(args):
     cfg = load_or_new_config(args.config)
     if args.signing_policy:
         cfg.gateway.signing_policy = args.signing_policy
+    if args.can_format:
+        cfg.can.format = args.can_format
     signing = signing_from_settings(cfg.gateway, args.signing_passphrase_file, args.signing_key_file)
     log = None if args.quiet else (lambda text: print(text, flush=True))
     gw = Gateway(cfg, args.imu, args.gcs, config_path=args.config, tlog_path=args.tlog, signing=signing, log=log)

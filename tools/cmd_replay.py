@@ -7,6 +7,7 @@ import time
 from pathlib import Path
 
 from ..align.aligner import Aligner
+from ..config import load_config
 from .cmd_core import align_settings, run_and_report
 from .common import add_config_arg
 
@@ -36,7 +37,8 @@ def log_batches(path: Path, args):
     if suffix in TLOG_SUFFIXES:
         from ..gateway.tlog import read_imu_batches
 
-        return read_imu_batches(path)
+        # the gateway's own settings (IMU lock-on, MAVLink 1 policy) apply to its logs too
+        return read_imu_batches(path, load_config(args.config).gateway)
     if suffix in CAN_LOG_SUFFIXES:
         from ..gateway.canlog import read_imu_batches
 
