@@ -125,6 +125,11 @@ class Aligner:
         self._flush()
         return self._counters
 
+    def flush(self):
+        """Process the samples waiting in the inbox now (readers do it anyway; a gateway calls
+        this ahead of a latency-critical output so that only the newest sample is left)."""
+        self._flush()
+
     def _flush(self):
         if not self._inbox:
             return
@@ -197,6 +202,8 @@ class Aligner:
             self._flush()
 
     def _accept(self, t, g, a):
+        if t.size == 1 and self._accept_one(t, g, a):
+            return
         cfg = self.config
         finite = np.isfinite(t) & np.isfinite(g).all(axis=1) & np.isfinite(a).all(axis=1)
         n_nf = int((~finite).sum())
@@ -305,16 +312,55 @@ class Aligner:
             self._count_bridged(piece, nom)
             self._dt_window.extend(piece.tolist())
             if len(self._dt_window) >= self.RATE_WINDOW:
-                win = np.asarray(self._dt_window)
-                self._dt_window = []
-                med = float(np.median(win))
-                if abs(med - nom) > 0.2 * nom:
-                    # the window was judged against the old rate: judge it again
-                    self._count_bridged(win, nom, sign=-1)
-                    self._count_bridged(win, med)
-                    self._counters["rate_changes"] += 1
-                    self._event(t[-1], "info", f"IMU rate changed from {1 / nom:.1f} Hz to {1 / med:.1f} Hz")
-                    self._nominal_dt = med
+                self._close_rate_window(float(t[-1]))
+
+    def _close_rate_window(self, t_last):
+        nom = self._nominal_dt
+        win = np.asarray(self._dt_window)
+        self._dt_window = []
+        med = float(np.median(win))
+        if abs(med - nom) > 0.2 * nom:
+            # the window was judged against the old rate: judge it again
+            self._count_bridged(win, nom, sign=-1)
+            self._count_bridged(win, med)
+            self._counters["rate_changes"] += 1
+            self._event(t_last, "info", f"IMU rate changed from {1 / nom:.1f} Hz to {1 / med:.1f} Hz")
+            self._nominal_dt = med
+
+    def _accept_one(self, t, g, a) -> bool:
+        """The common case of one good sample after good ones, with plain floats (the arrays
+        path costs ~0.3 ms per call). Returns False, touching nothing, for anything unusual;
+        the general path then handles it with the same rules."""
+        if self._last_t is None or self._nominal_dt is None or self._back_run:
+            return False
+        cfg = self.config
+        tt = float(t[0])
+        gx, gy, gz = g[0].tolist()
+        ax, ay, az = a[0].tolist()
+        dt = tt - self._last_t
+        if not (0.0 < dt <= 1.5 * self._nominal_dt and dt <= cfg.max_gap_s):
+            return False  # also False for NaN stamps
+        mg = max(abs(gx), abs(gy), abs(gz))
+        fa = math.sqrt(ax * ax + ay * ay + az * az)
+        if not (mg <= cfg.max_rate_rad_s and fa <= cfg.max_specific_force_mps2):
+            return False  # also False for NaN values
+        self._counters["samples_accepted"] += 1
+        self._dt_window.append(dt)
+        if len(self._dt_window) >= self.RATE_WINDOW:
+            self._close_rate_window(tt)
+        motion = mg > cfg.motion_rate_rad_s or abs(fa - self.ib0.g) > cfg.motion_accel_dev_mps2
+        if motion:
+            self._counters["motion_samples"] += 1
+            if not self._motion_recent:
+                self._event(tt, "fault", "motion beyond a swaying pad: alignment accuracy at risk")
+        self._motion_recent = motion
+        self._last_t = tt
+        self._last_row = np.array([gx, gy, gz, ax, ay, az])
+        self._pend_t = np.concatenate([self._pend_t, t])
+        self._pend_g = np.concatenate([self._pend_g, g])
+        self._pend_a = np.concatenate([self._pend_a, a])
+        self._integrate()
+        return True
 
     def _feed(self, t, g, a, dts):
         """Accept ordered, gap-checked samples into the alignment."""

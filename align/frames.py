@@ -10,6 +10,8 @@ to vehicle axes (both RFU): ``v^veh = C_imu^veh v^imu``.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from .rotations import dcm_from_euler, dcm_to_quat, euler_from_dcm, quat_to_dcm
@@ -29,7 +31,15 @@ rfu_to_frd = frd_to_rfu  # the swap is an involution: one function, two names fo
 
 def mounting_dcm(mounting_deg):
     """C_imu^veh from the mounting angles [pitch, roll, yaw] in degrees (PSINS order)."""
-    return dcm_from_euler(np.radians(np.asarray(mounting_deg, dtype=float)))
+    return _mounting_dcm(tuple(float(x) for x in np.asarray(mounting_deg, dtype=float).reshape(3)))
+
+
+@functools.lru_cache(maxsize=16)
+def _mounting_dcm(mounting_deg):
+    # a constant of the installation, asked for at every attitude output
+    m = dcm_from_euler(np.radians(np.asarray(mounting_deg)))
+    m.setflags(write=False)
+    return m
 
 
 def vehicle_dcm(c_imu_n, mounting_deg=(0.0, 0.0, 0.0)):

@@ -116,9 +116,32 @@ def quat_to_dcm(q):
     )
 
 
+def _dcm_to_quat_one(c):
+    (c00, c01, c02), (c10, c11, c12), (c20, c21, c22) = c.tolist()
+    tr = c00 + c11 + c22
+    k = max(range(4), key=(tr, c00, c11, c22).__getitem__)
+    if k == 0:
+        s = math.sqrt(max(1.0 + tr, 1e-300)) * 2
+        q = (0.25 * s, (c21 - c12) / s, (c02 - c20) / s, (c10 - c01) / s)
+    elif k == 1:
+        s = math.sqrt(max(1.0 + c00 - c11 - c22, 1e-300)) * 2
+        q = ((c21 - c12) / s, 0.25 * s, (c01 + c10) / s, (c02 + c20) / s)
+    elif k == 2:
+        s = math.sqrt(max(1.0 + c11 - c00 - c22, 1e-300)) * 2
+        q = ((c02 - c20) / s, (c01 + c10) / s, 0.25 * s, (c12 + c21) / s)
+    else:
+        s = math.sqrt(max(1.0 + c22 - c00 - c11, 1e-300)) * 2
+        q = ((c10 - c01) / s, (c02 + c20) / s, (c12 + c21) / s, 0.25 * s)
+    n = math.sqrt(sum(x * x for x in q))
+    sign = -1.0 if q[0] < 0.0 else 1.0
+    return np.array([sign * x / n for x in q])
+
+
 def dcm_to_quat(c):
     """Attitude quaternion q_nb (w >= 0) from C_b^n [..., 3, 3] (Shepperd's method)."""
     c = np.asarray(c, dtype=float)
+    if c.shape == (3, 3):
+        return _dcm_to_quat_one(c)
     tr = c[..., 0, 0] + c[..., 1, 1] + c[..., 2, 2]
     cand = np.stack([tr, c[..., 0, 0], c[..., 1, 1], c[..., 2, 2]], -1)
     i = np.argmax(cand, axis=-1)

@@ -426,6 +426,7 @@ class Gateway:
             np.concatenate([x.accel for x in batches]))
         try:
             self.aligner.push(b)
+            self.aligner.flush()  # do the core's work now, off the latency-critical path
         except Exception as e:  # never expected; if the core fails, start clean rather than stop
             self.core_errors += 1
             self.report("ERROR", f"internal error in the alignment: {type(e).__name__}: {e}", limit=False)
