@@ -25,31 +25,36 @@ def _plt():
     return plt
 
 
-def fig_drift(runs_by_seed, sc: Scenario, path: Path):
-    """Fig. 5: gyro drift estimates against time, truth and +-1 sigma."""
+def _fig_drift_axes(runs_by_seed, truth, field, names, color, title, path):
     plt = _plt()
     fig, axes = plt.subplots(3, 1, figsize=(8, 8), sharex=True)
-    truth = np.asarray(sc.gyro_drift_dph)
     for si, seed in enumerate(sorted(runs_by_seed)):
         r = runs_by_seed[seed]["ours"]
-        ok = np.isfinite(r.drift[:, 0])
+        est, sig = getattr(r, field), getattr(r, field + "_sigma")
+        ok = np.isfinite(est[:, 0])
         for i, ax in enumerate(axes):
-            ax.plot(r.t[ok] / 60, r.drift[ok, i], lw=0.8, color="tab:blue", alpha=1.0 if si == 0 else 0.35,
+            ax.plot(r.t[ok] / 60, est[ok, i], lw=0.8, color=color, alpha=1.0 if si == 0 else 0.35,
                     label="estimate" if si == 0 else None)
             if si == 0:
-                ax.fill_between(r.t[ok] / 60, r.drift[ok, i] - r.drift_sigma[ok, i], r.drift[ok, i] + r.drift_sigma[ok, i],
-                                color="tab:blue", alpha=0.15, label="±1σ (seed %d)" % seed)
+                ax.fill_between(r.t[ok] / 60, est[ok, i] - sig[ok, i], est[ok, i] + sig[ok, i], color=color,
+                                alpha=0.15, label="±1σ (seed %d)" % seed)
     for i, ax in enumerate(axes):
         ax.axhline(truth[i], color="k", ls="--", lw=1, label="truth")
-        ax.set_ylabel(f"ε_{'xyz'[i]} [°/h]")
+        ax.set_ylabel(names[i], fontsize=8)
         ax.set_ylim(truth[i] - 0.04, truth[i] + 0.04)
         ax.grid(alpha=0.3)
     axes[0].legend(loc="upper right", fontsize=8)
     axes[-1].set_xlabel("time [min]")
-    fig.suptitle(f"Gyro drift estimates, {len(runs_by_seed)} seeds (cf. paper Fig. 5)")
+    fig.suptitle(title)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+def fig_drift(runs_by_seed, sc: Scenario, path: Path):
+    """Fig. 5: gyro drift estimates (body axes) against time, truth and +-1 sigma."""
+    _fig_drift_axes(runs_by_seed, np.asarray(sc.gyro_drift_dph), "drift", [f"ε_{a} [°/h]" for a in "xyz"],
+                    "tab:blue", f"Gyro drift estimates, {len(runs_by_seed)} seeds (cf. paper Fig. 5)", path)
 
 
 def fig_drift_enu(runs_by_seed, sc: Scenario, path: Path):
@@ -57,32 +62,10 @@ def fig_drift_enu(runs_by_seed, sc: Scenario, path: Path):
     (it is indistinguishable from a heading error), the up one only weakly."""
     from ..align.rotations import dcm_from_euler
 
-    plt = _plt()
     c = dcm_from_euler(np.radians([sc.pitch0_deg, sc.roll0_deg, sc.yaw0_deg]))
-    truth = c @ np.asarray(sc.gyro_drift_dph)
-    fig, axes = plt.subplots(3, 1, figsize=(8, 8), sharex=True)
-    names = ("east (unobservable)", "north (observable)", "up (weakly observable)")
-    for si, seed in enumerate(sorted(runs_by_seed)):
-        r = runs_by_seed[seed]["ours"]
-        ok = np.isfinite(r.drift_enu[:, 0])
-        for i, ax in enumerate(axes):
-            ax.plot(r.t[ok] / 60, r.drift_enu[ok, i], lw=0.8, color="tab:green", alpha=1.0 if si == 0 else 0.35,
-                    label="estimate" if si == 0 else None)
-            if si == 0:
-                ax.fill_between(r.t[ok] / 60, r.drift_enu[ok, i] - r.drift_enu_sigma[ok, i],
-                                r.drift_enu[ok, i] + r.drift_enu_sigma[ok, i], color="tab:green", alpha=0.15,
-                                label="±1σ (seed %d)" % seed)
-    for i, ax in enumerate(axes):
-        ax.axhline(truth[i], color="k", ls="--", lw=1, label="truth")
-        ax.set_ylabel(f"ε {names[i]} [°/h]", fontsize=8)
-        ax.set_ylim(truth[i] - 0.04, truth[i] + 0.04)
-        ax.grid(alpha=0.3)
-    axes[0].legend(loc="upper right", fontsize=8)
-    axes[-1].set_xlabel("time [min]")
-    fig.suptitle("Gyro drift estimates resolved in east-north-up")
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    names = [f"ε {n} [°/h]" for n in ("east (unobservable)", "north (observable)", "up (weakly observable)")]
+    _fig_drift_axes(runs_by_seed, c @ np.asarray(sc.gyro_drift_dph), "drift_enu", names, "tab:green",
+                    "Gyro drift estimates resolved in east-north-up", path)
 
 
 def fig_fir(sc: Scenario, seed: int, cfg: AlignConfig, path: Path, span_s=(60.0, 90.0)):
