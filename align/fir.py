@@ -18,7 +18,7 @@ acceleration is the second derivative of a bounded periodic term, so a low-pass 
 and removes the sway. Filtered in body axes instead, the sway-modulated gravity components are
 smeared and the attitude error grows to ~12" tilt and ~20' heading at 900 s (against 2" and the
 heading floor in i_b0). The filter runs on 0.1 s velocity increments (10 Hz): at the IMU's
-100 Hz the result is the same to 0.01" and the run takes 1.6x as long.
+100 Hz the result is the same to 0.01" and the run takes 3.7x as long.
 """
 
 from __future__ import annotations
