@@ -18,10 +18,23 @@ from typing import Iterable, Optional
 
 from ..align.aligner import Event, ImuBatch, Solution
 
-__all__ = ["ImuSource", "SolutionSink", "ImuBatch", "Solution", "Event", "SOURCE_SCHEMES", "open_source"]
+__all__ = ["Closing", "ImuSource", "SolutionSink", "ImuBatch", "Solution", "Event", "SOURCE_SCHEMES", "open_source"]
 
 
-class ImuSource(ABC):
+class Closing:
+    """``with`` support for anything with a ``close()`` (sources, sinks, links)."""
+
+    def close(self) -> None:
+        pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+class ImuSource(Closing, ABC):
     """A stream of IMU samples from one IMU.
 
     Optional methods the gateway process uses when a source has them:
@@ -49,25 +62,13 @@ class ImuSource(ABC):
         """True while data keeps arriving."""
         return True
 
-    def close(self) -> None:
-        pass
 
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
-
-
-class SolutionSink(ABC):
+class SolutionSink(Closing, ABC):
     """Something that takes solutions: a ground-station link, a log, a JSON file."""
 
     @abstractmethod
     def send(self, solution: Solution, events: Iterable[Event] = ()) -> None:
         ...
-
-    def close(self) -> None:
-        pass
 
 
 #: endpoint scheme -> "module:Class" of the ImuSource that serves it (imported on use)

@@ -28,6 +28,8 @@ from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from typing import Optional
 
+from .base import Closing
+
 #: endpoint scheme -> "module:Class" (imported on use)
 LINK_SCHEMES = {
     "udpin": "rocketalign.gateway.mavlink_udp:UdpInLink",
@@ -95,7 +97,7 @@ def parse_endpoint(spec: str) -> Endpoint:
     return Endpoint(scheme, host=host, port=port_n, spec=text)
 
 
-class Link(ABC):
+class Link(Closing, ABC):
     """A byte transport to one or more MAVLink peers."""
 
     #: True when every chunk from :meth:`recv` is one whole datagram (frames never span chunks)
@@ -163,15 +165,6 @@ class Link(ABC):
 
     def status(self) -> dict:
         return {"endpoint": self.address, **self.counters}
-
-    def close(self) -> None:
-        pass
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
 
     def __repr__(self):
         return f"<{type(self).__name__} {self.address}>"
