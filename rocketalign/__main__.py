@@ -1,3 +1,3 @@
-from rocketalign.tools.cli import main
+from rocketalign.tools.cli.main import main
 
 raise SystemExit(main())

@@ -2,8 +2,8 @@
 
     [align]     AlignConfig       (rocketalign.align.config)
     [scenario]  Scenario          (rocketalign.sim.scenario)
-    [gateway]   GatewaySettings   (rocketalign.gateway.mavlink_settings)
-    [can]       CanSettings       (rocketalign.gateway.can_settings)
+    [gateway]   GatewaySettings   (rocketalign.gateway.mavlink.settings)
+    [can]       CanSettings       (rocketalign.gateway.can.settings)
 
 Unknown keys are errors (a typo must not silently fall back to a default).
 """
@@ -19,8 +19,8 @@ from pathlib import Path
 import tomli_w
 
 from .align.config import AlignConfig, dataclass_from_dict, dataclass_to_dict
-from .gateway.can_settings import CanSettings
-from .gateway.mavlink_settings import GatewaySettings
+from .gateway.can.settings import CanSettings
+from .gateway.mavlink.settings import GatewaySettings
 from .sim.scenario import Scenario
 
 SECTIONS = {"align": AlignConfig, "scenario": Scenario, "gateway": GatewaySettings, "can": CanSettings}

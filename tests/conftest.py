@@ -1,6 +1,6 @@
 import os
 
-# small matrices: a multi-threaded BLAS only adds hand-offs (see tools/cli.py)
+# small matrices: a multi-threaded BLAS only adds hand-offs (see tools/cli/main.py)
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 

@@ -1,0 +1,406 @@
+"""CAN logs: align from them, put them back on a bus, and write the simulator's run as one.
+
+* :func:`read_imu_batches` reads candump ``.log`` (``candump -L``), Vector ``.asc``, ``.blf`` and
+  PEAK ``.trc`` through python-can's LogReader and decodes the IMU frames with the same decoder
+  as the live source (one implementation), as fast as the reader goes, with a progress bar on a
+  terminal. python-can stops at the first line it cannot parse; here every text line is
+  numbered and an unparsable one is skipped and reported with its number, the reader carrying
+  on with the next. Frames that parse but are not usable (unknown id, bad length or CRC) are
+  counted by the decoder and the first of them listed with their line numbers. A truncated
+  file (no final newline, a BLF shorter than its header says, a BLF object cut off) is
+  reported as such. Nothing in a log raises; ``.report()`` says what was read and skipped.
+* :func:`replay_to_bus` sends a log's frames with their recorded timing (python-can's
+  MessageSync; ``speed`` scales it) and measures how late each frame left.
+* :func:`write_sim_candump` writes a simulator run as a ``candump -L`` log (what candump would
+  have recorded from the simulated IMU), which ``canplayer`` plays and this module reads.
+"""
+
+from __future__ import annotations
+
+import gc
+import math
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+
+from ..can.frames import ImuFrameEncoder, make_decoder
+
+LOG_SUFFIXES = (".log", ".asc", ".blf", ".trc")
+TEXT_SUFFIXES = (".log", ".asc", ".trc")
+MAX_LISTED = 20  # skipped lines / rejected frames listed in the report
+BATCH_FRAMES = 20000
+
+
+class _Lines:
+    """A text file as python-can's readers iterate it, numbering lines as they go."""
+
+    def __init__(self, path):
+        self.f = open(path, "r", encoding="utf-8", errors="replace", newline=None)
+        self.no = 0
+        self.line = ""
+        self._it = self._gen()
+
+    def _gen(self):
+        for line in self.f:  # a generator: much cheaper per line than a __next__ method
+            self.no += 1
+            self.line = line
+            yield line
+
+    def __iter__(self):
+        return self._it
+
+    def __next__(self):
+        return next(self._it)
+
+    def __bool__(self):
+        return True
+
+    @property
+    def last_had_newline(self):
+        return self.line.endswith("\n") or not self.line
+
+    def tell(self):
+        try:
+            return self.f.buffer.tell()
+        except (OSError, ValueError, AttributeError):
+            return 0
+
+    def close(self):
+        self.f.close()
+
+
+def _reader_class(suffix):
+    import can
+
+    return {".log": can.CanutilsLogReader, ".asc": can.ASCReader, ".trc": can.TRCReader, ".blf": can.BLFReader}[suffix]
+
+
+class LogMessages:
+    """python-can Messages of a log, surviving bad lines; ``where`` is the current line (text) or
+    object index (BLF). Problems are collected in :attr:`skipped` and :attr:`problems`."""
+
+    def __init__(self, path):
+        self.path = Path(path)
+        self.suffix = self.path.suffix.lower()
+        if self.suffix not in LOG_SUFFIXES:
+            raise ValueError(f"{self.path}: unknown CAN log type {self.suffix!r}; known: {', '.join(LOG_SUFFIXES)}")
+        if not self.path.is_file():
+            raise ValueError(f"{self.path}: no such file")
+        self.size = self.path.stat().st_size
+        self.skipped = 0  # unparsable lines
+        self.skipped_listed: list = []  # (line, reason, text)
+        self.problems: list = []  # file-level: truncation, parse errors that end the file
+        self.messages = 0
+        self.where = 0
+        self._lines: Optional[_Lines] = None
+        self._blf = None
+
+    def position(self) -> int:
+        """Bytes consumed so far (for a progress bar)."""
+        if self._lines is not None:
+            return self._lines.tell()
+        if self._blf is not None:
+            try:
+                return self._blf.file.tell()
+            except (OSError, ValueError):
+                return 0
+        return 0
+
+    def __iter__(self):
+        if self.suffix in TEXT_SUFFIXES:
+            yield from self._text()
+        else:
+            yield from self._blf_messages()
+
+    def _text(self):
+        lines = self._lines = _Lines(self.path)
+        reader = _reader_class(self.suffix)(lines)
+        try:
+            while True:
+                try:
+                    for msg in reader:
+                        self.messages += 1
+                        self.where = lines.no
+                        yield msg
+                    break
+                except Exception as e:  # python-can could not parse this line: skip it, go on
+                    self.skipped += 1
+                    if len(self.skipped_listed) < MAX_LISTED:
+                        self.skipped_listed.append((lines.no, _reason(e), lines.line.strip()[:120]))
+                    # resume on the next line with the header state already read
+                    reader._extract_header = lambda: None
+            if not lines.last_had_newline and lines.no:
+                self.problems.append(f"line {lines.no}: the file ends without a newline (truncated?)")
+        finally:
+            lines.close()
+
+    def _blf_messages(self):
+        import can
+
+        try:
+            reader = self._blf = can.BLFReader(str(self.path))
+        except Exception as e:
+            self.problems.append(f"not a readable BLF file: {_reason(e)}")
+            return
+        if reader.file_size and self.size < reader.file_size:
+            self.problems.append(f"the file has {self.size} bytes, its header says {reader.file_size}: truncated")
+        try:
+            for msg in reader:
+                self.messages += 1
+                self.where = self.messages
+                yield msg
+        except Exception as e:  # a broken object: BLF cannot be resynchronised reliably
+            self.problems.append(f"after object {self.messages}, at byte {self.position()}: {_reason(e)}; "
+                                 "the rest of the file is not read")
+        finally:
+            try:
+                reader.file.close()
+            except Exception:
+                pass
+
+    def report(self) -> dict:
+        out = {"file": str(self.path), "bytes": self.size, "messages": self.messages, "skipped_lines": self.skipped}
+        if self.skipped_listed:
+            out["skipped"] = [{"line": n, "reason": r, "text": t} for n, r, t in self.skipped_listed]
+        if self.problems:
+            out["problems"] = list(self.problems)
+        return out
+
+
+def _reason(e: BaseException) -> str:
+    text = str(e).strip()
+    return f"{type(e).__name__}: {text}" if text else type(e).__name__
+
+
+class CanLogImuBatches:
+    """Iterable of ImuBatch from a CAN log; ``report()`` afterwards (also after a partial read)."""
+
+    REJECTS = ("unknown_id", "bad_length", "bad_crc", "bad_counter", "other_node", "other_format",
+               "bad_payload", "transfer_errors", "orphan_frames")
+
+    def __init__(self, path, can_format: str = "dbc", node_id: int = 0, progress: Optional[bool] = None,
+                 reorder_window_frames: int = 1):
+        self.messages = LogMessages(path)  # raises ValueError for a missing file / unknown type
+        self.can_format = can_format
+        self.decoder = make_decoder(can_format, node_id, reorder_window_frames)
+        self.progress = progress  # None: only on a terminal
+        self.rejected: list = []  # (line, reason, arbitration id)
+        self.elapsed_s = 0.0
+        self.samples = 0
+
+    def __iter__(self):
+        t0 = time.perf_counter()
+        dec = self.decoder
+        feed = dec.feed_message
+        c = dec.counters
+        msgs = self.messages
+        bar = _progress(msgs.size, self.progress, str(msgs.path))
+        n = 0
+        used = 0
+        try:
+            for msg in msgs:
+                feed(msg)
+                if c["frames_used"] == used + 1:
+                    used += 1
+                elif len(self.rejected) < MAX_LISTED:
+                    self._note_reject(msgs.where, msg)
+                    used = c["frames_used"]
+                n += 1
+                if n % BATCH_FRAMES == 0:
+                    if bar is not None:
+                        bar.update(msgs.position() - bar.n)
+                    b = dec.take()
+                    if b is not None:
+                        self.samples += len(b)
+                        yield b
+            dec.flush(end_of_stream=True)
+            b = dec.take()
+            if b is not None:
+                self.samples += len(b)
+                yield b
+        finally:
+            if bar is not None:
+                bar.update(max(msgs.size - bar.n, 0))
+                bar.close()
+            self.elapsed_s = time.perf_counter() - t0
+
+    def _note_reject(self, where, msg):
+        """The frame was not used: list it if it was rejected (not a duplicate or late one)."""
+        c = self.decoder.counters
+        now = {k: c[k] for k in self.REJECTS if k in c}
+        prev = getattr(self, "_prev", None) or dict.fromkeys(now, 0)
+        for k, v in now.items():
+            if v != prev.get(k, 0):
+                self.rejected.append((where, k, f"{msg.arbitration_id:X}"))
+                break
+        self._prev = now
+
+    def report(self) -> dict:
+        out = self.messages.report()
+        out["format"] = self.can_format
+        out["samples"] = self.samples
+        out["read_s"] = round(self.elapsed_s, 3)
+        out["decoder"] = self.decoder.report()
+        if self.rejected:
+            out["rejected_frames"] = [{"line": n, "reason": r, "id": i} for n, r, i in self.rejected]
+        return out
+
+
+def _progress(total, enabled, desc):
+    if enabled is False:
+        return None
+    try:
+        from tqdm import tqdm
+    except ImportError:
+        return None
+    return tqdm(total=total, unit="B", unit_scale=True, desc=Path(desc).name, leave=False,
+                disable=None if enabled is None else not enabled, file=sys.stderr)
+
+
+def read_imu_batches(path, can_format: str = "dbc", node_id: int = 0, progress: Optional[bool] = None):
+    """ImuBatch iterable from a CAN log (see :class:`CanLogImuBatches`); has ``.report()``."""
+    return CanLogImuBatches(path, can_format, node_id, progress)
+
+
+# ---------------------------------------------------------------------------------- replay
+def replay_to_bus(path, spec: str, speed: float = 1.0, settings=None, quiet: bool = False) -> int:
+    """Send a log's frames on a bus with their recorded timing (``speed`` times real time; 0 =
+    as fast as possible). Prints a summary with the lateness of the frames; returns 0 if every
+    frame was sent, 1 otherwise."""
+    res = replay_frames(path, spec, speed, settings)
+    if not quiet:
+        lat = res["lateness_ms"]
+        print(f"replayed {res['sent']} frames of {path} onto {res['bus']} in {res['duration_s']:.2f} s "
+              f"(speed {speed:g}); lateness p50 {lat['p50']:.3f} ms, p99 {lat['p99']:.3f} ms, "
+              f"max {lat['max']:.3f} ms; send errors {res['send_errors']}; skipped lines {res['log']['skipped_lines']}")
+        for p in res["log"].get("problems", []):
+            print(f"  {path}: {p}")
+    return 0 if res["send_errors"] == 0 and res["sent"] > 0 else 1
+
+
+def replay_frames(path, spec: str, speed: float = 1.0, settings=None) -> dict:
+    """The work of :func:`replay_to_bus`; returns its figures."""
+    import can
+
+    from ..can.source import bus_arguments, open_bus
+
+    if not (speed >= 0 and math.isfinite(speed)):
+        raise ValueError(f"speed must be >= 0, got {speed}")
+    msgs = LogMessages(path)
+    iface, channel, kw, _ = bus_arguments(spec, settings)
+    if (iface or "") in ("socketcan", "virtual"):
+        kw.setdefault("fd", True)  # so that FD frames in the log can be sent
+    bus = open_bus(iface, channel, kw)
+    late = []
+    sent = errors = 0
+    last_error = ""
+    t_start = None
+
+    def scaled():
+        first = None
+        for m in msgs:
+            if m.is_error_frame:
+                continue
+            if first is None:
+                first = m.timestamp
+            if speed > 0:
+                m.timestamp = first + (m.timestamp - first) / speed
+            yield m
+
+    stream = can.MessageSync(scaled(), timestamps=True) if speed > 0 else scaled()
+    t_first = None
+    gc_was = gc.isenabled()
+    gc.disable()  # a collection in the middle of a timed replay is a late frame
+    try:
+        for m in stream:
+            now = time.perf_counter()
+            if t_first is None:
+                t_first, ts0, t_start = now, m.timestamp, now
+            m.channel = None
+            try:
+                bus.send(m, timeout=0.5)
+                sent += 1
+            except (can.CanError, OSError) as e:
+                errors += 1
+                last_error = _reason(e)
+            if speed > 0:
+                late.append(time.perf_counter() - (t_first + (m.timestamp - ts0)))
+    finally:
+        if gc_was:
+            gc.enable()
+        bus.shutdown()
+    dur = time.perf_counter() - t_start if t_start is not None else 0.0
+    lat = np.array(late) * 1e3 if late else np.zeros(1)
+    out = {
+        "bus": f"{iface}:{channel}",
+        "sent": sent,
+        "send_errors": errors,
+        "duration_s": dur,
+        "lateness_ms": {"p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99)),
+                        "max": float(lat.max())},
+        "log": msgs.report(),
+    }
+    if last_error:
+        out["last_error"] = last_error
+    return out
+
+
+# ---------------------------------------------------------------------------------- writing
+def candump_line(timestamp: float, channel: str, arbitration_id: int, data: bytes, is_extended=False, is_fd=False) -> str:
+    """One ``candump -L`` line: ``(sssssssss.uuuuuu) CHANNEL ID#DATA`` (FD: ``ID##<flags>DATA``)."""
+    sec = int(timestamp)
+    usec = int(round((timestamp - sec) * 1e6))
+    if usec >= 1000000:
+        sec, usec = sec + 1, usec - 1000000
+    ident = f"{arbitration_id:08X}" if is_extended else f"{arbitration_id:03X}"
+    sep = "##0" if is_fd else "#"
+    return f"({sec:010d}.{usec:06d}) {channel} {ident}{sep}{data.hex().upper()}\n"
+
+
+def write_sim_candump(path, chunk, can_format: str = "dbc", channel: str = "vcan0", node_id: Optional[int] = None,
+                      frame_spacing_s: float = 1e-4, speed: float = 1.0) -> int:
+    """Write a simulator run (SimChunk) as the ``candump -L`` log candump would have recorded
+    from the simulated IMU: time stamps are the sensor time at each sample's end, the frames of
+    one sample ``frame_spacing_s`` apart (about one classic frame's bus time at 1 Mbit/s).
+    ``speed`` > 1 compresses the log's time stamps (a player then sends the run that much
+    faster); the sensor times inside the frames, which the alignment uses, stay as they are.
+    Returns the number of frames written."""
+    if not speed > 0:
+        raise ValueError(f"speed must be positive, got {speed}")
+    t = np.asarray(chunk.t, dtype=float)
+    rate = 1.0 / float(np.median(np.diff(t))) if t.size > 1 else 100.0
+    if abs(rate - round(rate)) < 1e-6 * rate:
+        rate = float(round(rate))  # the simulator's 1/rate_hz exactly, as the live endpoint uses
+    dt = 1.0 / rate
+    fmt = (can_format or "dbc").lower()
+    if fmt == "dronecan":
+        from ..can.dronecan_imu import RawImuNode
+
+        node = RawImuNode(node_id or 42)
+        per = node.encode(t, chunk.gyro, chunk.accel, dt)
+        ext, fd = True, False
+    else:
+        enc = ImuFrameEncoder(node_id=node_id or 1, fd=fmt == "dbc-fd")
+        per = enc.encode_rates(t, chunk.gyro, chunk.accel, dt)
+        ext, fd = False, fmt == "dbc-fd"
+    spacing = min(frame_spacing_s, dt / speed / (max(len(p) for p in per) + 1)) if per else frame_spacing_s
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    n = 0
+    with open(tmp, "w", newline="\n") as f:
+        lines = []
+        for k, frames in enumerate(per):
+            t_end = (t[k] + 0.5 * dt) / speed
+            for j, (fid, data) in enumerate(frames):
+                lines.append(candump_line(t_end + j * spacing, channel, fid, data, ext, fd))
+            n += len(frames)
+            if len(lines) >= 20000:
+                f.write("".join(lines))
+                lines = []
+        f.write("".join(lines))
+    os.replace(tmp, path)
+    return n

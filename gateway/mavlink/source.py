@@ -1,0 +1,236 @@
+"""The MAVLink IMU source: HIGHRES_IMU over any MAVLink link -> ImuBatch.
+
+``MavlinkImuSource("udpin:127.0.0.1:14560", config)`` reads its link itself (no
+``recv_match`` polling), decodes with the dialect's ``parse_buffer`` through
+:class:`~rocketalign.gateway.mavlink.codec.FrameDecoder`, and returns the samples of ONE IMU:
+
+* it locks on to the first IMU heard (system id, component id, HIGHRES_IMU ``id``), or the one
+  configured (``imu_system_id``, ``imu_component_id``, ``imu_instance``); HIGHRES_IMU from any
+  other IMU is counted (``foreign_imu``) and reported once per IMU, never mixed in;
+* a HIGHRES_IMU whose ``fields_updated`` does not flag all gyro and accelerometer axes is
+  counted (``incomplete``) and dropped;
+* body FRD is turned into the core's RFU with :func:`rocketalign.align.frames.frd_to_rfu`, and
+  ``time_usec`` into seconds of the IMU's own clock;
+* sequence numbers of the locked IMU (all its messages share them) give ``seq_lost`` /
+  ``seq_reordered`` / ``seq_repeats``;
+* NaN/inf fields are passed on (the core drops and counts such rows), and counted per sensor
+  here (``gyro_nonfinite``, ``accel_nonfinite``) so health can be told per sensor.
+
+Time checks (repeats, backward stamps, gaps, clock resets) are the core's: one rule for every
+transport. All samples decoded from one ``read`` go out as one batch.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Optional
+
+import numpy as np
+
+from ...align.aligner import ImuBatch
+from ...align.frames import frd_to_rfu
+from . import dialect
+from ..imu_source import ImuSource
+from .codec import LinkPolicy, Packer, StreamDecoders, new_counters
+from .link import open_link
+from .settings import GatewaySettings
+
+FIELDS_GYRO_ACCEL = 0x3F  # HIGHRES_IMU_UPDATED_XACC .. _ZGYRO
+MAX_REPORTED_FOREIGN = 16
+
+
+def gateway_settings(settings) -> GatewaySettings:
+    """Accept the whole Config, a GatewaySettings, or None."""
+    if settings is None:
+        return GatewaySettings()
+    return getattr(settings, "gateway", settings)
+
+
+class HighresImuDecoder:
+    """HIGHRES_IMU messages -> samples of one IMU (seconds, rad/s and m/s^2, body RFU)."""
+
+    COUNTERS = ("samples", "foreign_imu", "incomplete", "seq_lost", "seq_reordered", "seq_repeats",
+                "gyro_nonfinite", "accel_nonfinite")
+
+    def __init__(self, settings: Optional[GatewaySettings] = None):
+        s = settings or GatewaySettings()
+        self.want = (s.imu_system_id, s.imu_component_id, s.imu_instance)
+        self.require_fields = s.require_fields_updated
+        self.locked = None  # (sysid, compid, instance)
+        self.counters = {k: 0 for k in self.COUNTERS}
+        self.events: list = []  # (severity name, text) for the owner to report
+        self._foreign: set = set()
+        self._last_seq = None
+        self._rows: list = []
+        self.msg_class = dialect.load().MAVLink_highres_imu_message
+
+    def _accepts(self, ident) -> bool:
+        ws, wc, wi = self.want
+        return (not ws or ident[0] == ws) and (not wc or ident[1] == wc) and (wi < 0 or ident[2] == wi)
+
+    def add(self, m) -> None:
+        hdr = m._header
+        ident = (hdr.srcSystem, hdr.srcComponent, m.id)
+        if ident != self.locked:
+            if self.locked is None and self._accepts(ident):
+                self.locked = ident
+                self.events.append(("INFO", "IMU %d/%d id %d locked on" % ident))
+            else:
+                self.counters["foreign_imu"] += 1
+                if ident not in self._foreign and len(self._foreign) < MAX_REPORTED_FOREIGN:
+                    self._foreign.add(ident)
+                    self.events.append(("WARNING", "2nd IMU %d/%d id %d ignored" % ident))
+                return
+        self.note_seq(hdr.seq)
+        if self.require_fields and (m.fields_updated & FIELDS_GYRO_ACCEL) != FIELDS_GYRO_ACCEL:
+            self.counters["incomplete"] += 1
+            return
+        self._rows.append((m.time_usec, m.xgyro, m.ygyro, m.zgyro, m.xacc, m.yacc, m.zacc))
+
+    def note_seq(self, seq: int) -> None:
+        """Sequence number of a frame from the locked IMU (any message: they share the counter)."""
+        if self._last_seq is None:
+            self._last_seq = seq
+            return
+        d = (seq - self._last_seq - 1) & 0xFF
+        if d == 0xFF:
+            self.counters["seq_repeats"] += 1
+        elif d >= 128:  # behind the newest: it came late (its slot was counted lost)
+            self.counters["seq_reordered"] += 1
+            if self.counters["seq_lost"]:
+                self.counters["seq_lost"] -= 1
+        else:
+            self.counters["seq_lost"] += d
+            self._last_seq = seq
+
+    def note_other(self, m) -> None:
+        hdr = m._header
+        if self.locked is not None and hdr.srcSystem == self.locked[0] and hdr.srcComponent == self.locked[1]:
+            self.note_seq(hdr.seq)
+
+    def take_batch(self) -> Optional[ImuBatch]:
+        if not self._rows:
+            return None
+        rows, self._rows = self._rows, []
+        arr = np.array(rows, dtype=float)
+        ga = frd_to_rfu(arr[:, 1:7].reshape(-1, 2, 3))  # gyro and accel in one call
+        gyro, accel = ga[:, 0], ga[:, 1]
+        bad = ~np.isfinite(ga).all(axis=2)
+        self.counters["samples"] += len(rows)
+        if bad.any():
+            self.counters["gyro_nonfinite"] += int(bad[:, 0].sum())
+            self.counters["accel_nonfinite"] += int(bad[:, 1].sum())
+        return ImuBatch(arr[:, 0] * 1e-6, gyro, accel)
+
+
+class MavlinkImuSource(ImuSource):
+    """An IMU that sends HIGHRES_IMU over a MAVLink link (udpin/udpout/tcpin/tcp/serial)."""
+
+    HEARTBEAT_S = 1.0
+
+    def __init__(self, spec: str, settings=None):
+        self.spec = spec
+        self.settings = gateway_settings(settings)
+        self.link = open_link(spec, self.settings)
+        self.ml = dialect.load()
+        self.decoder_counters = new_counters()
+        self.rejected_types: dict = {}
+        self.policy = LinkPolicy(None, self.settings.policy_for(spec, imu=True), self.settings.accept_mavlink1)
+        self.imu = HighresImuDecoder(self.settings)
+        self.packer: Optional[Packer] = None
+        self.tap_in = None
+        self.tap_out = None
+        self.streams = StreamDecoders(self.decoder_counters, self.policy, None, self.rejected_types)
+        self._hri = self.ml.MAVLink_highres_imu_message
+        self._hb = self.ml.MAVLink_heartbeat_message
+        self.other_messages: dict = {}
+        self.imu_heartbeats = 0
+        self.last_sample_mono: Optional[float] = None
+        self._next_hb = 0.0
+
+    # ------------------------------------------------------------------ wiring
+    def attach(self, packer: Optional[Packer] = None, signing=None, tap_in=None, tap_out=None) -> None:
+        """Used by the gateway: share its packer (ids, sequence, signing) and its tlog."""
+        self.packer = packer
+        if signing is not None:
+            self.policy.signing = signing
+        self.tap_in, self.tap_out = tap_in, tap_out
+        self.streams.set_tap(tap_in)
+
+    def fileno(self) -> int:
+        return self.link.fileno()
+
+    @property
+    def address(self) -> str:
+        return self.link.address
+
+    # ------------------------------------------------------------------ input
+    def read(self, timeout_s: float = 0.0) -> list:
+        self.link.wait(timeout_s)
+        now = time.monotonic()
+        self.service(now)
+        self._take(self.streams.read(self.link))
+        batch = self.imu.take_batch()
+        if batch is None:
+            return []
+        self.last_sample_mono = now
+        return [batch]
+
+    def ingest(self, sid, data: bytes, datagram: bool) -> None:
+        """Decode bytes of one stream of the link (what ``read`` does with what arrives)."""
+        self._take(self.streams.feed(sid, data, datagram))
+
+    def _take(self, msgs) -> None:
+        hri, imu = self._hri, self.imu
+        for m in msgs:
+            if type(m) is hri:
+                imu.add(m)
+            else:
+                imu.note_other(m)
+                self._other(m)
+
+    def _other(self, m):
+        name = m.get_type()
+        self.other_messages[name] = self.other_messages.get(name, 0) + 1
+        if type(m) is self._hb:
+            self.imu_heartbeats += 1
+
+    def service(self, now: float) -> None:
+        self.link.service(now)
+        if now >= self._next_hb:
+            # some IMU bridges stream only to a peer they have heard from (udpout/tcp from our side)
+            self._next_hb = now + self.HEARTBEAT_S
+            if self.packer is None:
+                self.packer = Packer(self.settings.system_id, self.settings.component_id)
+            ml = self.ml
+            msg = self.packer.mav.heartbeat_encode(ml.MAV_TYPE_ROCKET, ml.MAV_AUTOPILOT_GENERIC, 0, 0, ml.MAV_STATE_ACTIVE)
+            buf = self.packer.pack(msg)
+            if self.tap_out is not None:
+                self.tap_out(buf)
+            self.link.send(buf)
+
+    def drain_events(self) -> list:
+        ev, self.imu.events = self.imu.events, []
+        return ev
+
+    # ------------------------------------------------------------------ status
+    def age_s(self, now: Optional[float] = None) -> float:
+        if self.last_sample_mono is None:
+            return float("inf")
+        return (time.monotonic() if now is None else now) - self.last_sample_mono
+
+    def healthy(self) -> bool:
+        return self.age_s() <= self.settings.imu_timeout_s
+
+    def counters(self) -> dict:
+        out = dict(self.decoder_counters)
+        out.update(self.imu.counters)
+        out["imu_heartbeats"] = self.imu_heartbeats
+        out["other_messages"] = sum(self.other_messages.values())
+        out["rejected_types"] = dict(self.rejected_types)
+        out["link"] = self.link.status()
+        out["locked"] = None if self.imu.locked is None else list(self.imu.locked)
+        return out
+
+    def close(self) -> None:
+        self.link.close()

@@ -1,0 +1,131 @@
+"""UDP links: ``udpin`` (server: learns its peers from what they send) and ``udpout`` (client).
+
+Each datagram is a chunk of its own (``datagram = True``): a frame cut off at the end of one
+datagram is never glued to the start of the next. Receive buffers are enlarged (kHz IMU
+streams arrive in bursts when the gateway is descheduled) and sends never block: a datagram
+the kernel cannot take is dropped and counted.
+"""
+
+from __future__ import annotations
+
+import collections
+import errno
+import socket
+
+from .link import Endpoint, Link, resolve, setting, tune_socket
+
+MAX_DATAGRAMS_PER_RECV = 512  # bound one recv() so that outputs are not starved by a flood
+RCVBUF_DEFAULT = 4 << 20
+
+
+class _UdpLink(Link):
+    datagram = True
+
+    def __init__(self, endpoint: Endpoint, settings=None):
+        super().__init__(endpoint, settings)
+        fam, self._addr = resolve(endpoint.host, endpoint.port, socket.SOCK_DGRAM)
+        self.sock = socket.socket(fam, socket.SOCK_DGRAM)
+        self.sock.setblocking(False)
+        self.rcvbuf = tune_socket(self.sock, int(setting(settings, "rcvbuf_bytes", RCVBUF_DEFAULT)),
+                                  int(setting(settings, "sndbuf_bytes", 1 << 20)))
+        self.counters.update({"refused": 0})
+
+    def fileno(self) -> int:
+        return self.sock.fileno()
+
+    def _sendto(self, data, addr) -> None:
+        try:
+            if addr is None:
+                self.sock.send(data)
+            else:
+                self.sock.sendto(data, addr)
+            self.counters["sends"] += 1
+            self.counters["bytes_out"] += len(data)
+        except BlockingIOError:
+            self.counters["tx_dropped"] += 1
+        except ConnectionRefusedError:
+            # ICMP port unreachable from an earlier datagram: nobody listens there (yet)
+            self.counters["refused"] += 1
+        except OSError:
+            self.counters["send_errors"] += 1
+
+    def _recv_all(self):
+        out = []
+        for _ in range(MAX_DATAGRAMS_PER_RECV):
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                break
+            except ConnectionRefusedError:
+                self.counters["refused"] += 1
+                continue
+            except OSError as e:
+                if e.errno in (errno.EAGAIN, errno.EWOULDBLOCK):
+                    break
+                self.counters["send_errors"] += 1
+                break
+            self.counters["chunks_in"] += 1
+            self.counters["bytes_in"] += len(data)
+            out.append((addr, data))
+        return out
+
+    def status(self) -> dict:
+        return {**super().status(), "rcvbuf_bytes": self.rcvbuf}
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+class UdpInLink(_UdpLink):
+    """Bind HOST:PORT; send to every peer heard from (the most recent ``udp_max_peers``)."""
+
+    def __init__(self, endpoint: Endpoint, settings=None):
+        super().__init__(endpoint, settings)
+        self.sock.bind(self._addr)
+        host, port = self.sock.getsockname()[:2]
+        self.endpoint = Endpoint("udpin", host=host, port=port, spec=endpoint.spec)
+        self.max_peers = int(setting(settings, "udp_max_peers", 8))
+        self.peers: collections.OrderedDict = collections.OrderedDict()
+        self.counters.update({"peers_seen": 0, "peers_evicted": 0})
+
+    @property
+    def address(self) -> str:
+        return str(self.endpoint)
+
+    def recv(self) -> list:
+        out = self._recv_all()
+        for addr, _ in out:
+            if addr in self.peers:
+                self.peers.move_to_end(addr)
+            else:
+                self.peers[addr] = True
+                self.counters["peers_seen"] += 1
+                while len(self.peers) > self.max_peers:
+                    old, _ = self.peers.popitem(last=False)
+                    self.counters["peers_evicted"] += 1
+                    self._closed_streams.append(old)
+        return out
+
+    def send(self, data: bytes) -> None:
+        for addr in self.peers:
+            self._sendto(data, addr)
+
+    def connected(self) -> bool:
+        return bool(self.peers)
+
+    def status(self) -> dict:
+        return {**super().status(), "peers": [f"{a[0]}:{a[1]}" for a in self.peers]}
+
+
+class UdpOutLink(_UdpLink):
+    """Send to HOST:PORT. The socket is connected, so the kernel delivers only that peer's replies."""
+
+    def __init__(self, endpoint: Endpoint, settings=None):
+        super().__init__(endpoint, settings)
+        self.sock.connect(self._addr)
+
+    def recv(self) -> list:
+        return self._recv_all()
+
+    def send(self, data: bytes) -> None:
+        self._sendto(data, None)

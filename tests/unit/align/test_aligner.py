@@ -1,0 +1,240 @@
+"""One code path for streaming and batch, and every kind of bad input: counted, reported, and
+never a silently wrong attitude."""
+
+import math
+
+import numpy as np
+import pytest
+
+from rocketalign.align.aligner import Aligner, ImuBatch
+from rocketalign.align.config import AlignConfig
+from rocketalign.align.rotations import rotvec_from_dcm
+from rocketalign.sim.imu import SimulatedImu
+from rocketalign.sim.scenario import preset
+from rocketalign.tools.cli.common import align_config_for
+from rocketalign.tools.paper.report import attitude_errors, scenario_floors
+
+SC = preset("paper")
+
+
+@pytest.fixture(scope="module")
+def run():
+    imu = SimulatedImu(SC, 3)
+    return imu, imu.next_chunk(imu.n_total)
+
+
+def cfg_short(**kw):
+    # a 200 s alignment keeps the streaming tests quick; same pipeline
+    return align_config_for(SC).replace(alignment_duration_s=200.0, **kw)
+
+
+def ang(c1, c2):
+    return float(np.linalg.norm(rotvec_from_dcm(c1 @ c2.T)))
+
+
+def final_errors(al, imu):
+    s = al.solution()
+    return s, attitude_errors(s.c_b_n, imu.truth_at(s.time_s)[0][0])
+
+
+def within_bounds(e, sc=SC):
+    return (
+        abs(e["pitch_arcsec"]) <= 3.0
+        and abs(e["roll_arcsec"]) <= 3.0
+        and abs(e["heading_arcmin"]) <= scenario_floors(sc)["heading_arcmin"] + 0.5
+    )
+
+
+def test_one_sample_pushes_equal_one_push_equal_random_chunks(run):
+    imu, d = run
+    n = int(230 * 100)
+    t, g, a = d.t[:n], d.gyro[:n], d.accel[:n]
+    big = Aligner(cfg_short())
+    big.push(t, g, a)
+    ones = Aligner(cfg_short())
+    for i in range(n):
+        ones.push(t[i], g[i], a[i])  # scalars and 1-d rows are accepted too
+    rnd = Aligner(cfg_short())
+    rng = np.random.default_rng(0)
+    i = 0
+    while i < n:
+        j = min(n, i + int(rng.integers(1, 700)))
+        rnd.push(ImuBatch(t[i:j], g[i:j], a[i:j]))
+        i = j
+    sb, so, sr = big.solution(), ones.solution(), rnd.solution()
+    assert sb.phase == so.phase == sr.phase == "aligned"
+    assert sb.time_s == so.time_s == sr.time_s
+    for s in (so, sr):
+        assert ang(s.c_b_n, sb.c_b_n) < 1e-12
+        assert ang(s.coarse_c_b_n, sb.coarse_c_b_n) < 1e-12
+        assert np.allclose(s.gyro_drift_dph, sb.gyro_drift_dph, rtol=0, atol=1e-10)
+        assert np.allclose(s.gyro_drift_sigma_dph, sb.gyro_drift_sigma_dph, rtol=1e-9)
+        assert s.counters == sb.counters
+    ev = lambda al: [(e.kind, e.message, round(e.time_s, 6)) for e in al.events]
+    assert ev(big) == ev(ones) == ev(rnd)
+    assert [e[1] for e in ev(big) if e[0] == "phase"] == ["phase warmup", "phase coarse", "phase fine", "phase aligned"]
+
+
+def test_nan_and_inf_rows_are_dropped_counted_and_bridged(run):
+    imu, d = run
+    g, a = d.gyro.copy(), d.accel.copy()
+    rng = np.random.default_rng(5)
+    bad = np.zeros(d.t.size, bool)
+    bad[rng.choice(np.arange(10, d.t.size - 10), size=d.t.size // 100, replace=False)] = True
+    bad &= ~(np.roll(bad, 1) | np.roll(bad, -1) | np.roll(bad, 2) | np.roll(bad, -2))  # isolated drops
+    cols = rng.integers(0, 6, d.t.size)
+    for i in np.flatnonzero(bad):
+        (g if cols[i] < 3 else a)[i, cols[i] % 3] = [np.nan, np.inf, -np.inf][i % 3]
+    al = Aligner(align_config_for(SC))
+    al.push(d.t, g, a)
+    s, e = final_errors(al, imu)
+    c = s.counters
+    assert c["nonfinite"] == bad.sum()
+    assert c["gaps_bridged"] == bad.sum() and c["samples_missing"] == bad.sum()
+    assert c["gap_restarts"] == 0 and c["restarts"] == 0
+    assert within_bounds(e), e
+    assert any(ev.kind == "fault" and "NaN" in ev.message for ev in al.events)
+
+
+def test_repeated_duplicated_and_backward_stamps(run):
+    imu, d = run
+    n = 23000
+    t, g, a = d.t[:n].copy(), d.gyro[:n].copy(), d.accel[:n].copy()
+    clean = Aligner(cfg_short())
+    clean.push(t, g, a)
+    # insert exact duplicates, repeated stamps with new values, and stamps that step back
+    rows = []
+    dup = rep = back = 0
+    for i in range(n):
+        rows.append((t[i], g[i], a[i]))
+        if i % 97 == 5:
+            rows.append((t[i], g[i], a[i]))
+            dup += 1
+        elif i % 89 == 7:
+            rows.append((t[i], g[i] * 1.001, a[i]))
+            rep += 1
+        elif i % 83 == 9:
+            rows.append((t[i] - 0.5, g[i], a[i]))
+            back += 1
+    tt = np.array([r[0] for r in rows])
+    al = Aligner(cfg_short())
+    al.push(tt, np.array([r[1] for r in rows]), np.array([r[2] for r in rows]))
+    c = al.counters
+    assert (c["duplicates"], c["time_repeats"], c["time_backwards"]) == (dup, rep, back)
+    assert c["samples_accepted"] == n and c["restarts"] == 0
+    assert ang(al.solution().c_b_n, clean.solution().c_b_n) < 1e-12  # nothing of it reached the math
+
+
+def test_source_clock_reset_restarts_on_the_new_clock(run):
+    imu, d = run
+    n1 = 5000
+    al = Aligner(cfg_short())
+    al.push(d.t[:n1], d.gyro[:n1], d.accel[:n1])
+    # the IMU reboots: its time starts again at 0 (and its data continues)
+    t2 = d.t[n1:] - d.t[n1]
+    al.push(t2[:21000], d.gyro[n1 : n1 + 21000], d.accel[n1 : n1 + 21000])
+    s = al.solution()
+    assert s.counters["time_resets"] == 1 and s.restarts == 1
+    assert s.phase == "aligned" and s.time_s == pytest.approx(209.9)  # propagating since 200 s
+    assert s.coarse_time_s == pytest.approx(120.0)  # on the new clock
+    assert any(e.kind == "restart" and "clock" in e.message for e in al.events)
+    # the new alignment is a proper one
+    e = attitude_errors(s.c_b_n, imu.truth_at(d.t[n1] + s.time_s)[0][0])
+    assert abs(e["pitch_arcsec"]) < 5 and abs(e["roll_arcsec"]) < 5 and abs(e["heading_arcmin"]) < 4
+
+
+def test_gaps_short_are_bridged_long_restart(run):
+    imu, d = run
+    keep = np.ones(d.t.size, bool)
+    keep[3000:3004] = False  # 0.04 s missing: bridged
+    keep[8000:8100] = False  # 1 s missing: the rotation in between is unknown -> restart
+    al = Aligner(cfg_short())
+    al.push(d.t[keep][:30000], d.gyro[keep][:30000], d.accel[keep][:30000])
+    c = al.counters
+    assert c["gaps_bridged"] == 1 and c["samples_missing"] == 4
+    assert c["gap_restarts"] == 1 and c["restarts"] == 1
+    s = al.solution()
+    assert s.phase == "aligned"
+    assert s.coarse_time_s == pytest.approx(81.0 + 120.0)  # the second alignment started after the gap
+    e = attitude_errors(s.c_b_n, imu.truth_at(s.time_s)[0][0])
+    assert abs(e["pitch_arcsec"]) < 5 and abs(e["heading_arcmin"]) < 4
+
+
+def test_rate_change_is_reported_and_harmless():
+    sc = preset("paper", rate_hz=200.0)
+    imu = SimulatedImu(sc, 2)
+    d = imu.next_chunk(imu.n_total)
+    keep = np.ones(d.t.size, bool)
+    keep[: 300 * 200 : 2] = False  # 100 Hz for the first 300 s, then 200 Hz
+    al = Aligner(align_config_for(sc))
+    al.push(d.t[keep], d.gyro[keep], d.accel[keep])
+    s, e = final_errors(al, imu)
+    assert s.counters["rate_changes"] == 1 and s.restarts == 0
+    assert within_bounds(e, sc), e
+
+
+def test_implausible_values_and_motion(run):
+    imu, d = run
+    g, a = d.gyro[:20000].copy(), d.accel[:20000].copy()
+    g[1000] = [1e6, 0, 0]  # a stuck/garbage register
+    a[2000] = [0, 0, 1e4]
+    g[5000:5003] = [0.5, 0.0, 0.0]  # a knock: real motion beyond a swaying pad
+    al = Aligner(cfg_short())
+    al.push(d.t[:20000], g, a)
+    c = al.counters
+    assert c["implausible"] == 2 and c["motion_samples"] == 3
+    assert any("motion" in e.message for e in al.events)
+
+
+def test_wrong_shapes_and_bad_sites():
+    al = Aligner()
+    with pytest.raises(ValueError):
+        al.push(np.zeros(3), np.zeros((3, 2)), np.zeros((3, 3)))
+    with pytest.raises(ValueError):
+        al.push(np.zeros((3, 1, 1)), np.zeros((3, 3)), np.zeros((3, 3)))
+    with pytest.raises(TypeError):
+        al.push(np.zeros(3))
+    for lat in (85.0, -89.0, 90.0):
+        with pytest.raises(ValueError, match="poles"):
+            Aligner(AlignConfig(lat_deg=lat))
+    assert al.solution().phase == "waiting" and not al.solution().valid
+
+
+def test_after_alignment_the_attitude_is_propagated_with_the_drift_removed():
+    sc = preset("paper", duration_s=1500.0)
+    imu = SimulatedImu(sc, 6)
+    d = imu.next_chunk(imu.n_total)
+    al = Aligner(align_config_for(sc).replace(alignment_duration_s=900.0))
+    al.push(d.t, d.gyro, d.accel)
+    s = al.solution()
+    assert s.phase == "aligned" and s.time_s == pytest.approx(1500.0)
+    e = attitude_errors(s.c_b_n, imu.truth_at(s.time_s)[0][0])
+    # 600 s more of pure propagation: only the unobservable east drift (0.0037 °/h) acts
+    assert abs(e["pitch_arcsec"]) < 3.5 and abs(e["roll_arcsec"]) < 3.5
+    assert abs(e["heading_arcmin"]) < scenario_floors(sc)["heading_arcmin"] + 0.5
+    # without drift removal the tilt would have walked off by ~0.01 °/h x 600 s = 6"
+    latest = al.solution(latest=True)
+    assert latest.time_s == pytest.approx(1500.0)
+
+
+def test_restart_with_new_config_and_command(run):
+    imu, d = run
+    al = Aligner(cfg_short())
+    al.push(d.t[:5000], d.gyro[:5000], d.accel[:5000])
+    al.restart("operator", config=cfg_short(coarse_duration_s=60.0))
+    assert al.phase == "waiting" and al.counters["restarts"] == 1
+    al.push(d.t[5000:15000], d.gyro[5000:15000], d.accel[5000:15000])
+    assert al.solution().coarse_time_s == pytest.approx(d.t[5000] + 60.0)
+
+
+def test_pushed_buffers_may_be_reused_by_the_caller(run):
+    imu, d = run
+    n = 15000
+    ref = Aligner(cfg_short())
+    ref.push(d.t[:n], d.gyro[:n], d.accel[:n])
+    al = Aligner(cfg_short())
+    bt, bg, ba = np.empty(3), np.empty((3, 3)), np.empty((3, 3))  # one reused decode buffer
+    for i in range(0, n, 3):
+        bt[:], bg[:], ba[:] = d.t[i : i + 3], d.gyro[i : i + 3], d.accel[i : i + 3]
+        al.push(bt, bg, ba)
+    assert ang(al.solution().c_b_n, ref.solution().c_b_n) < 1e-12

@@ -1,0 +1,109 @@
+"""tlog: the format MAVProxy writes and mavlogdump.py reads; HIGHRES_IMU back out for replay."""
+
+import os
+import struct
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rocketalign.align.frames import rfu_to_frd
+from rocketalign.gateway.mavlink import dialect
+from rocketalign.gateway.logs.tlog import TlogWriter, iter_frames, read_imu_batches
+from rocketalign.sim.imu import SimulatedImu
+from rocketalign.tools.sim_imu.mavlink import MavlinkImuStreamer
+from rocketalign.sim.scenario import preset
+from rocketalign.tools.cli.main import main
+
+ml = dialect.load()
+
+
+class _Null:
+    def send(self, data):
+        pass
+
+
+def write_sim_tlog(path, seconds=30.0, rate=100.0, extra=None):
+    sc = preset("paper", duration_s=seconds, rate_hz=rate)
+    ch = SimulatedImu(sc, 3).next_chunk(10 ** 7)
+    enc = MavlinkImuStreamer(_Null())
+    w = TlogWriter(path)
+    g, a = rfu_to_frd(ch.gyro), rfu_to_frd(ch.accel)
+    t_wall = 1.7e9
+    for k in range(ch.t.size):
+        w.write(enc.encode(float(ch.t[k]), g[k], a[k]), t_wall + ch.t[k])
+        if extra is not None and k % 100 == 0:
+            w.write(extra, t_wall + ch.t[k])
+    w.close()
+    return sc, ch
+
+
+def test_record_layout_big_endian_microseconds(tmp_path):
+    p = tmp_path / "x.tlog"
+    w = TlogWriter(p)
+    pk_frame = MavlinkImuStreamer(_Null()).heartbeat()
+    w.write(pk_frame, 1700000000.123456)
+    w.close()
+    data = p.read_bytes()
+    assert struct.unpack(">Q", data[:8])[0] == 1700000000123456 and data[8:] == pk_frame
+    assert list(iter_frames(p)) == [(pytest.approx(1700000000.123456), pk_frame)]
+
+
+def test_mavlogdump_reads_our_tlog(tmp_path):
+    p = tmp_path / "run.tlog"
+    write_sim_tlog(p, seconds=5.0, extra=MavlinkImuStreamer(_Null()).heartbeat())
+    import pymavlink
+
+    tool = Path(pymavlink.__file__).parent / "tools" / "mavlogdump.py"
+    out = subprocess.run([sys.executable, str(tool), "--types", "HIGHRES_IMU,HEARTBEAT", str(p)],
+                         capture_output=True, text=True, timeout=120, env=dict(os.environ, MAVLINK20="1"))
+    assert out.returncode == 0, out.stderr
+    lines = out.stdout.splitlines()
+    assert sum("HIGHRES_IMU" in ln for ln in lines) == 501 and sum("HEARTBEAT" in ln for ln in lines) == 6
+    # and pymavlink's own tlog reader sees our time stamps
+    from pymavlink import mavutil
+
+    mlog = mavutil.mavlink_connection(str(p))
+    m = mlog.recv_match(type="HIGHRES_IMU")
+    assert m.time_usec == 0 and abs(m._timestamp - 1.7e9) < 1e-3
+
+
+def test_read_imu_batches_gives_the_samples_back(tmp_path):
+    p = tmp_path / "run.tlog"
+    sc, ch = write_sim_tlog(p, seconds=20.0)
+    r = read_imu_batches(p)
+    batches = list(r)
+    t = np.concatenate([b.t for b in batches])
+    g = np.concatenate([b.gyro for b in batches])
+    a = np.concatenate([b.accel for b in batches])
+    assert np.allclose(t, ch.t, atol=1e-9)
+    assert np.allclose(g, ch.gyro.astype(np.float32), rtol=1e-6, atol=1e-12)  # HIGHRES_IMU carries float32
+    assert np.allclose(a, ch.accel.astype(np.float32), rtol=1e-6)
+    rep = r.report()
+    assert rep["locked_imu"] == [1, 200, 0] and rep["imu"]["samples"] == ch.t.size
+
+
+def test_damaged_tlog_is_read_around_the_damage(tmp_path):
+    p = tmp_path / "run.tlog"
+    write_sim_tlog(p, seconds=5.0)
+    data = bytearray(p.read_bytes())
+    rec = 8 + len(MavlinkImuStreamer(_Null()).encode(0.0, [0, 0, 0], [0, 0, -9.8]))
+    data[rec * 100:rec * 100] = os.urandom(333)  # garbage between two records
+    data = data[:-17]  # and a cut-off last record
+    q = tmp_path / "damaged.tlog"
+    q.write_bytes(bytes(data))
+    r = read_imu_batches(q)
+    n = sum(len(b) for b in r)
+    rep = r.report()
+    assert 495 <= n <= 500
+    assert rep["records"]["resyncs"] >= 1 and rep["records"]["truncated_end"] == 1
+
+
+def test_replay_command_aligns_from_a_tlog(tmp_path, capsys):
+    p = tmp_path / "run.tlog"
+    write_sim_tlog(p, seconds=150.0)
+    assert main(["replay", str(p), "--json", str(tmp_path / "r.json"), "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    assert "phase fine" in out and "15001/15001 samples accepted" in out

@@ -1,0 +1,480 @@
+"""``rocketalign bench-mavlink``: the gateway's speed figures, measured end to end on loopback.
+
+1. For each rate (default 1000 and 2000 Hz): a sender process streams the paper scenario's
+   samples as HIGHRES_IMU, one per datagram as an IMU bridge sends them, to a gateway process;
+   a listener (this process) receives ATTITUDE_QUATERNION. The first 12 s are the core's
+   warm-up (no attitude yet); the figures cover the ``--duration`` s (default 60) after it.
+   Reported: messages lost (sent - taken by the gateway, and the kernel's drop count),
+   IMU-to-ATTITUDE_QUATERNION latency p50/p99 (from the sample leaving the sender to the
+   attitude that includes it arriving at the listener; the attitude's ``time_boot_ms`` is the
+   sample's sensor time), gateway CPU % of one core, CPU per message.
+2. The same 1 kHz stream through MAVProxy forwarding it (``--master udpin --out udpout``):
+   messages lost and CPU per message, for comparison.
+3. A decoder fuzz: ``--fuzz N`` hostile inputs (default 1,000,000) through every input path of
+   a real Gateway (IMU and ground-station decoders, HIGHRES_IMU decoding into the aligner,
+   parameter and command handling), in two worker processes: with atheris (coverage-guided
+   libFuzzer; ``pip install atheris``) when installed, else with hypothesis.
+
+All traffic stays on 127.0.0.1; every loop is bounded; only processes started here are ended.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import os
+import shutil
+import struct
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+CLK_TCK = os.sysconf("SC_CLK_TCK")
+WARMUP_S = 12.0  # sensor seconds before the first attitude (the core's 10 s warm-up), not measured
+
+
+def add_arguments(p):
+    p.add_argument("--duration", type=float, default=60.0, metavar="S", help="stream length per run (default 60)")
+    p.add_argument("--rates", default="1000,2000", metavar="HZ,HZ", help="HIGHRES_IMU rates (default 1000,2000)")
+    p.add_argument("--mavproxy", choices=("auto", "off"), default="auto", help="also measure MAVProxy forwarding 1 kHz")
+    p.add_argument("--fuzz", type=int, default=1_000_000, metavar="N", help="decoder fuzz inputs (0: skip)")
+    p.add_argument("--fuzz-workers", type=int, default=2)
+    p.add_argument("--fuzz-engine", choices=("auto", "atheris", "hypothesis"), default="auto",
+                   help="auto: atheris (coverage-guided) if installed, else hypothesis")
+    p.add_argument("--json", metavar="OUT.json", help="write the figures as JSON")
+
+
+# ---------------------------------------------------------------------------------- helpers
+def cpu_seconds(pid: int) -> float:
+    with open(f"/proc/{pid}/stat") as f:
+        parts = f.read().rsplit(")", 1)[1].split()
+    return (int(parts[11]) + int(parts[12])) / CLK_TCK  # utime + stime
+
+
+def udp_drops(port: int) -> int:
+    """Datagrams the kernel dropped on a UDP socket bound to ``port`` (receive buffer full)."""
+    total = 0
+    for name in ("/proc/net/udp", "/proc/net/udp6"):
+        try:
+            lines = Path(name).read_text().splitlines()[1:]
+        except OSError:
+            continue
+        for ln in lines:
+            f = ln.split()
+            if int(f[1].rsplit(":", 1)[1], 16) == port:
+                total += int(f[-1])
+    return total
+
+
+def make_frames(rate_hz: float, duration_s: float):
+    """The paper scenario at ``rate_hz`` as HIGHRES_IMU frames plus a HEARTBEAT each second."""
+    from ..sim_imu.mavlink import MavlinkImuStreamer
+    from ...sim.imu import SimulatedImu
+    from ...sim.scenario import preset
+    from ...align.frames import rfu_to_frd
+
+    sc = preset("paper", rate_hz=rate_hz, duration_s=duration_s)
+    ch = SimulatedImu(sc, 1).next_chunk(int(round(duration_s * rate_hz)))
+
+    class _Null:
+        def send(self, data):
+            pass
+
+    enc = MavlinkImuStreamer(_Null())
+    g, a = rfu_to_frd(ch.gyro), rfu_to_frd(ch.accel)
+    frames = [enc.encode(float(ch.t[k]), g[k], a[k]) for k in range(ch.t.size)]
+    return sc, ch.t.copy(), frames, enc.heartbeat()
+
+
+def _sender(addr, frames, heartbeat, rate_hz, send_times, start_evt, t_start):
+    """Child process: one datagram per sample at ``rate_hz``, send times into shared memory."""
+    import socket
+
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 1 << 20)
+    start_evt.wait(30)
+    t0 = t_start.value
+    dt = 1.0 / rate_hz
+    per_hb = int(rate_hz)
+    pc = time.perf_counter
+    for k, fr in enumerate(frames):
+        delay = t0 + k * dt - pc()
+        if delay > 0:
+            time.sleep(delay)  # no spinning: the sender must not eat the gateway's CPU
+        send_times[k] = pc()
+        try:
+            s.sendto(fr, addr)
+        except OSError:
+            send_times[k] = float("nan")
+        if k % per_hb == 0:
+            s.sendto(heartbeat, addr)
+    s.close()
+
+
+def _stream(addr, frames, heartbeat, rate_hz, lead_s=0.5):
+    """Start a sender process; returns (process, shared send-time array, start time)."""
+    ctx = mp.get_context("fork")
+    send_times = ctx.Array("d", len(frames), lock=False)
+    evt = ctx.Event()
+    t_start = ctx.Value("d", 0.0, lock=False)
+    p = ctx.Process(target=_sender, args=(addr, frames, heartbeat, rate_hz, send_times, evt, t_start), daemon=True)
+    p.start()
+    t_start.value = time.perf_counter() + lead_s
+    evt.set()
+    return p, send_times, t_start.value
+
+
+# ---------------------------------------------------------------------------------- gateway run
+def bench_gateway(rate_hz: float, duration_s: float, workdir: Path) -> dict:
+    from ...config import Config
+    from ...gateway.mavlink.client import MavlinkClient
+    from ...gateway.loop import GatewayProcess
+    from ..cli.common import align_config_for
+
+    # the attitude exists once the core has 10 s of data: measure from 1 s after it appears
+    sc, t, frames, hb = make_frames(rate_hz, duration_s + WARMUP_S)
+    cfg = Config()
+    cfg.align = align_config_for(sc.replace(duration_s=900.0))
+    cfg_path = workdir / f"gw_{int(rate_hz)}.toml"
+    cfg.save(cfg_path)
+    lis = MavlinkClient("udpin:127.0.0.1:0")
+    q_recv, q_tms = [], []
+    aq_cls = lis.ml.MAVLink_attitude_quaternion_message
+    pc = time.perf_counter
+
+    def on_msg(m, _now):
+        if type(m) is aq_cls:
+            q_recv.append(pc())
+            q_tms.append(m.time_boot_ms)
+
+    lis.on_message = on_msg
+    gw = GatewayProcess(["--imu", "udpin:127.0.0.1:0", "--gcs", f"udpout:{lis.address.split(':', 1)[1]}",
+                         "--config", cfg_path, "--quiet"], workdir)
+    try:
+        imu_port = gw.port()
+        sender, send_times, t0 = _stream(("127.0.0.1", imu_port), frames, hb, rate_hz)
+        w0 = cpu0 = None
+        while sender.is_alive() and pc() < t0 + duration_s + WARMUP_S + 30:
+            lis.poll(0.05)
+            if w0 is None and q_recv and pc() >= q_recv[0] + 1.0:
+                cpu0, w0 = cpu_seconds(gw.pid), pc()
+        cpu1, w1 = cpu_seconds(gw.pid), pc()
+        lis.run_for(0.5)
+        drops = udp_drops(imu_port)
+        sender.join(5)
+    finally:
+        gw.stop()
+        lis.close()
+    if w0 is None:
+        raise RuntimeError("no ATTITUDE_QUATERNION from the gateway")
+    summary = gw.summary()
+    src = (summary.get("sources") or [{}])[0]
+    sent = int(np.isfinite(np.frombuffer(send_times, dtype=float)).sum())
+    st = np.frombuffer(send_times, dtype=float)
+    # latency: an attitude stamped time_boot_ms refers to the newest sample with that stamp;
+    # at 2 kHz a millisecond holds two samples: take the earlier (the conservative choice)
+    recv = np.asarray(q_recv)
+    tms = np.asarray(q_tms, dtype=float)
+    k = np.ceil((tms - 0.5) * rate_hz / 1000.0 - 1e-9).astype(int)
+    ok = (k >= 0) & (k < st.size) & (recv >= w0) & (recv <= w1)
+    lat = (recv[ok] - st[k[ok]]) * 1e3
+    lat = lat[np.isfinite(lat)]
+    wall = w1 - w0
+    taken = int(src.get("samples", 0))
+    in_window = int(((st >= w0) & (st <= w1)).sum())
+    return {
+        "rate_hz": rate_hz, "duration_s": duration_s, "sent": sent, "taken_by_gateway": taken,
+        "lost": sent - taken, "kernel_drops": drops,
+        "core_samples_missing": summary.get("solution", {}).get("counters", {}).get("samples_missing"),
+        "seq_lost": src.get("seq_lost"),
+        "attitude_messages": int(recv.size), "attitude_rate_hz": float(ok.sum() / wall), "window_s": wall,
+        "latency_ms_p50": float(np.percentile(lat, 50)) if lat.size else None,
+        "latency_ms_p99": float(np.percentile(lat, 99)) if lat.size else None,
+        "latency_ms_max": float(lat.max()) if lat.size else None,
+        "gateway_cpu_percent": 100.0 * (cpu1 - cpu0) / wall,
+        "cpu_us_per_message": 1e6 * (cpu1 - cpu0) / max(in_window, 1),
+    }
+
+
+# ---------------------------------------------------------------------------------- MAVProxy run
+def find_mavproxy():
+    exe = shutil.which("mavproxy.py")
+    if exe is None:
+        cand = Path(sys.executable).with_name("mavproxy.py")
+        exe = str(cand) if cand.exists() else None
+    return exe
+
+
+def bench_mavproxy(rate_hz: float, duration_s: float, workdir: Path) -> dict:
+    from ...gateway.mavlink.client import MavlinkClient
+    from ...gateway.loop import stop_process
+
+    exe = find_mavproxy()
+    if exe is None:
+        return {"skipped": "mavproxy.py not installed (pip install --no-deps mavproxy pyserial defusedxml pynmeagps)"}
+    _, _, frames, hb = make_frames(rate_hz, duration_s)
+    lis = MavlinkClient("udpin:127.0.0.1:0")
+    import socket
+
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    home = workdir / "mavproxy_home"
+    home.mkdir(exist_ok=True)
+    env = dict(os.environ, HOME=str(home))
+    mp_proc = subprocess.Popen([sys.executable, exe, f"--master=udpin:127.0.0.1:{port}",
+                                f"--out=udpout:{lis.address.split(':', 1)[1]}", "--non-interactive", "--no-state",
+                                "--nowait"], cwd=str(home), env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                               stdin=subprocess.DEVNULL)
+    try:
+        end = time.monotonic() + 30
+        while time.monotonic() < end and not any(int(ln.split()[1].rsplit(":", 1)[1], 16) == port
+                                                 for ln in Path("/proc/net/udp").read_text().splitlines()[1:]):
+            time.sleep(0.1)
+        time.sleep(1.0)
+        sender, send_times, t0 = _stream(("127.0.0.1", port), frames, hb, rate_hz)
+        pc = time.perf_counter
+        while pc() < t0:
+            lis.poll(0.01)
+        cpu0, w0 = cpu_seconds(mp_proc.pid), pc()
+        while sender.is_alive() and pc() < t0 + duration_s + 30:
+            lis.poll(0.05)
+        cpu1, w1 = cpu_seconds(mp_proc.pid), pc()
+        lis.run_for(1.0)
+        sender.join(5)
+        drops = udp_drops(port)
+    finally:
+        stop_process(mp_proc)
+        lis.close()
+    got = lis.counts.get("HIGHRES_IMU", 0)
+    sent = len(frames)
+    return {"rate_hz": rate_hz, "sent": sent, "forwarded": got, "lost": sent - got, "kernel_drops": drops,
+            "cpu_percent": 100.0 * (cpu1 - cpu0) / (w1 - w0), "cpu_us_per_message": 1e6 * (cpu1 - cpu0) / max(got, 1)}
+
+
+# ---------------------------------------------------------------------------------- fuzz
+_FUZZ_GW = None
+
+
+def fuzz_gateway():
+    """A real Gateway (IMU on an ephemeral loopback port, no ground-station sockets needed)."""
+    global _FUZZ_GW
+    if _FUZZ_GW is None:
+        from ...config import Config
+        from ...gateway.loop import Gateway
+
+        cfg = Config()
+        cfg.gateway.statustext_min_interval_s = 0.0
+        _FUZZ_GW = Gateway(cfg, ["udpin:127.0.0.1:0"], ["udpin:127.0.0.1:0"])  # no peers: replies go nowhere
+    return _FUZZ_GW
+
+
+def _structured(gw, data: bytes) -> bytes:
+    """Valid frames with hostile field values, built from the fuzz bytes."""
+    ml, mav = gw.ml, gw.packer.mav
+    kind = data[0] % 7
+    raw = data[1:] + bytes(64)
+    f = struct.unpack_from("<7f", raw, 0)
+    i = struct.unpack_from("<4H", raw, 28)
+    name = raw[36:52].split(b"\x00")[0]
+    if kind == 0:
+        msg = mav.param_set_encode(1, 1, name, f[0], i[0] & 0xFF)
+    elif kind == 1:
+        msg = mav.command_long_encode(1, 1, i[0], i[1] & 0xFF, *f)
+    elif kind == 2:
+        msg = mav.command_int_encode(1, 1, i[0] & 0xFF, i[1], 0, 0, f[0], f[1], f[2], f[3],
+                                     struct.unpack_from("<i", raw, 0)[0], struct.unpack_from("<i", raw, 4)[0], f[6])
+    elif kind == 3:
+        msg = mav.param_request_read_encode(1, 1, name, struct.unpack_from("<h", raw, 28)[0])
+    elif kind == 4:
+        msg = mav.command_long_encode(1, 1, ml.MAV_CMD_SET_MESSAGE_INTERVAL if i[2] & 1 else ml.MAV_CMD_REQUEST_MESSAGE,
+                                      0, *f)
+    elif kind == 5:
+        msg = mav.timesync_encode(struct.unpack_from("<q", raw, 0)[0], struct.unpack_from("<q", raw, 8)[0])
+    else:
+        msg = ml.MAVLink_highres_imu_message(struct.unpack_from("<Q", raw, 0)[0], *f[:6], 0, 0, 0, 0, 0, 0, 0, i[0], i[1] & 0xFF)
+    return msg.pack(mav)
+
+
+def fuzz_input(data: bytes) -> None:
+    """One hostile input through the gateway's input paths; raises AssertionError on a
+    violated invariant, anything else is a crash."""
+    gw = fuzz_gateway()
+    if not data:
+        return
+    src = gw.sources[0]
+    mode = data[0] % 4
+    body = data[1:]
+    before = dict(src.decoder_counters)
+    if mode == 0:  # raw bytes as one datagram on the IMU link
+        src.ingest("fuzz", body, True)
+    elif mode == 1:  # raw bytes as a stream cut at a point the data chooses, on a GCS link
+        cut = body[0] % (len(body) + 1) if body else 0
+        gw.ingest_gcs(0, "fuzz-stream", body[:cut], False)
+        gw.ingest_gcs(0, "fuzz-stream", body[cut:], False)
+    else:  # valid frames with hostile fields, optionally with a byte flipped
+        body = body or b"\x00"
+        frame = bytearray(_structured(gw, body))
+        if mode == 3 and len(body) > 3:
+            frame[body[1] % len(frame)] ^= body[2] or 1
+        if body[0] % 7 == 6:  # HIGHRES_IMU: the IMU link
+            src.ingest("fuzz", bytes(frame), True)
+        else:
+            gw.ingest_gcs(0, "fuzz", bytes(frame), True)
+    batch = src.imu.take_batch()
+    if batch is not None:
+        gw._on_batches(0, [batch])
+        gw.flush_input()
+    c = src.decoder_counters
+    assert gw.vehicle.counters["handler_errors"] == 0, "a message handler raised (see STATUSTEXT)"
+    assert gw.core_errors == 0, "the aligner raised on input"
+    assert c["accepted"] <= c["frames"], c
+    assert all(c[k] >= before[k] for k in before), (before, c)
+    # the decoder is never left stuck: a good frame in the next datagram is always decoded
+    n = c["accepted"]
+    src.ingest("fuzz", _GOOD_FRAME(gw), True)
+    assert c["accepted"] == n + 1, "parser did not recover"
+    src.imu.take_batch()
+
+
+def _GOOD_FRAME(gw):
+    return gw.packer.pack(gw.ml.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3))
+
+
+def _fuzz_worker(n: int, seed: int, out_q) -> None:
+    from hypothesis import HealthCheck, Phase, given, seed as hseed, settings, strategies as st
+
+    count = [0]
+
+    @hseed(seed)
+    @settings(max_examples=n, phases=[Phase.generate, Phase.shrink], database=None, deadline=None,
+              suppress_health_check=list(HealthCheck))
+    @given(st.binary(min_size=1, max_size=600))
+    def target(data):
+        count[0] += 1
+        fuzz_input(data)
+
+    t0 = time.perf_counter()
+    err = None
+    try:
+        target()
+    except Exception as e:  # report the falsifying input's failure
+        err = f"{type(e).__name__}: {e}"
+    out_q.put({"inputs": count[0], "seconds": time.perf_counter() - t0, "error": err})
+
+
+def atheris_main() -> None:
+    """Entry of one atheris worker process (libFuzzer options on the command line)."""
+    import atheris
+
+    from ...align import aligner  # noqa: F401  (numpy, scipy and the core: imported uninstrumented)
+    from ... import config  # noqa: F401
+
+    with atheris.instrument_imports():
+        # instrumented for coverage feedback: the modules every input goes through
+        from ...gateway.mavlink import codec as mavlink_codec, params as mavlink_params, source as mavlink_source, signing, vehicle  # noqa: F401
+        from ...gateway import loop as process  # noqa: F401
+    fuzz_gateway()
+    atheris.Setup(sys.argv, fuzz_input)
+    atheris.Fuzz()
+
+
+def _have_atheris() -> bool:
+    try:
+        import atheris  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def bench_fuzz_atheris(n: int, workers: int, workdir: Path) -> dict:
+    per = -(-n // workers)
+    procs = []
+    t0 = time.perf_counter()
+    for w in range(workers):
+        art = workdir / f"fuzz{w}"
+        art.mkdir(exist_ok=True)
+        cmd = [sys.executable, "-c", "from rocketalign.tools.bench.mavlink import atheris_main; atheris_main()",
+               f"-runs={per}", f"-seed={1000 + w}", "-max_len=600", f"-artifact_prefix={art}/", "-print_final_stats=1"]
+        log = open(art / "fuzz.log", "w")  # a file, not a pipe: libFuzzer's chatter must never block it
+        procs.append((subprocess.Popen(cmd, cwd=art, stdout=subprocess.DEVNULL, stderr=log), log, art))
+    total, errors = 0, []
+    for p, log, art in procs:
+        p.wait()
+        log.close()
+        err = (art / "fuzz.log").read_text(errors="replace")
+        runs = [int(ln.split(":")[-1]) for ln in err.splitlines() if ln.startswith("stat::number_of_executed_units")]
+        total += runs[-1] if runs else 0
+        if p.returncode != 0:
+            errors.append(err[-1500:])
+    wall = time.perf_counter() - t0
+    return {"engine": "atheris (libFuzzer, coverage-guided)", "inputs": total, "workers": workers, "wall_s": wall,
+            "inputs_per_s": total / wall, "errors": errors}
+
+
+def bench_fuzz(n: int, workers: int, engine: str = "hypothesis", workdir: Path = None) -> dict:
+    if n <= 0:
+        return {"skipped": "--fuzz 0"}
+    if engine == "auto":
+        engine = "atheris" if _have_atheris() else "hypothesis"
+    if engine == "atheris":
+        with tempfile.TemporaryDirectory(prefix="rocketalign-fuzz-") as tmp:
+            return bench_fuzz_atheris(n, workers, Path(workdir or tmp))
+    ctx = mp.get_context("fork")
+    q = ctx.Queue()
+    per = -(-n // workers)
+    procs = [ctx.Process(target=_fuzz_worker, args=(per, 1000 + w, q)) for w in range(workers)]
+    t0 = time.perf_counter()
+    for p in procs:
+        p.start()
+    res = [q.get() for _ in procs]
+    for p in procs:
+        p.join(10)
+    wall = time.perf_counter() - t0
+    total = sum(r["inputs"] for r in res)
+    return {"engine": "hypothesis", "inputs": total, "workers": workers, "wall_s": wall,
+            "inputs_per_s": total / wall, "errors": [r["error"] for r in res if r["error"]]}
+
+
+# ---------------------------------------------------------------------------------- main
+def run_bench(args) -> dict:
+    rates = [float(x) for x in args.rates.split(",") if x]
+    out = {"machine": {"cpus": os.cpu_count(), "load_avg_start": os.getloadavg()}, "gateway": [], "ok": True}
+    with tempfile.TemporaryDirectory(prefix="rocketalign-bench-") as tmp:
+        work = Path(tmp)
+        for r in rates:
+            print(f"gateway: HIGHRES_IMU at {r:g} Hz for {args.duration:g} s ...", flush=True)
+            res = bench_gateway(r, args.duration, work)
+            out["gateway"].append(res)
+            print("  " + format_gateway(res), flush=True)
+        if args.mavproxy != "off":
+            print(f"MAVProxy forwarding {rates[0]:g} Hz for {args.duration:g} s ...", flush=True)
+            res = bench_mavproxy(rates[0], args.duration, work)
+            out["mavproxy"] = res
+            print("  " + json.dumps(res), flush=True)
+            g1 = out["gateway"][0]
+            if "cpu_us_per_message" in res:
+                print(f"  CPU per message: gateway {g1['cpu_us_per_message']:.1f} µs (decode + align + outputs), "
+                      f"MAVProxy {res['cpu_us_per_message']:.1f} µs (decode + forward)", flush=True)
+    if args.fuzz:
+        print(f"fuzz: {args.fuzz} inputs ({args.fuzz_engine}) in {args.fuzz_workers} processes ...", flush=True)
+        res = bench_fuzz(args.fuzz, args.fuzz_workers, args.fuzz_engine)
+        out["fuzz"] = res
+        print(f"  {res['engine']}: {res['inputs']} inputs in {res['wall_s']:.0f} s ({res['inputs_per_s']:.0f}/s), "
+              f"errors: {res['errors'] or 'none'}", flush=True)
+        out["ok"] &= not res["errors"]
+    out["machine"]["load_avg_end"] = os.getloadavg()
+    return out
+
+
+def format_gateway(r: dict) -> str:
+    p50, p99 = r["latency_ms_p50"], r["latency_ms_p99"]
+    lat = "n/a" if p50 is None else f"p50 {p50:.2f} ms p99 {p99:.2f} ms (max {r['latency_ms_max']:.1f})"
+    return (f"sent {r['sent']} lost {r['lost']} (kernel drops {r['kernel_drops']}), latency {lat}, "
+            f"ATTITUDE_QUATERNION {r['attitude_rate_hz']:.1f} Hz, gateway CPU {r['gateway_cpu_percent']:.1f}% "
+            f"({r['cpu_us_per_message']:.1f} µs/message)")
