@@ -32,7 +32,8 @@ from dronecan.driver.common import AbstractDriver, CANFrame
 from fastcrc import crc16
 
 from ...align.frames import frd_to_rfu, rfu_to_frd
-from .frames import FrameDecoderBase, IncrementTimebase
+from .decoder import FrameDecoderBase
+from .timebase import IncrementTimebase
 
 RAW_IMU_DTID = 1003
 NODE_STATUS_DTID = 341

@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-CAN_FORMATS = ("dbc", "dbc-fd", "dronecan")
+from .formats import CAN_FORMATS
 
 
 @dataclass

@@ -28,8 +28,8 @@ from typing import Optional
 from urllib.parse import parse_qsl
 
 from ..imu_source import ImuSource
-from .frames import make_decoder
-from .settings import CAN_FORMATS, CanSettings, can_settings
+from .formats import CAN_FORMATS, make_decoder
+from .settings import CanSettings, can_settings
 
 log = logging.getLogger("rocketalign.gateway.can")
 

@@ -27,7 +27,7 @@ from typing import Optional
 
 import numpy as np
 
-from ..can.frames import ImuFrameEncoder, make_decoder
+from ..can.formats import FormatEncoder, make_decoder
 
 LOG_SUFFIXES = (".log", ".asc", ".blf", ".trc")
 TEXT_SUFFIXES = (".log", ".asc", ".trc")
@@ -376,17 +376,9 @@ def write_sim_candump(path, chunk, can_format: str = "dbc", channel: str = "vcan
     if abs(rate - round(rate)) < 1e-6 * rate:
         rate = float(round(rate))  # the simulator's 1/rate_hz exactly, as the live endpoint uses
     dt = 1.0 / rate
-    fmt = (can_format or "dbc").lower()
-    if fmt == "dronecan":
-        from ..can.dronecan_imu import RawImuNode
-
-        node = RawImuNode(node_id or 42)
-        per = node.encode(t, chunk.gyro, chunk.accel, dt)
-        ext, fd = True, False
-    else:
-        enc = ImuFrameEncoder(node_id=node_id or 1, fd=fmt == "dbc-fd")
-        per = enc.encode_rates(t, chunk.gyro, chunk.accel, dt)
-        ext, fd = False, fmt == "dbc-fd"
+    enc = FormatEncoder(can_format, node_id or 0)
+    per = enc.encode(t, chunk.gyro, chunk.accel, dt)
+    ext, fd = enc.extended, enc.fd
     spacing = min(frame_spacing_s, dt / speed / (max(len(p) for p in per) + 1)) if per else frame_spacing_s
     path = Path(path)
     tmp = path.with_name(path.name + ".tmp")

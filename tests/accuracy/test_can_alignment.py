@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from rocketalign.align.aligner import Aligner
-from rocketalign.gateway.can import frames as cf
+from rocketalign.gateway.can import dbc_decoder, encoder
 from rocketalign.gateway.logs import canlog
 from rocketalign.gateway.can.dronecan_imu import DroneCanImuDecoder, RawImuNode
 from rocketalign.tools.sim_imu.can import FrameFaults
@@ -40,11 +40,11 @@ def paper(paper_run_cache):
 @pytest.fixture(scope="module")
 def classic_frames(paper):
     sc, run, *_ = paper
-    return cf.ImuFrameEncoder().encode_rates(run.t, run.gyro, run.accel, 1.0 / sc.rate_hz)
+    return encoder.ImuFrameEncoder().encode_rates(run.t, run.gyro, run.accel, 1.0 / sc.rate_hz)
 
 
 def decode(frames, dec=None, extended=False):
-    dec = dec or cf.DbcImuDecoder()
+    dec = dec or dbc_decoder.DbcImuDecoder()
     for s in frames:
         for fid, d in s:
             dec.feed(fid, d, extended)
@@ -75,7 +75,7 @@ def test_classic_fd_and_candump_log_give_the_in_memory_alignment(paper, classic_
     sol = align(cfg, [b])
     assert_same(sol, ref)
     # CAN FD carries the same values bit for bit, so its alignment is the classic one
-    _, bf = decode(cf.ImuFrameEncoder(fd=True).encode_rates(run.t, run.gyro, run.accel, 1.0 / sc.rate_hz))
+    _, bf = decode(encoder.ImuFrameEncoder(fd=True).encode_rates(run.t, run.gyro, run.accel, 1.0 / sc.rate_hz))
     for x, y in ((b.t, bf.t), (b.gyro, bf.gyro), (b.accel, bf.accel)):
         np.testing.assert_array_equal(x, y)
     # a candump -L log of the run read back through python-can's LogReader: the same samples
@@ -126,7 +126,7 @@ def test_injected_faults_are_counted_exactly_and_the_alignment_holds(paper, clas
     receiver's counters equal what was injected, and pitch/roll stay within 3 arcsec and
     heading within the floor + 0.5 arcmin."""
     sc, run, cfg, ref = paper
-    frames = (cf.ImuFrameEncoder(fd=True).encode_rates(run.t, run.gyro, run.accel, 1.0 / sc.rate_hz)
+    frames = (encoder.ImuFrameEncoder(fd=True).encode_rates(run.t, run.gyro, run.accel, 1.0 / sc.rate_hz)
               if fd else classic_frames)
     inj = FaultInjector(FaultSpec(drop=0.01, duplicate=0.003, reorder=0.003, corrupt=0.002, seed=11))
     ff = FrameFaults(inj)
@@ -135,7 +135,7 @@ def test_injected_faults_are_counted_exactly_and_the_alignment_holds(paper, clas
         sent.extend(d for _, d in s)
         out.extend(ff.apply(s))
     out.extend(ff.flush())
-    dec = cf.DbcImuDecoder()
+    dec = dbc_decoder.DbcImuDecoder()
     for fid, d in out:
         dec.feed(fid, d)
     dec.flush(end_of_stream=True)

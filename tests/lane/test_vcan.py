@@ -249,13 +249,13 @@ def test_interface_down_and_removed_under_a_running_source():
 
     from rocketalign.align.aligner import Aligner
     from rocketalign.config import Config
-    from rocketalign.gateway.can import frames as cf
+    from rocketalign.gateway.can import encoder
     from rocketalign.gateway.imu_source import open_source
     from rocketalign.sim.imu import simulate
     from rocketalign.sim.scenario import preset
 
     run = simulate(preset("paper", duration_s=8.0), 3)
-    frames = cf.ImuFrameEncoder(fd=True).encode_rates(run.t, run.gyro, run.accel, 0.01)
+    frames = encoder.ImuFrameEncoder(fd=True).encode_rates(run.t, run.gyro, run.accel, 0.01)
     stop_ev = threading.Event()
     sent = {"ok": 0, "err": 0}
 

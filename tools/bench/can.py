@@ -37,22 +37,15 @@ def _paper_chunk(duration_s=900.0, rate_hz=100.0):
 
 
 def _frames(chunk, fmt):
+    from ...gateway.can.formats import FormatEncoder
+
     dt = float(np.median(np.diff(chunk.t)))
-    if fmt == "dronecan":
-        from ...gateway.can.dronecan_imu import RawImuNode
-
-        per = RawImuNode(42).encode(chunk.t, chunk.gyro, chunk.accel, dt)
-        ext = True
-    else:
-        from ...gateway.can.frames import ImuFrameEncoder
-
-        per = ImuFrameEncoder(fd=fmt == "dbc-fd").encode_rates(chunk.t, chunk.gyro, chunk.accel, dt)
-        ext = False
-    return [(fid, d, ext) for p in per for fid, d in p]
+    enc = FormatEncoder(fmt)
+    return [(fid, d, enc.extended) for p in enc.encode(chunk.t, chunk.gyro, chunk.accel, dt) for fid, d in p]
 
 
 def bench_decode(chunk, fmt, repeats=3):
-    from ...gateway.can.frames import make_decoder
+    from ...gateway.can.formats import make_decoder
 
     frames = _frames(chunk, fmt)
     best = float("inf")
@@ -192,11 +185,13 @@ def socketcan_available(iface: str) -> bool:
 
 
 def run(quick=False, vcan=None, seconds=10.0, json_path=None, offline=True, echo=print) -> dict:
+    from ...gateway.can.formats import CAN_FORMATS
+
     results: dict = {"machine": {"cpus": os.cpu_count()}}
     with tempfile.TemporaryDirectory() as tmp:
         if offline:
             sc, chunk = _paper_chunk(120.0 if quick else 900.0)
-            for fmt in ("dbc", "dbc-fd", "dronecan"):
+            for fmt in CAN_FORMATS:
                 r = results.setdefault("decode", {})[fmt] = bench_decode(chunk, fmt, repeats=1 if quick else 3)
                 echo(f"decode+pair {fmt:8s}: {r['frames']:7d} frames in {r['best_s']:.3f} s = "
                      f"{r['frames_per_s'] / 1e3:7.1f}k frames/s ({r['samples_per_s'] / 1e3:.1f}k samples/s)   "

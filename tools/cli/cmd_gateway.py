@@ -9,6 +9,7 @@ from pathlib import Path
 
 from ...config import Config
 from .common import write_json
+from ...gateway.can.formats import CAN_FORMATS
 
 
 def register(sub):
@@ -21,7 +22,7 @@ def register(sub):
     p.add_argument("--config", metavar="FILE.toml",
                    help="configuration file; parameter changes are written back to it (created if missing)")
     p.add_argument("--tlog", metavar="FILE.tlog", help="log every MAVLink frame in and out")
-    p.add_argument("--can-format", choices=("dbc", "dbc-fd", "dronecan"),
+    p.add_argument("--can-format", choices=CAN_FORMATS,
                    help="frame set of can: IMU endpoints (default from [can] format: dbc)")
     sg = p.add_argument_group("MAVLink 2 signing")
     sg.add_argument("--signing-passphrase-file", metavar="FILE", help="key = SHA-256 of the file's first line")

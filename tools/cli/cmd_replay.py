@@ -10,6 +10,7 @@ from ...align.aligner import Aligner
 from ...config import load_config
 from .cmd_align import align_settings, run_and_report
 from .common import add_config_arg
+from ...gateway.can.formats import CAN_FORMATS
 
 TLOG_SUFFIXES = {".tlog"}
 CAN_LOG_SUFFIXES = {".log", ".asc", ".blf", ".trc"}
@@ -20,7 +21,7 @@ def register(sub):
     p.add_argument("file", metavar="LOG")
     p.add_argument("--to", metavar="can:IFACE:CHANNEL", help="put the CAN log back on this bus instead")
     p.add_argument("--speed", type=float, default=1.0, help="with --to: multiple of real time")
-    p.add_argument("--can-format", choices=("dbc", "dbc-fd", "dronecan"), default="dbc")
+    p.add_argument("--can-format", choices=CAN_FORMATS, default="dbc")
     p.add_argument("--lat", type=float)
     p.add_argument("--lon", type=float)
     p.add_argument("--height", type=float)

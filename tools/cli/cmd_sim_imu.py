@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from ...sim.faults import FaultSpec
 from .common import add_config_arg, add_scenario_args, scenario_from_args
+from ...gateway.can.formats import CAN_FORMATS
 
 
 def register(sub):
@@ -11,7 +12,7 @@ def register(sub):
     dest = p.add_mutually_exclusive_group(required=True)
     dest.add_argument("--mavlink", metavar="ENDPOINT", help="e.g. udpout:127.0.0.1:14560")
     dest.add_argument("--can", metavar="IFACE:CHANNEL", help="python-can bus, e.g. socketcan:vcan0")
-    p.add_argument("--can-format", choices=("dbc", "dbc-fd", "dronecan"), default="dbc")
+    p.add_argument("--can-format", choices=CAN_FORMATS, default="dbc")
     add_scenario_args(p)
     add_config_arg(p)
     p.add_argument("--speed", type=float, default=1.0, help="multiple of real time (0: as fast as possible)")
@@ -54,6 +55,7 @@ def cmd_sim_imu(args):
         from ..sim_imu.mavlink import run_mavlink_imu
 
         return run_mavlink_imu(args.mavlink, sc, args.seed, args.speed, faults, args)
+    from ...config import load_config
     from ..sim_imu.can import run_can_imu
 
-    return run_can_imu(args.can, args.can_format, sc, args.seed, args.speed, faults, args)
+    return run_can_imu(args.can, args.can_format, sc, args.seed, args.speed, faults, load_config(args.config).can)

@@ -16,12 +16,10 @@ from __future__ import annotations
 
 import collections
 import json
-import sys
 import time
 
 import numpy as np
 
-from ...config import load_config
 from ...sim.faults import FaultInjector
 from ...sim.imu import SimulatedImu
 
@@ -71,37 +69,29 @@ class FrameFaults:
         return next(reversed(self._recent.values()))[0]
 
 
-def run_can_imu(spec, can_format, scenario, seed, speed, faults, args=None) -> int:
+def run_can_imu(spec, can_format, scenario, seed, speed, faults, settings=None) -> int:
+    """``rocketalign sim-imu --can SPEC``: the run on a bus; ``settings``: the [can] table
+    (CanSettings) for what the endpoint leaves open. Prints the JSON summary; 0 when every
+    frame went out."""
     import can
 
+    from ...gateway.can.formats import FormatEncoder, check_format
+    from ...gateway.can.settings import CanSettings
     from ...gateway.can.source import bus_arguments, open_bus
 
-    cfg = load_config(getattr(args, "config", None))
-    fmt = (can_format or "dbc").lower()
-    if fmt not in ("dbc", "dbc-fd", "dronecan"):
-        raise ValueError(f"unknown CAN format {can_format!r}; known: dbc, dbc-fd, dronecan")
+    settings = settings if settings is not None else CanSettings()
+    fmt = check_format(can_format)
     if not speed >= 0:
         raise ValueError(f"--speed must be >= 0, got {speed}")
-    iface, channel, kw, ours = bus_arguments(spec, cfg.can, fd=fmt == "dbc-fd")
-    node = int(ours.get("node", ours.get("node_id", cfg.can.node_id))) or (42 if fmt == "dronecan" else 1)
+    iface, channel, kw, ours = bus_arguments(spec, settings, fd=fmt == "dbc-fd")
     bus = open_bus(iface, channel, kw)
     where = f"{iface or '(python-can config)'}:{channel or '(python-can config)'}"
     imu = SimulatedImu(scenario, seed)
     dt = 1.0 / scenario.rate_hz
     inj = FaultInjector(faults)
     ff = FrameFaults(inj)
-    if fmt == "dronecan":
-        from ...gateway.can.dronecan_imu import RawImuNode
-
-        enc = RawImuNode(node, bus=bus)
-        encode = lambda t, g, a, counts: enc.encode(t, g, a, dt)  # noqa: E731
-        extended, is_fd = True, False
-    else:
-        from ...gateway.can.frames import ImuFrameEncoder
-
-        enc = ImuFrameEncoder(node_id=node, fd=fmt == "dbc-fd")
-        encode = lambda t, g, a, counts: enc.encode_rates(t, g, a, dt, counts=counts)  # noqa: E731
-        extended, is_fd = False, fmt == "dbc-fd"
+    enc = FormatEncoder(fmt, int(ours.get("node", ours.get("node_id", settings.node_id))), bus=bus)
+    node, extended, is_fd = enc.node_id, enc.extended, enc.fd
     stats = {"samples": 0, "frames_sent": 0, "send_errors": 0}
     late = []
     last_error = ""
@@ -141,7 +131,7 @@ def run_can_imu(spec, can_format, scenario, seed, speed, faults, args=None) -> i
                 keep &= ~((c.t >= s.pause_at_s) & (c.t < s.pause_at_s + s.pause_s))
             t_sched = c.t[keep]
             t, g, a = inj.samples(c.t, c.gyro, c.accel)
-            per = encode(t, g, a, counts[keep])
+            per = enc.encode(t, g, a, dt, counts=counts[keep])
             for i, frames in enumerate(per):
                 due = None
                 if speed > 0:
@@ -151,7 +141,7 @@ def run_can_imu(spec, can_format, scenario, seed, speed, faults, args=None) -> i
                         time.sleep(wait)
                 send(ff.apply(frames), due)
                 stats["samples"] += 1
-            if fmt == "dronecan" and time.perf_counter() >= next_service:
+            if enc.format == "dronecan" and time.perf_counter() >= next_service:
                 next_service = time.perf_counter() + 0.1
                 send(enc.service())  # NodeStatus, GetNodeInfo responses: not faulted
         send(ff.flush())

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from rocketalign.gateway.can import frames as cf
+from rocketalign.gateway.can import dbc_decoder, encoder, timebase, frames as cf
 from rocketalign.sim.imu import DPH, UG
 
 KINDS = (cf.KIND_X, cf.KIND_Y, cf.KIND_Z, cf.KIND_TIME, cf.KIND_FD)
@@ -71,7 +71,7 @@ def test_our_packing_and_cantools_agree_on_every_signal(kind):
 
 def _sample_frames(rng, fd, node=1, n=1, t0_us=1000):
     """n consecutive samples with random increments (in steps); returns frames, truth."""
-    enc = cf.ImuFrameEncoder(node_id=node, fd=fd, first_count=int(rng.integers(0, 65536)))
+    enc = encoder.ImuFrameEncoder(node_id=node, fd=fd, first_count=int(rng.integers(0, 65536)))
     counts_da = rng.integers(-(1 << 31) + 1, (1 << 31) - 1, size=(n, 3))
     lim = (1 << 23) - 1 if fd else (1 << 19) - 1
     counts_dv = rng.integers(-lim, lim, size=(n, 3))
@@ -86,7 +86,7 @@ def test_hot_decoder_reads_what_cantools_reads(fd):
     db = cf.load_dbc()
     rng = np.random.default_rng(7 + fd)
     frames, da, dv, t_end = _sample_frames(rng, fd, node=5, n=400)
-    dec = cf.DbcImuDecoder(interval_s=1e-3)
+    dec = dbc_decoder.DbcImuDecoder(interval_s=1e-3)
     for s in frames:
         for fid, data in s:
             dec.feed(fid, data)
@@ -148,7 +148,7 @@ def test_every_single_bit_flip_of_a_frame_is_rejected(fd):
         for bit in range(8 * len(data)):
             b = bytearray(data)
             b[bit // 8] ^= 1 << (bit % 8)
-            dec = cf.DbcImuDecoder()
+            dec = dbc_decoder.DbcImuDecoder()
             dec.feed(fid, bytes(b))
             assert dec.counters["bad_crc"] + dec.counters["bad_counter"] == 1
             assert dec.counters["frames_used"] == 0
@@ -175,7 +175,7 @@ def test_resolution_is_well_below_the_papers_noise_at_100_hz():
 def test_residual_carry_keeps_every_running_sum_within_half_a_step(seed, scale, chunks):
     rng = np.random.default_rng(seed)
     x = rng.normal(0, scale, size=(3000, 2))
-    q = cf.IncrementQuantizer([1.0, 0.5], [1 << 40, 1 << 40], [-(1 << 41), -(1 << 41)])
+    q = encoder.IncrementQuantizer([1.0, 0.5], [1 << 40, 1 << 40], [-(1 << 41), -(1 << 41)])
     parts = [q(c)[0] for c in np.array_split(x, chunks)]  # chunking must not matter
     sent = np.vstack(parts) * [1.0, 0.5]
     err = np.cumsum(sent, axis=0) - np.cumsum(x, axis=0)
@@ -184,7 +184,7 @@ def test_residual_carry_keeps_every_running_sum_within_half_a_step(seed, scale, 
 
 
 def test_quantiser_nan_is_no_data_and_saturation_drops_the_excess():
-    q = cf.IncrementQuantizer([1.0], [100], [-128])
+    q = encoder.IncrementQuantizer([1.0], [100], [-128])
     counts, sat = q(np.array([[0.4], [np.nan], [0.4], [1000.0], [0.3], [0.3]]))
     # the excess over full scale (900 steps) is dropped; the carried fraction is kept
     assert counts[:, 0].tolist() == [0, -128, 1, 100, 0, 0]
@@ -192,7 +192,7 @@ def test_quantiser_nan_is_no_data_and_saturation_drops_the_excess():
 
 
 def test_saturated_and_no_data_samples_reach_the_core_as_nan_and_are_counted():
-    enc = cf.ImuFrameEncoder(fd=True)
+    enc = encoder.ImuFrameEncoder(fd=True)
     g = np.zeros((6, 3))
     g[2, 1] = np.nan  # a NaN field (fault injection) -> "no data"
     g[4, 0] = 100.0  # 100 rad/s at 100 Hz: beyond +-0.25 rad per sample
@@ -214,7 +214,7 @@ def test_rates_are_mean_rates_at_the_interval_midpoints():
     n, T = 500, 0.004
     t_end = 12.0 + T * np.arange(1, n + 1)
     incr = rng.normal(0, 1e-4, (n, 3))
-    enc = cf.ImuFrameEncoder()
+    enc = encoder.ImuFrameEncoder()
     frames = enc.encode_increments(t_end, incr, incr * 10)
     dec, b = _run([f for s in frames for f in s])
     np.testing.assert_allclose(b.t, t_end - T / 2, atol=1e-9)
@@ -225,7 +225,7 @@ def test_rates_are_mean_rates_at_the_interval_midpoints():
 
 
 def test_bad_stamps_pass_through_as_such_and_a_real_rate_change_re_anchors():
-    tb = cf.IncrementTimebase()
+    tb = timebase.IncrementTimebase()
     us = [0, 10000, 20000, 20000, 40000, 25000, 60000]  # repeat at 3, step back at 5
     for k, t in enumerate(us):
         tb.push(k, t, [1e-3] * 6)
@@ -241,7 +241,7 @@ def test_bad_stamps_pass_through_as_such_and_a_real_rate_change_re_anchors():
 # -------------------------------------------------------------------------- sequencing
 def _stream(n=40, fd=False, node=1, seed=0):
     rng = np.random.default_rng(seed)
-    enc = cf.ImuFrameEncoder(node_id=node, fd=fd, first_count=65530)  # crosses the 16-bit wrap
+    enc = encoder.ImuFrameEncoder(node_id=node, fd=fd, first_count=65530)  # crosses the 16-bit wrap
     t = 5.0 + 0.01 * np.arange(n)
     g = rng.normal(0, 1e-3, (n, 3))
     a = rng.normal(0, 1e-3, (n, 3)) + [0, 0, 9.8]
@@ -249,7 +249,7 @@ def _stream(n=40, fd=False, node=1, seed=0):
 
 
 def _run(frames, **kw):
-    dec = cf.DbcImuDecoder(**kw)
+    dec = dbc_decoder.DbcImuDecoder(**kw)
     for fid, d in frames:
         dec.feed(fid, d)
     dec.flush(end_of_stream=True)
@@ -329,7 +329,7 @@ def test_long_drop_out_is_counted_from_the_16_bit_count(fd):
 
 def test_counter_restart_resynchronises():
     a, _ = _stream(n=20, seed=1)
-    enc = cf.ImuFrameEncoder(first_count=0)
+    enc = encoder.ImuFrameEncoder(first_count=0)
     b2 = enc.encode_rates(1.0 + 0.01 * np.arange(20), np.zeros((20, 3)), np.tile([0, 0, 9.8], (20, 1)), 0.01)
     dec, b = _run([f for s in a + b2 for f in s])
     assert dec.counters["counter_resyncs"] == 1 and len(b) == 40

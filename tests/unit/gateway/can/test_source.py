@@ -14,7 +14,7 @@ import pytest
 
 from rocketalign.align.aligner import Aligner
 from rocketalign.config import Config
-from rocketalign.gateway.can import frames as cf
+from rocketalign.gateway.can import encoder
 from rocketalign.gateway.imu_source import open_source
 from rocketalign.gateway.can.settings import CanSettings
 from rocketalign.gateway.can.source import CanImuSource, bus_arguments, parse_can_spec
@@ -70,7 +70,7 @@ def test_python_can_config_file_and_environment_choose_the_bus(tmp_path, monkeyp
     src = open_source("can:", Config())
     tx = can.Bus(interface="virtual", channel=ch)
     try:
-        frames = cf.ImuFrameEncoder(fd=True).encode_rates([0.0, 0.01, 0.02], np.zeros((3, 3)), np.tile([0, 0, 9.8], (3, 1)), 0.01)
+        frames = encoder.ImuFrameEncoder(fd=True).encode_rates([0.0, 0.01, 0.02], np.zeros((3, 3)), np.tile([0, 0, 9.8], (3, 1)), 0.01)
         for s in frames:
             for fid, d in s:
                 tx.send(can.Message(arbitration_id=fid, data=d, is_extended_id=False, is_fd=True))
@@ -130,7 +130,7 @@ def test_bus_failure_is_reported_and_the_bus_reopened(monkeypatch):
     ch = channel()
     src = CanImuSource(f"can:virtual:{ch}", Config.from_dict({"can": {"reopen_initial_s": 0.05}}))
     tx = can.Bus(interface="virtual", channel=ch)
-    enc = cf.ImuFrameEncoder(fd=True)
+    enc = encoder.ImuFrameEncoder(fd=True)
     t = np.arange(60) * 0.01
     frames = enc.encode_rates(t, np.zeros((60, 3)), np.tile([0, 0, 9.8], (60, 1)), 0.01)
     try:

@@ -10,7 +10,7 @@ import can
 import numpy as np
 import pytest
 
-from rocketalign.gateway.can import frames as cf
+from rocketalign.gateway.can import dbc_decoder, encoder
 from rocketalign.gateway.logs import canlog
 from rocketalign.sim.imu import simulate
 from rocketalign.sim.scenario import preset
@@ -33,8 +33,8 @@ def log60(run60, tmp_path_factory):
 
 
 def direct(run, fd=False):
-    dec = cf.DbcImuDecoder()
-    for s in cf.ImuFrameEncoder(fd=fd).encode_rates(run.t, run.gyro, run.accel, 0.01):
+    dec = dbc_decoder.DbcImuDecoder()
+    for s in encoder.ImuFrameEncoder(fd=fd).encode_rates(run.t, run.gyro, run.accel, 0.01):
         for fid, d in s:
             dec.feed(fid, d)
     dec.flush(end_of_stream=True)
@@ -54,7 +54,7 @@ def test_our_log_is_candump_L_format_and_python_can_reads_the_same_frames(run60,
     lines = log60.read_text().splitlines()
     assert len(lines) == 4 * run.t.size and all(CANDUMP_L.match(x) for x in lines)
     assert lines[0].startswith("(0000000000.005000) vcan0 101#")
-    frames = [f for s in cf.ImuFrameEncoder().encode_rates(run.t, run.gyro, run.accel, 0.01) for f in s]
+    frames = [f for s in encoder.ImuFrameEncoder().encode_rates(run.t, run.gyro, run.accel, 0.01) for f in s]
     msgs = list(can.LogReader(str(log60)))
     assert [(m.arbitration_id, bytes(m.data)) for m in msgs] == frames
     assert np.all(np.diff([m.timestamp for m in msgs]) > 0)
@@ -64,7 +64,7 @@ def test_candump_lines_as_can_utils_writes_them_are_read(tmp_path):
     """Lines in the exact forms can-utils' candump -L prints (lib.c sprint_canframe): standard
     and extended ids, CAN FD with its flags nibble, a remote frame, an error frame; the IMU
     frames among them are used, the rest counted, nothing fails."""
-    enc = cf.ImuFrameEncoder(fd=True)
+    enc = encoder.ImuFrameEncoder(fd=True)
     (fid, data), = enc.encode_increments([0.01], [[1e-5, 0, 0]], [[0, 0, 0.098]])[0]
     (fid2, data2), = enc.encode_increments([0.02], [[1e-5, 0, 0]], [[0, 0, 0.098]])[0]
     text = (
