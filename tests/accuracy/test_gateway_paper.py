@@ -16,10 +16,9 @@ from rocketalign.align.frames import frd_to_rfu, internal_attitude_from_mavlink
 from rocketalign.config import Config
 from rocketalign.gateway.mavlink import dialect
 from rocketalign.gateway.mavlink.client import MavlinkClient
-from rocketalign.gateway.loop import GatewayProcess, stop_process
+from rocketalign.tools.harness import GatewayProcess, spawn_sim_imu, stop_process
 from rocketalign.gateway.logs.tlog import read_imu_batches
 from rocketalign.sim.imu import SimulatedImu
-from rocketalign.tools.sim_imu.mavlink import spawn_sim_imu
 from rocketalign.sim.scenario import preset
 from rocketalign.tools.paper import report
 from rocketalign.tools.cli.common import align_config_for

@@ -9,8 +9,7 @@ from rocketalign.config import Config
 from rocketalign.gateway.mavlink import dialect
 from rocketalign.gateway.mavlink.client import MavlinkClient
 from rocketalign.gateway.mavlink.params import PARAMS
-from rocketalign.gateway.loop import GatewayProcess, stop_process
-from rocketalign.tools.sim_imu.mavlink import spawn_sim_imu
+from rocketalign.tools.harness import GatewayProcess, spawn_sim_imu, stop_process
 from rocketalign.sim.scenario import preset
 from rocketalign.tools.cli.common import align_config_for
 

@@ -16,9 +16,8 @@ from rocketalign.config import Config
 from rocketalign.gateway.mavlink import dialect
 from rocketalign.gateway.mavlink.client import MavlinkClient
 from rocketalign.gateway.mavlink.codec import Packer
-from rocketalign.gateway.loop import GatewayProcess, stop_process
+from rocketalign.tools.harness import GatewayProcess, spawn_sim_imu, stop_process
 from rocketalign.sim.imu import SimulatedImu
-from rocketalign.tools.sim_imu.mavlink import spawn_sim_imu
 from rocketalign.sim.scenario import preset
 from rocketalign.tools.paper import report
 from rocketalign.tools.cli.common import align_config_for

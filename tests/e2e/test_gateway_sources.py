@@ -13,7 +13,8 @@ from rocketalign.config import Config
 from rocketalign.gateway import imu_source as base
 from rocketalign.gateway.imu_source import ImuSource
 from rocketalign.gateway.mavlink.client import MavlinkClient
-from rocketalign.gateway.loop import Gateway, GatewayProcess
+from rocketalign.gateway.loop import Gateway
+from rocketalign.tools.harness import GatewayProcess
 from rocketalign.sim.imu import SimulatedImu
 from rocketalign.tools.sim_imu.mavlink import MavlinkImuStreamer
 from rocketalign.sim.scenario import preset

@@ -10,8 +10,7 @@ import time
 
 import pytest
 
-from rocketalign.gateway.loop import GatewayProcess, stop_process
-from rocketalign.tools.sim_imu.mavlink import spawn_sim_imu
+from rocketalign.tools.harness import GatewayProcess, spawn_sim_imu, stop_process
 from rocketalign.tools.bench.mavlink import find_mavproxy
 
 MAVPROXY = find_mavproxy()

@@ -7,8 +7,7 @@ import pytest
 from rocketalign.config import Config
 from rocketalign.gateway.mavlink import dialect, signing as sg
 from rocketalign.gateway.mavlink.client import MavlinkClient
-from rocketalign.gateway.loop import GatewayProcess, stop_process
-from rocketalign.tools.sim_imu.mavlink import spawn_sim_imu
+from rocketalign.tools.harness import GatewayProcess, spawn_sim_imu, stop_process
 
 ml = dialect.load()
 PASSPHRASE = "launch pad 39A"

@@ -89,7 +89,7 @@ def watch_gateway(extra_args, run_sender, end_time_ms, timeout_s):
     """Gateway process listening on vcan0 with a MAVLink client; ``run_sender()`` produces the
     traffic. Returns (last ATTITUDE_QUATERNION at end_time_ms, gateway summary)."""
     from rocketalign.gateway.mavlink.client import MavlinkClient
-    from rocketalign.gateway.loop import GatewayProcess
+    from rocketalign.tools.harness import GatewayProcess
 
     client = MavlinkClient("udpin:127.0.0.1:0")
     port = int(client.address.rsplit(":", 1)[1])

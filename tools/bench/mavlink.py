@@ -132,7 +132,7 @@ def _stream(addr, frames, heartbeat, rate_hz, lead_s=0.5):
 def bench_gateway(rate_hz: float, duration_s: float, workdir: Path) -> dict:
     from ...config import Config
     from ...gateway.mavlink.client import MavlinkClient
-    from ...gateway.loop import GatewayProcess
+    from ..harness import GatewayProcess
     from ..cli.common import align_config_for
 
     # the attitude exists once the core has 10 s of data: measure from 1 s after it appears
@@ -211,7 +211,7 @@ def find_mavproxy():
 
 def bench_mavproxy(rate_hz: float, duration_s: float, workdir: Path) -> dict:
     from ...gateway.mavlink.client import MavlinkClient
-    from ...gateway.loop import stop_process
+    from ..harness import stop_process
 
     exe = find_mavproxy()
     if exe is None:
@@ -377,8 +377,8 @@ def atheris_main() -> None:
 
     with atheris.instrument_imports():
         # instrumented for coverage feedback: the modules every input goes through
-        from ...gateway.mavlink import codec as mavlink_codec, params as mavlink_params, source as mavlink_source, signing, vehicle  # noqa: F401
-        from ...gateway import loop as process  # noqa: F401
+        from ...gateway import loop  # noqa: F401
+        from ...gateway.mavlink import codec, params, signing, source, vehicle  # noqa: F401
     fuzz_gateway()
     atheris.Setup(sys.argv, fuzz_input)
     atheris.Fuzz()

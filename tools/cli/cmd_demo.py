@@ -114,8 +114,7 @@ def final_errors(cl, sc, seed, mounting=(0.0, 0.0, 0.0)) -> dict:
 def demo_loopback(args):
     from ...config import Config
     from ...gateway.mavlink.client import MavlinkClient
-    from ...gateway.loop import GatewayProcess, stop_process
-    from ..sim_imu.mavlink import spawn_sim_imu
+    from ..harness import GatewayProcess, spawn_sim_imu, stop_process
 
     sc = scenario(args)
     speed = 1.0 if args.realtime else args.speed

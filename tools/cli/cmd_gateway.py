@@ -8,8 +8,8 @@ import time
 from pathlib import Path
 
 from ...config import Config
-from .common import write_json
 from ...gateway.can.formats import CAN_FORMATS
+from .common import write_json
 
 
 def register(sub):

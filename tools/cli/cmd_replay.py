@@ -8,9 +8,9 @@ from pathlib import Path
 
 from ...align.aligner import Aligner
 from ...config import load_config
+from ...gateway.can.formats import CAN_FORMATS
 from .cmd_align import align_settings, run_and_report
 from .common import add_config_arg
-from ...gateway.can.formats import CAN_FORMATS
 
 TLOG_SUFFIXES = {".tlog"}
 CAN_LOG_SUFFIXES = {".log", ".asc", ".blf", ".trc"}

@@ -2,9 +2,15 @@
 
 from __future__ import annotations
 
-from ...sim.faults import FaultSpec
-from .common import add_config_arg, add_scenario_args, scenario_from_args
+import json
+import signal
+
 from ...gateway.can.formats import CAN_FORMATS
+from ...gateway.mavlink.link import open_link
+from ...sim.faults import FaultSpec
+from ...sim.imu import SimulatedImu
+from ..sim_imu.mavlink import MAX_FRAMES_PER_DATAGRAM, MavlinkImuStreamer
+from .common import add_config_arg, add_scenario_args, scenario_from_args
 
 
 def register(sub):
@@ -52,10 +58,46 @@ def cmd_sim_imu(args):
     sc = scenario_from_args(args)
     faults = fault_spec_from_args(args)
     if args.mavlink:
-        from ..sim_imu.mavlink import run_mavlink_imu
-
         return run_mavlink_imu(args.mavlink, sc, args.seed, args.speed, faults, args)
     from ...config import load_config
     from ..sim_imu.can import run_can_imu
 
     return run_can_imu(args.can, args.can_format, sc, args.seed, args.speed, faults, load_config(args.config).can)
+
+
+def run_mavlink_imu(endpoint, scenario, seed, speed, faults, args=None) -> int:
+    """``rocketalign sim-imu --mavlink ENDPOINT``."""
+    link = open_link(endpoint)
+    streamer = MavlinkImuStreamer(
+        link,
+        system_id=int(getattr(args, "imu_system_id", None) or 1),
+        component_id=int(getattr(args, "imu_component_id", None) or 200),
+        instance=int(getattr(args, "imu_instance", None) or 0),
+        max_frames_per_datagram=int(getattr(args, "frames_per_datagram", None) or MAX_FRAMES_PER_DATAGRAM),
+    )
+
+    def stop(signum, frame):
+        streamer.stop = True
+
+    signal.signal(signal.SIGTERM, stop)
+    signal.signal(signal.SIGINT, stop)
+    quiet = bool(getattr(args, "quiet", False))
+    if not streamer.wait_peer(float(getattr(args, "wait_peer_s", None) or 60.0)):
+        print(f"sim-imu: nobody to send to on {link.address}", flush=True)
+        link.close()
+        return 1
+    imu = SimulatedImu(scenario, seed)
+    if not quiet:
+        pace = "as fast as possible" if speed <= 0 else f"{speed:g}x real time"
+        print(f"sim-imu: {imu.n_total} samples at {scenario.rate_hz:g} Hz to {link.address}, {pace}", flush=True)
+    summary = streamer.stream(imu, faults, speed, stop_after_s=getattr(args, "stop_after", None))
+    link.close()
+    if not quiet:
+        f = {k: v for k, v in summary["faults"].items() if v}
+        print(f"sim-imu: sent {summary['frames']} frames in {summary['datagrams']} datagrams, "
+              f"{summary['elapsed_s']:.1f} s; injected {f}", flush=True)
+    out = getattr(args, "json", None)
+    if out:
+        with open(out, "w") as fh:
+            json.dump(summary, fh, indent=2)
+    return 0

@@ -13,15 +13,12 @@ a transport the simulated IMU can use (udpin/udpout/tcpin/tcp/serial).
 
 from __future__ import annotations
 
-import json
-import signal
 import time
 from typing import Optional
 
 from ...align.frames import rfu_to_frd
 from ...gateway.mavlink import dialect
 from ...gateway.mavlink.codec import Packer
-from ...gateway.mavlink.link import open_link
 from ...sim.faults import FaultInjector, FaultSpec
 from ...sim.imu import SimulatedImu
 
@@ -134,50 +131,3 @@ class MavlinkImuStreamer:
         elapsed = 0.0 if wall0 is None else time.perf_counter() - wall0
         return {"frames": self.frames_sent, "datagrams": self.datagrams, "elapsed_s": elapsed,
                 "faults": inj.counters.as_dict()}
-
-
-def run_mavlink_imu(endpoint, scenario, seed, speed, faults, args=None) -> int:
-    """``rocketalign sim-imu --mavlink ENDPOINT``."""
-    link = open_link(endpoint)
-    streamer = MavlinkImuStreamer(
-        link,
-        system_id=int(getattr(args, "imu_system_id", None) or 1),
-        component_id=int(getattr(args, "imu_component_id", None) or 200),
-        instance=int(getattr(args, "imu_instance", None) or 0),
-        max_frames_per_datagram=int(getattr(args, "frames_per_datagram", None) or MAX_FRAMES_PER_DATAGRAM),
-    )
-
-    def stop(signum, frame):
-        streamer.stop = True
-
-    signal.signal(signal.SIGTERM, stop)
-    signal.signal(signal.SIGINT, stop)
-    quiet = bool(getattr(args, "quiet", False))
-    if not streamer.wait_peer(float(getattr(args, "wait_peer_s", None) or 60.0)):
-        print(f"sim-imu: nobody to send to on {link.address}", flush=True)
-        link.close()
-        return 1
-    imu = SimulatedImu(scenario, seed)
-    if not quiet:
-        pace = "as fast as possible" if speed <= 0 else f"{speed:g}x real time"
-        print(f"sim-imu: {imu.n_total} samples at {scenario.rate_hz:g} Hz to {link.address}, {pace}", flush=True)
-    summary = streamer.stream(imu, faults, speed, stop_after_s=getattr(args, "stop_after", None))
-    link.close()
-    if not quiet:
-        f = {k: v for k, v in summary["faults"].items() if v}
-        print(f"sim-imu: sent {summary['frames']} frames in {summary['datagrams']} datagrams, "
-              f"{summary['elapsed_s']:.1f} s; injected {f}", flush=True)
-    out = getattr(args, "json", None)
-    if out:
-        with open(out, "w") as fh:
-            json.dump(summary, fh, indent=2)
-    return 0
-
-
-def spawn_sim_imu(endpoint: str, *options, output=None):
-    """``rocketalign sim-imu --mavlink ENDPOINT OPTIONS...`` as a child process (demo, tests)."""
-    import subprocess
-    import sys
-
-    cmd = [sys.executable, "-m", "rocketalign", "sim-imu", "--mavlink", endpoint, *map(str, options)]
-    return subprocess.Popen(cmd, stdout=output if output is not None else subprocess.DEVNULL, stderr=subprocess.PIPE)
