@@ -1,9 +1,9 @@
-"""The one small interface every wire implements, in the manner of python-can's BusABC.
+"""The one small interface of an IMU input, in the manner of python-can's BusABC.
 
-* An :class:`ImuSource` yields IMU batches (SI units, body x right / y forward / z up) from a
-  transport: MAVLink HIGHRES_IMU, CAN frames, a log file. It checks what arrives, counts what it
-  rejects, and never raises on bad input.
-* A :class:`SolutionSink` takes alignment solutions and events (to ground stations, files).
+An :class:`ImuSource` yields IMU batches (SI units, body x right / y forward / z up) from a
+live transport: MAVLink HIGHRES_IMU or CAN frames. It checks what arrives, counts what it
+rejects, and never raises on bad input. (Logs are read offline by :mod:`.logs`; the output
+side is the MAVLink vehicle, :mod:`.mavlink.vehicle`.)
 
 Backends are chosen by the scheme of an endpoint string (``udpin:127.0.0.1:14560``,
 ``can:socketcan:vcan0``...). A new transport is a new module plus one line in
@@ -14,11 +14,11 @@ from __future__ import annotations
 
 import importlib
 from abc import ABC, abstractmethod
-from typing import Iterable, Optional
+from typing import Optional
 
-from ..align.aligner import Event, ImuBatch, Solution
+from ..align.solution import ImuBatch
 
-__all__ = ["Closing", "ImuSource", "SolutionSink", "ImuBatch", "Solution", "Event", "SOURCE_SCHEMES", "open_source"]
+__all__ = ["Closing", "ImuSource", "ImuBatch", "COUNTER_NAMES", "SOURCE_SCHEMES", "open_source"]
 
 
 class Closing:
@@ -34,17 +34,17 @@ class Closing:
         self.close()
 
 
+#: the input counters every source keeps under these names, whatever its transport, so that
+#: the gateway adds them up across sources (SYS_STATUS, ROCKETALIGN_INPUT_STATUS, its reports);
+#: a source that cannot see one of them (a CAN bus has no MAVLink 1) reports 0
+COUNTER_NAMES = ("crc_errors", "truncated", "bad_bytes", "unknown_ids", "mavlink1", "signing_rejected",
+                 "incomplete", "foreign_imu")
+
+
 class ImuSource(Closing, ABC):
-    """A stream of IMU samples from one IMU.
-
-    Optional methods the gateway process uses when a source has them:
-
-    * ``fileno()``: a descriptor to wait on; a source without one is read by a pump thread
-      (python-can buses, whose descriptor changes when they are reopened);
-    * ``service(now)``: periodic housekeeping (reconnects, heartbeats) at the loop's pace;
-    * ``drain_events()``: ``(severity, text)`` pairs since the last call, for STATUSTEXT;
-    * ``attach(...)``: hand the source the gateway's links (a MAVLink IMU may share them).
-    """
+    """A stream of IMU samples from one IMU. ``read`` and ``counters`` are what a backend must
+    write; the other methods have defaults that do nothing, and a backend overrides the ones it
+    needs (as python-can's BusABC does)."""
 
     #: endpoint string this source was opened with
     spec: str = ""
@@ -56,19 +56,32 @@ class ImuSource(Closing, ABC):
 
     @abstractmethod
     def counters(self) -> dict:
-        """Cumulative counts of what was received, accepted and rejected (by reason)."""
+        """Cumulative counts of what was received, accepted and rejected (by reason), the
+        :data:`COUNTER_NAMES` among them."""
+
+    def input_counters(self) -> dict:
+        """The :data:`COUNTER_NAMES` of :meth:`counters`, 0 for those this transport lacks."""
+        c = self.counters()
+        return {k: c.get(k, 0) for k in COUNTER_NAMES}
+
+    def fileno(self) -> int:
+        """A descriptor to wait on, or -1: a source without one is read by a pump thread
+        (python-can buses, whose descriptor changes when they are reopened)."""
+        return -1
+
+    def service(self, now: float) -> None:
+        """Periodic housekeeping (reconnects, heartbeats) at the loop's pace."""
+
+    def drain_events(self) -> list:
+        """``(severity, text)`` pairs since the last call, for STATUSTEXT."""
+        return []
+
+    def attach(self, packer=None, signing=None, tap_in=None, tap_out=None) -> None:
+        """The gateway's packer, signing and tlog taps (a MAVLink IMU link may share them)."""
 
     def healthy(self) -> bool:
         """True while data keeps arriving."""
         return True
-
-
-class SolutionSink(Closing, ABC):
-    """Something that takes solutions: a ground-station link, a log, a JSON file."""
-
-    @abstractmethod
-    def send(self, solution: Solution, events: Iterable[Event] = ()) -> None:
-        ...
 
 
 #: endpoint scheme -> "module:Class" of the ImuSource that serves it (imported on use)

@@ -26,14 +26,11 @@ The rule for a source that vanishes and returns (documented in the README):
 
 from __future__ import annotations
 
-import collections
 import copy
 import json
 import math
 import os
-import queue
 import selectors
-import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -42,47 +39,20 @@ from typing import Optional
 import numpy as np
 
 from ..align.aligner import Aligner
+from .inputs import Inputs
+from .logs.tlog import TlogWriter
 from .mavlink import dialect
-from .imu_source import open_source
 from .mavlink.codec import LinkPolicy, Packer, StreamDecoders, new_counters
 from .mavlink.link import open_link
-from .logs.tlog import TlogWriter
-from .mavlink.vehicle import Vehicle
+from .mavlink.vehicle import InputView, Vehicle, VehicleState
+from .streams import OutputSchedule
 
 SERVICE_S = 0.05
-PUSH_MAX_SAMPLES = 256
 PUSH_MAX_AGE_S = 0.02
-PREPUSH_S = 0.003
 INPUT_POLL_S = 0.01
 SEVERITY = {"EMERGENCY": 0, "ALERT": 1, "CRITICAL": 2, "ERROR": 3, "WARNING": 4, "NOTICE": 5, "INFO": 6, "DEBUG": 7}
 EVENT_SEVERITY = {"phase": "INFO", "restart": "WARNING", "fault": "WARNING", "info": "INFO"}
 MAX_DATAGRAM = 1400
-RECENT_S = 2.0
-
-
-@dataclass
-class Stream:
-    msg_id: int
-    name: str
-    rate_attr: str  # GatewaySettings attribute with the default rate
-    sync: bool = False  # sent right after the next sample once due
-    override: object = "default"  # SET_MESSAGE_INTERVAL: None (off) or an interval [s]
-    next_due: float = 0.0
-    interval: Optional[float] = None  # in force now (None: off)
-
-
-@dataclass
-class SourceState:
-    spec: str
-    last: Optional[float] = None  # monotonic time of the last batch
-    samples: int = 0
-    window: int = 0
-    rate_hz: float = 0.0
-    lost: bool = False
-    recent: collections.deque = field(default_factory=collections.deque)  # (mono, batch) while standby
-
-    def age_s(self, now: float) -> float:
-        return math.inf if self.last is None else now - self.last
 
 
 @dataclass
@@ -96,32 +66,12 @@ class GcsLink:
     reported_rejected: int = 0
 
 
-class _SourcePump(threading.Thread):
-    """Reads a source that offers no descriptor and hands its batches to the loop."""
-
-    def __init__(self, idx, source, q, wake_fd):
-        super().__init__(daemon=True, name=f"imu-source-{idx}")
-        self.idx, self.source, self.q, self.wake_fd = idx, source, q, wake_fd
-        self.stop = threading.Event()
-        self.errors = 0
-
-    def run(self):
-        while not self.stop.is_set():
-            try:
-                batches = self.source.read(0.05)
-            except Exception:  # a source must not raise on input; if it does, count and go on
-                self.errors += 1
-                time.sleep(0.05)
-                continue
-            if batches:
-                self.q.put((self.idx, batches))
-                try:
-                    os.write(self.wake_fd, b"x")
-                except OSError:
-                    pass
-
-
 class Gateway:
+    """IMU sources (:class:`~.inputs.Inputs`) -> Aligner -> ground stations, in one selector
+    loop. The Gateway wires and schedules; the :class:`~.mavlink.vehicle.Vehicle` speaks
+    MAVLink from a read-only :class:`~.mavlink.vehicle.VehicleState` and says what it wants
+    done in its outbox."""
+
     def __init__(self, config, imu_specs=None, gcs_specs=None, config_path=None, tlog_path=None,
                  signing=None, log=None):
         self.config = copy.deepcopy(config)  # what runs now
@@ -129,6 +79,7 @@ class Gateway:
         self.config_path = Path(config_path) if config_path else None
         self.settings = self.config.gateway
         self.params_pending = False
+        self.param_counters = {"param_saves": 0, "param_save_errors": 0}
         self.signing = signing
         self._log = log
         self.start_ns = time.monotonic_ns()
@@ -140,47 +91,17 @@ class Gateway:
         tap = self.tlog.write if self.tlog else None
         self.aligner = Aligner(self.config.align)
         self.mounting = tuple(self.config.gateway.mounting_deg)
-        self.last_gyro = None
-        self.last_pushed_t = -math.inf
-        self.ever_had_samples = False
         self._sol = None
         self._restarting = False
-        self._catchup = False  # after a seamless failover: skip what the old source already gave
         self.core_errors = 0
-        # samples wait here until an output needs them (or PUSH_MAX_AGE_S): one push per output
-        # instead of one per datagram keeps the per-call cost of the core off the kHz path
-        self._pending: list = []
-        self._pending_n = 0
-        self._pending_since = 0.0
+        self.vehicle = Vehicle(self.packer.mav, s)
         # two views of the descriptors: everything (while an attitude output waits for its sample),
         # and everything but the IMU sources (in between, when they are read every INPUT_POLL_S)
         self.sel = selectors.DefaultSelector()
         self.sel_quiet = selectors.DefaultSelector()
-        self._fd_sources: list = []
         self._next_input_poll = 0.0
-        self.sources, self.source_states, self._pumps = [], [], []
-        self._queue: queue.Queue = queue.Queue()
-        self._wake_r, self._wake_w = os.pipe()
-        os.set_blocking(self._wake_r, False)
-        for sel in (self.sel, self.sel_quiet):
-            sel.register(self._wake_r, selectors.EVENT_READ, ("pump", -1))
-        for i, spec in enumerate(imu_specs if imu_specs is not None else s.imu):
-            src = open_source(spec, self.config)
-            if hasattr(src, "attach"):
-                src.attach(self.packer, signing, tap, tap)
-            self.sources.append(src)
-            self.source_states.append(SourceState(spec))
-            fd = getattr(src, "fileno", None)
-            fd = fd() if callable(fd) else -1
-            if isinstance(fd, int) and fd >= 0:
-                self.sel.register(fd, selectors.EVENT_READ, ("src", i))
-                self._fd_sources.append(i)
-            else:
-                pump = _SourcePump(i, src, self._queue, self._wake_w)
-                self._pumps.append(pump)
-        if not self.sources:
-            raise ValueError("the gateway needs at least one IMU source (--imu)")
-        self.active = 0
+        self.inputs = Inputs(imu_specs if imu_specs is not None else s.imu, self.config, (self.packer, signing, tap, tap),
+                             self.sel, (self.sel, self.sel_quiet), self.report, lambda: self.settings.imu_timeout_s)
         self.gcs = []
         for i, spec in enumerate(gcs_specs if gcs_specs is not None else s.gcs):
             link = open_link(spec, s)
@@ -191,25 +112,9 @@ class Gateway:
             for sel in (self.sel, self.sel_quiet):
                 sel.register(link.fileno(), selectors.EVENT_READ, ("gcs", i))
         self._tap = tap
-        self.vehicle = Vehicle(self)
-        ml = self.ml
-        self.streams = {st.msg_id: st for st in (
-            Stream(ml.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, "ATTITUDE_QUATERNION", "attitude_hz", sync=True),
-            Stream(ml.MAVLINK_MSG_ID_ATTITUDE, "ATTITUDE", "attitude_hz", sync=True),
-            Stream(ml.MAVLINK_MSG_ID_HEARTBEAT, "HEARTBEAT", "heartbeat_hz"),
-            Stream(ml.MAVLINK_MSG_ID_SYS_STATUS, "SYS_STATUS", "status_hz"),
-            Stream(ml.MAVLINK_MSG_ID_ROCKETALIGN_DRIFT_ESTIMATE, dialect.DRIFT_ESTIMATE, "drift_hz"),
-            Stream(ml.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT, "NAMED_VALUE_FLOAT", "drift_hz"),
-            Stream(ml.MAVLINK_MSG_ID_DEBUG_VECT, "DEBUG_VECT", "drift_hz"),
-            Stream(ml.MAVLINK_MSG_ID_ROCKETALIGN_ALIGN_STATUS, dialect.ALIGN_STATUS, "status_hz"),
-            Stream(ml.MAVLINK_MSG_ID_ROCKETALIGN_INPUT_STATUS, dialect.INPUT_STATUS, "status_hz"),
-        )}
-        self._update_intervals()
-        self._reported_decode: dict = {}
+        self.schedule = OutputSchedule(self.ml, self.settings)
         self._next_service = 0.0
-        self._next_rate = time.monotonic() + 1.0
-        for p in self._pumps:
-            p.start()
+        self.inputs.start()
 
     # ------------------------------------------------------------------ logging and reports
     def log(self, text: str) -> None:
@@ -255,99 +160,81 @@ class Gateway:
             self._sol = self.aligner.solution(latest=True)
         return self._sol
 
-    def interval_s(self, msg_id: int) -> Optional[float]:
-        """Current interval of a stream [s], None if off."""
-        return self.streams[msg_id].interval
-
-    def _update_intervals(self) -> None:
-        for st in self.streams.values():
-            if st.override != "default":
-                st.interval = st.override
-            else:
-                hz = float(getattr(self.settings, st.rate_attr))
-                st.interval = None if hz <= 0 else 1.0 / hz
-
-    def set_interval(self, msg_id: int, interval: Optional[float]) -> None:
-        """SET_MESSAGE_INTERVAL: None = off, 0.0 = back to the configured rate."""
-        st = self.streams[msg_id]
-        st.override = "default" if interval == 0.0 else interval
-        st.next_due = time.monotonic()
-        self._update_intervals()
-
-    def rates_changed(self) -> None:
-        self._update_intervals()
+    def _inputs_view(self) -> list:
         now = time.monotonic()
-        for st in self.streams.values():
-            st.next_due = min(st.next_due, now)
+        return [InputView(src.counters(), src.input_counters(), st.age_s(now), st.rate_hz, st.samples)
+                for src, st in zip(self.inputs.sources, self.inputs.states)]
 
-    def attitude_valid(self, sol) -> bool:
-        return sol is not None and sol.valid and self.input_fresh()
-
-    def build_stream(self, msg_id: int) -> list:
-        v, ml = self.vehicle, self.ml
-        if msg_id == ml.MAVLINK_MSG_ID_HEARTBEAT:
-            return [v.heartbeat()]
-        if msg_id == ml.MAVLINK_MSG_ID_ROCKETALIGN_INPUT_STATUS:
-            return v.input_status()
-        sol = self.solution()
-        if msg_id == ml.MAVLINK_MSG_ID_SYS_STATUS:
-            return [v.sys_status(sol)]
-        if msg_id == ml.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
-            return [v.attitude_quaternion(sol)] if self.attitude_valid(sol) else []
-        if msg_id == ml.MAVLINK_MSG_ID_ATTITUDE:
-            return [v.attitude(sol)] if self.attitude_valid(sol) else []
-        if msg_id == ml.MAVLINK_MSG_ID_ROCKETALIGN_DRIFT_ESTIMATE:
-            return [v.drift_estimate(sol)]
-        if msg_id == ml.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT:
-            return v.named_values(sol)
-        if msg_id == ml.MAVLINK_MSG_ID_DEBUG_VECT:
-            return v.debug_vects(sol)
-        if msg_id == ml.MAVLINK_MSG_ID_ROCKETALIGN_ALIGN_STATUS:
-            return [v.align_status(sol)]
-        return []
+    def vehicle_state(self) -> VehicleState:
+        """What the vehicle may read now (see VehicleState)."""
+        inp = self.inputs
+        return VehicleState(
+            phase=self.aligner.phase, core=self.aligner.counters, ever_had_samples=inp.ever_had_samples,
+            input_fresh=inp.fresh(), params_pending=self.params_pending, signing=self.signing is not None,
+            settings=self.settings, params=self.pending, mounting=self.mounting, last_gyro=inp.last_gyro,
+            active=inp.active, intervals=self.schedule.intervals(), start_ns=self.start_ns, solution=self.solution,
+            inputs=self._inputs_view, input_totals=inp.totals, active_counters=inp.active_counters)
 
     def _emit_due(self, now: float, fresh_sample: bool) -> None:
+        due = self.schedule.due(now, fresh_sample)
+        if not due:
+            return
+        state = self.vehicle_state()
         out = []
-        for st in self.streams.values():  # (attitude streams first: they go out at once, alone)
-            iv = st.interval
-            if iv is None or now < st.next_due:
-                continue
-            if st.sync and not fresh_sample and now < st.next_due + min(0.5 * iv, 0.02):
-                continue  # wait for the next sample (at most half a period) so the attitude is fresh
-            msgs = self.build_stream(st.msg_id)
+        for st in due:  # (attitude streams first: they go out at once, alone)
+            msgs = self.vehicle.stream(st.msg_id, state)
             if st.sync:
                 self.broadcast(msgs)
             else:
                 out.extend(msgs)
-            st.next_due += iv
-            if st.next_due <= now:
-                st.next_due = now + iv
         self.broadcast(out)
 
-    def _listen_at(self) -> float:
-        t = math.inf
-        for st in self.streams.values():
-            if st.sync and st.interval is not None:
-                t = min(t, st.next_due - PREPUSH_S)
-        return t
-
-    def _attitude_soon(self, now: float) -> bool:
-        """An attitude output falls due within PREPUSH_S: push what is pending now, so that only
-        the sample that triggers it is left for the latency-critical path."""
-        for st in self.streams.values():
-            if st.sync and st.interval is not None and st.next_due - now < PREPUSH_S:
-                return True
-        return False
-
     def _timeout(self, now: float) -> float:
-        t = self._next_service
-        if self._pending:
-            t = min(t, self._pending_since + PUSH_MAX_AGE_S)
-        for st in self.streams.values():
-            iv = st.interval
-            if iv is not None:
-                t = min(t, st.next_due + (min(0.5 * iv, 0.02) if st.sync else 0.0))
+        t = min(self._next_service, self.schedule.next_deadline())
+        if self.inputs.pending:
+            t = min(t, self.inputs.pending_since + PUSH_MAX_AGE_S)
         return min(max(t - now, 0.0), SERVICE_S)
+
+    # ------------------------------------------------------------------ what the vehicle asks for
+    def _run_outbox(self) -> None:
+        for action, *args in self.vehicle.take_outbox():
+            if action == "send":
+                self.broadcast(args[0])
+            elif action == "report":
+                self.report(*args)
+            elif action == "log":
+                self.log(args[0])
+            elif action == "restart":
+                self.restart_alignment(args[0])
+            elif action == "interval":
+                self.schedule.set_interval(args[0], args[1], time.monotonic())
+            elif action == "params":
+                self._apply_params(*args)
+            elif action == "save_signing":
+                if self.signing is not None:
+                    self.signing.save(force=True)
+            else:
+                raise ValueError(f"unknown vehicle action {action!r}")
+
+    def _apply_params(self, cfg, p, changed: bool) -> None:
+        self.pending = cfg
+        if p.immediate:
+            setattr(self.config.gateway, p.field, getattr(cfg.gateway, p.field))
+            self.schedule.rates_changed(time.monotonic())
+        elif changed:
+            self.params_pending = True
+        self._persist()
+
+    def _persist(self) -> None:
+        if self.config_path is not None:
+            try:
+                self.pending.save(self.config_path)
+                self.param_counters["param_saves"] += 1
+            except OSError as e:
+                self.param_counters["param_save_errors"] += 1
+                self.report("ERROR", f"config not saved: {e.strerror or e}")
+            if self.signing is not None:
+                self.signing.save(force=True)  # the write was accepted: its timestamp must stick
 
     # ------------------------------------------------------------------ input
     def _handle_core_events(self) -> None:
@@ -374,56 +261,19 @@ class Gateway:
         finally:
             self._restarting = False
 
-    def _on_batches(self, i: int, batches) -> bool:
-        now = time.monotonic()
-        st = self.source_states[i]
-        n = sum(len(b) for b in batches)
-        if st.lost:
-            st.lost = False
-            self.report("NOTICE", f"IMU {i} back after {now - st.last:.1f} s", limit=False)
-        st.last = now
-        st.samples += n
-        st.window += n
-        if i != self.active:
-            st.recent.extend((now, b) for b in batches)
-            while st.recent and now - st.recent[0][0] > RECENT_S:
-                st.recent.popleft()
-            return False
-        self._feed_active(batches)
-        return True
-
-    def _feed_active(self, batches) -> None:
-        for b in batches:
-            if self._catchup:
-                keep = b.t > self.last_pushed_t
-                if not keep.any():
-                    continue
-                self._catchup = False
-                b = type(b)(b.t[keep], b.gyro[keep], b.accel[keep])
-            if not len(b):
-                continue
-            if not self._pending:
-                self._pending_since = time.monotonic()
-            self._pending.append(b)
-            self._pending_n += len(b)
-            g = b.gyro[-1]
-            if np.isfinite(g).all():
-                self.last_gyro = g
-            if math.isfinite(b.t[-1]):
-                self.last_pushed_t = float(b.t[-1])  # follows the source's clock, also across a clock reset
-        self.ever_had_samples = True
-        self._sol = None
-        if self._pending_n >= PUSH_MAX_SAMPLES:
-            self.flush_input()
+    def _fed(self, fresh: bool) -> bool:
+        """After input: samples of the active source arrived -> the solution is out of date."""
+        if fresh:
+            self._sol = None
+            if self.inputs.full():
+                self.flush_input()
+        return fresh
 
     def flush_input(self) -> None:
         """Push the samples received so far into the aligner (before any output uses it)."""
-        if not self._pending:
+        b = self.inputs.take()
+        if b is None:
             return
-        batches, self._pending, self._pending_n = self._pending, [], 0
-        b = batches[0] if len(batches) == 1 else type(batches[0])(
-            np.concatenate([x.t for x in batches]), np.concatenate([x.gyro for x in batches]),
-            np.concatenate([x.accel for x in batches]))
         try:
             self.aligner.push(b)
             self.aligner.flush()  # do the core's work now, off the latency-critical path
@@ -433,31 +283,6 @@ class Gateway:
             self.restart_alignment("internal error")
         self._sol = None
         self._handle_core_events()
-
-    def _source_events(self, i: int, src) -> None:
-        drain = getattr(src, "drain_events", None)
-        if drain is not None:
-            for sev, text in drain():
-                self.report(sev, f"IMU {i}: {text}", limit=False)
-
-    def _read_source(self, i: int) -> bool:
-        src = self.sources[i]
-        batches = src.read(0.0)
-        self._source_events(i, src)
-        return self._on_batches(i, batches) if batches else False
-
-    def _drain_pump(self) -> bool:
-        try:
-            os.read(self._wake_r, 65536)
-        except OSError:
-            pass
-        got = False
-        while True:
-            try:
-                i, batches = self._queue.get_nowait()
-            except queue.Empty:
-                return got
-            got |= self._on_batches(i, batches)
 
     def _read_gcs(self, i: int) -> None:
         g = self.gcs[i]
@@ -475,92 +300,42 @@ class Gateway:
     def _handle_gcs(self, msgs) -> None:
         for m in msgs:
             try:
-                self.vehicle.handle(m)
+                try:
+                    self.vehicle.handle(m, self.vehicle_state())
+                finally:
+                    self._run_outbox()
             except Exception as e:  # a bug of ours must not stop the alignment: count, say, go on
                 self.vehicle.counters["handler_errors"] += 1
                 self.report("ERROR", f"internal error on {m.get_type()}: {type(e).__name__}: {e}")
 
-    # ------------------------------------------------------------------ state for the vehicle
-    def input_fresh(self) -> bool:
-        return self.source_states[self.active].age_s(time.monotonic()) <= self.settings.imu_timeout_s
-
-    def active_source_counters(self) -> dict:
-        return self.sources[self.active].counters()
-
-    def input_totals(self) -> dict:
-        t = {"link_errors": 0, "decode_errors": 0, "signing_rejected": 0, "foreign_imu": 0}
-        for src in self.sources:
-            c = src.counters()
-            dec = c.get("crc_errors", 0) + c.get("truncated", 0)
-            t["decode_errors"] += dec
-            t["link_errors"] += dec + c.get("unknown_ids", 0) + c.get("mavlink1", 0) + c.get("signing_rejected", 0)
-            t["signing_rejected"] += c.get("signing_rejected", 0)
-            t["foreign_imu"] += c.get("foreign_imu", 0)
-        for g in self.gcs:
-            t["signing_rejected"] += g.counters["signing_rejected"]
-        return t
-
     # ------------------------------------------------------------------ housekeeping
     def _service(self, now: float) -> None:
         self._next_service = now + SERVICE_S
-        for i, src in enumerate(self.sources):
-            svc = getattr(src, "service", None)
-            if svc is not None and not any(p.idx == i for p in self._pumps):
-                svc(now)
+        inp = self.inputs
+        inp.service(now)
         for g in self.gcs:
             g.link.service(now)
-        st = self.source_states[self.active]
-        if st.last is not None and not st.lost and st.age_s(now) > self.settings.imu_timeout_s:
-            st.lost = True
+        if inp.check_lost(now):
             self._sol = None
-            self.report("CRITICAL", f"IMU {self.active} lost: no samples for {st.age_s(now):.1f} s", limit=False)
-        for j, other in enumerate(self.source_states):  # standby sources going quiet
-            if j != self.active and other.last is not None and not other.lost and other.age_s(now) > self.settings.imu_timeout_s:
-                other.lost = True
-        if st.lost:
-            self._failover(now)
-        if now >= self._next_rate:
-            dt = now - (self._next_rate - 1.0)
-            for s in self.source_states:
-                s.rate_hz, s.window = s.window / dt, 0
-            self._next_rate = now + 1.0
-            self._report_decode_errors()
+        j = inp.failover_candidate(now)
+        if j is not None:
+            self.flush_input()
+            seamless = self.settings.imu_failover == "seamless"
+            old = inp.active
+            self.report("WARNING", f"IMU {old} silent: IMU {j} ({inp.states[j].spec}) now active", limit=False)
+            inp.switch_to(j, seamless)
+            if seamless:
+                self._fed(True)  # the same IMU over another path: continue where the old source stopped
+            else:
+                self.restart_alignment(f"IMU source switched from {old} to {j}")
+            self._sol = None
+        inp.update_rates(now)
         for sev, text in self.vehicle.texts.flush(now):
             self._send_text(sev, text)
         if self.tlog is not None:
             self.tlog.service(now)
         if self.signing is not None:
             self.signing.save()
-
-    def _failover(self, now: float) -> None:
-        for k in range(1, len(self.sources)):
-            j = (self.active + k) % len(self.sources)
-            st = self.source_states[j]
-            if st.age_s(now) <= self.settings.imu_timeout_s:
-                self.flush_input()
-                old, self.active = self.active, j
-                self.report("WARNING", f"IMU {old} silent: IMU {j} ({st.spec}) now active", limit=False)
-                if self.settings.imu_failover == "seamless":
-                    # the same IMU over another path: continue where the old source stopped
-                    self._catchup = True
-                    self._feed_active([b for _, b in st.recent])
-                else:
-                    self.restart_alignment(f"IMU source switched from {old} to {j}")
-                st.recent.clear()
-                self._sol = None
-                return
-
-    def _report_decode_errors(self) -> None:
-        keys = ("crc_errors", "truncated", "bad_bytes", "unknown_ids", "mavlink1", "signing_rejected",
-                "incomplete", "foreign_imu")
-        for i, src in enumerate(self.sources):
-            c = src.counters()
-            prev = self._reported_decode.get(i, {})
-            d = {k: c.get(k, 0) - prev.get(k, 0) for k in keys}
-            self._reported_decode[i] = {k: c.get(k, 0) for k in keys}
-            parts = [f"{v} {k.replace('_', ' ')}" for k, v in d.items() if v > 0 and k != "foreign_imu"]
-            if parts:
-                self.report("WARNING", f"IMU {i} input: " + ", ".join(parts))
 
     # ------------------------------------------------------------------ the loop
     def step(self, timeout_s: Optional[float] = None) -> None:
@@ -572,26 +347,27 @@ class Gateway:
         attitude output is due the loop wakes on every datagram, so the output goes out right
         after the sample that triggers it, carried to that sample."""
         now = time.monotonic()
-        listen = self._attitude_soon(now)
+        sched, inp = self.schedule, self.inputs
+        listen = sched.attitude_soon(now)
         t = self._timeout(now) if timeout_s is None else timeout_s
         if not listen:  # wake for the next input poll, or when it is time to listen
-            t = min(t, max(self._next_input_poll - now, 0.0), max(self._listen_at() - now, 0.0))
+            t = min(t, max(self._next_input_poll - now, 0.0), max(sched.listen_at() - now, 0.0))
         fresh = False
         for key, _ in (self.sel if listen else self.sel_quiet).select(t):
             kind, i = key.data
             if kind == "src":
-                fresh |= self._read_source(i)
+                fresh |= self._fed(inp.read_source(i))
             elif kind == "gcs":
                 self._read_gcs(i)
             else:
-                fresh |= self._drain_pump()
+                fresh |= self._fed(inp.drain_pump())
         now = time.monotonic()
         if not listen and now >= self._next_input_poll:
             self._next_input_poll = now + INPUT_POLL_S
-            for i in self._fd_sources:
-                fresh |= self._read_source(i)
+            for i in inp.fd_sources:
+                fresh |= self._fed(inp.read_source(i))
         self._emit_due(now, fresh)
-        if self._pending and (now - self._pending_since >= PUSH_MAX_AGE_S or self._attitude_soon(now)):
+        if inp.pending and (now - inp.pending_since >= PUSH_MAX_AGE_S or sched.attitude_soon(now)):
             self.flush_input()
         if now >= self._next_service:
             self._service(now)
@@ -605,16 +381,17 @@ class Gateway:
             self.step()
 
     def addresses(self) -> dict:
-        return {"imu": [getattr(s, "address", s.spec) for s in self.sources], "gcs": [g.link.address for g in self.gcs]}
+        return {"imu": [getattr(s, "address", s.spec) for s in self.inputs.sources],
+                "gcs": [g.link.address for g in self.gcs]}
 
     def summary(self) -> dict:
         self.flush_input()
         sol = self.aligner.solution()
         return _plain({
             "solution": sol.to_dict(),
-            "sources": [{"spec": s.spec, **s.counters()} for s in self.sources],
+            "sources": [{"spec": s.spec, **s.counters()} for s in self.inputs.sources],
             "gcs": [{"spec": g.spec, **g.counters, "rejected": dict(g.rejected), "link": g.link.status()} for g in self.gcs],
-            "vehicle": dict(self.vehicle.counters),
+            "vehicle": {**self.vehicle.counters, **self.param_counters},
             "statustext": {"sent": self.vehicle.texts.sent, "suppressed": self.vehicle.texts.suppressed},
             "signing": None if self.signing is None else self.signing.status(),
             "tlog": None if self.tlog is None else self.tlog.status(),
@@ -630,12 +407,7 @@ class Gateway:
         os.replace(tmp, p)
 
     def close(self) -> None:
-        for p in self._pumps:
-            p.stop.set()
-        for p in self._pumps:
-            p.join(timeout=1.0)
-        for s in self.sources:
-            s.close()
+        self.inputs.close()
         for g in self.gcs:
             g.link.close()
         if self.tlog is not None:
@@ -644,11 +416,6 @@ class Gateway:
             self.signing.save(force=True)
         self.sel.close()
         self.sel_quiet.close()
-        for fd in (self._wake_r, self._wake_w):
-            try:
-                os.close(fd)
-            except OSError:
-                pass
 
 
 def _plain(d):

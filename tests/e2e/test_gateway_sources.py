@@ -94,12 +94,12 @@ def test_a_source_without_a_descriptor_is_pumped(monkeypatch):
     monkeypatch.setitem(base.SOURCE_SCHEMES, "listtest", f"{__name__}:ListSource")
     gw = Gateway(Config(), ["listtest:"], ["udpin:127.0.0.1:0"])
     try:
-        assert gw._pumps and gw._pumps[0].is_alive()
+        assert gw.inputs.pumps and gw.inputs.pumps[0].is_alive()
         end = time.monotonic() + 20
-        while gw.aligner.counters["samples_accepted"] < gw.sources[0].total and time.monotonic() < end:
+        while gw.aligner.counters["samples_accepted"] < gw.inputs.sources[0].total and time.monotonic() < end:
             gw.step(0.05)
-        assert gw.aligner.counters["samples_accepted"] == gw.sources[0].total
+        assert gw.aligner.counters["samples_accepted"] == gw.inputs.sources[0].total
         assert gw.aligner.phase == "coarse" and gw.solution().valid
     finally:
         gw.close()
-    assert not gw._pumps[0].is_alive()
+    assert not gw.inputs.pumps[0].is_alive()

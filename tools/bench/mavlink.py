@@ -307,7 +307,7 @@ def fuzz_input(data: bytes) -> None:
     gw = fuzz_gateway()
     if not data:
         return
-    src = gw.sources[0]
+    src = gw.inputs.sources[0]
     mode = data[0] % 4
     body = data[1:]
     before = dict(src.decoder_counters)
@@ -328,7 +328,7 @@ def fuzz_input(data: bytes) -> None:
             gw.ingest_gcs(0, "fuzz", bytes(frame), True)
     batch = src.imu.take_batch()
     if batch is not None:
-        gw._on_batches(0, [batch])
+        gw._fed(gw.inputs.on_batches(0, [batch]))
         gw.flush_input()
     c = src.decoder_counters
     assert gw.vehicle.counters["handler_errors"] == 0, "a message handler raised (see STATUSTEXT)"

@@ -52,7 +52,7 @@ def load_or_new_config(path):
 def status_line(gw) -> str:
     sol = gw.solution()
     c = gw.aligner.counters
-    st = gw.source_states[gw.active]
+    st = gw.inputs.states[gw.inputs.active]
     att = ""
     if sol.valid:
         d = sol.to_dict()["attitude"]

@@ -1,0 +1,282 @@
+"""The gateway's IMU side: the sources, what each one is doing, which one is active, the rule
+for a source that goes quiet (lost IMU, failover), and the buffer of samples that waits for
+the next push into the core. No MAVLink here and no core: the loop (:mod:`.loop`) decides what
+a lost IMU or a switch means for the alignment and the ground stations.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+import os
+import queue
+import selectors
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Optional
+
+import numpy as np
+
+from .imu_source import COUNTER_NAMES, open_source
+
+PUSH_MAX_SAMPLES = 256  # the buffer is pushed into the core at this size at the latest
+RECENT_S = 2.0  # a standby source keeps this much of its samples, for a seamless failover
+
+
+@dataclass
+class SourceState:
+    spec: str
+    last: Optional[float] = None  # monotonic time of the last batch
+    samples: int = 0
+    window: int = 0
+    rate_hz: float = 0.0
+    lost: bool = False
+    recent: collections.deque = field(default_factory=collections.deque)  # (mono, batch) while standby
+
+    def age_s(self, now: float) -> float:
+        return math.inf if self.last is None else now - self.last
+
+
+class SourcePump(threading.Thread):
+    """Reads a source that offers no descriptor and hands its batches to the loop."""
+
+    def __init__(self, idx, source, q, wake_fd):
+        super().__init__(daemon=True, name=f"imu-source-{idx}")
+        self.idx, self.source, self.q, self.wake_fd = idx, source, q, wake_fd
+        self.stop = threading.Event()
+        self.errors = 0
+
+    def run(self):
+        while not self.stop.is_set():
+            try:
+                batches = self.source.read(0.05)
+            except Exception:  # a source must not raise on input; if it does, count and go on
+                self.errors += 1
+                time.sleep(0.05)
+                continue
+            if batches:
+                self.q.put((self.idx, batches))
+                try:
+                    os.write(self.wake_fd, b"x")
+                except OSError:
+                    pass
+
+
+class Inputs:
+    """The IMU sources of one gateway. ``report(severity, text, limit)`` says what happens.
+
+    A source with a descriptor joins ``selector`` (key data ``("src", i)``); one without is read
+    by a :class:`SourcePump` thread, whose wake-up pipe joins every selector in ``selectors_all``
+    (key data ``("pump", -1)``)."""
+
+    def __init__(self, specs, config, attach_args, selector, selectors_all, report: Callable, timeout_s: Callable):
+        self.report = report
+        self._timeout_s = timeout_s  # the IMU timeout in force (a parameter may change it)
+        self.sources, self.states, self.pumps = [], [], []
+        self.fd_sources: list = []
+        self._queue: queue.Queue = queue.Queue()
+        self._wake_r, self._wake_w = os.pipe()
+        os.set_blocking(self._wake_r, False)
+        for sel in selectors_all:
+            sel.register(self._wake_r, selectors.EVENT_READ, ("pump", -1))
+        for i, spec in enumerate(specs):
+            src = open_source(spec, config)
+            src.attach(*attach_args)
+            self.sources.append(src)
+            self.states.append(SourceState(spec))
+            fd = src.fileno()
+            if isinstance(fd, int) and fd >= 0:
+                selector.register(fd, selectors.EVENT_READ, ("src", i))
+                self.fd_sources.append(i)
+            else:
+                self.pumps.append(SourcePump(i, src, self._queue, self._wake_w))
+        if not self.sources:
+            raise ValueError("the gateway needs at least one IMU source (--imu)")
+        self._pumped = {p.idx for p in self.pumps}
+        self.active = 0
+        self.catchup = False  # after a seamless failover: skip what the old source already gave
+        self.last_gyro = None
+        self.last_pushed_t = -math.inf
+        self.ever_had_samples = False
+        # samples wait here until an output needs them (or a maximum age): one push per output
+        # instead of one per datagram keeps the per-call cost of the core off the kHz path
+        self.pending: list = []
+        self.pending_n = 0
+        self.pending_since = 0.0
+        self._reported_decode: dict = {}
+        self._next_rate = time.monotonic() + 1.0
+
+    def start(self) -> None:
+        for p in self.pumps:
+            p.start()
+
+    # ------------------------------------------------------------------ reading
+    def read_source(self, i: int) -> bool:
+        """Read source ``i`` now; True when samples of the active source arrived."""
+        src = self.sources[i]
+        batches = src.read(0.0)
+        self._source_events(i, src)
+        return self.on_batches(i, batches) if batches else False
+
+    def drain_pump(self) -> bool:
+        try:
+            os.read(self._wake_r, 65536)
+        except OSError:
+            pass
+        got = False
+        while True:
+            try:
+                i, batches = self._queue.get_nowait()
+            except queue.Empty:
+                return got
+            got |= self.on_batches(i, batches)
+
+    def _source_events(self, i: int, src) -> None:
+        for sev, text in src.drain_events():
+            self.report(sev, f"IMU {i}: {text}", False)
+
+    def on_batches(self, i: int, batches) -> bool:
+        now = time.monotonic()
+        st = self.states[i]
+        n = sum(len(b) for b in batches)
+        if st.lost:
+            st.lost = False
+            self.report("NOTICE", f"IMU {i} back after {now - st.last:.1f} s", False)
+        st.last = now
+        st.samples += n
+        st.window += n
+        if i != self.active:
+            st.recent.extend((now, b) for b in batches)
+            while st.recent and now - st.recent[0][0] > RECENT_S:
+                st.recent.popleft()
+            return False
+        self.feed_active(batches)
+        return True
+
+    def feed_active(self, batches) -> None:
+        for b in batches:
+            if self.catchup:
+                keep = b.t > self.last_pushed_t
+                if not keep.any():
+                    continue
+                self.catchup = False
+                b = type(b)(b.t[keep], b.gyro[keep], b.accel[keep])
+            if not len(b):
+                continue
+            if not self.pending:
+                self.pending_since = time.monotonic()
+            self.pending.append(b)
+            self.pending_n += len(b)
+            g = b.gyro[-1]
+            if np.isfinite(g).all():
+                self.last_gyro = g
+            if math.isfinite(b.t[-1]):
+                self.last_pushed_t = float(b.t[-1])  # follows the source's clock, also across a clock reset
+        self.ever_had_samples = True
+
+    def full(self) -> bool:
+        return self.pending_n >= PUSH_MAX_SAMPLES
+
+    def take(self):
+        """The samples waiting for the core, as one batch (None if there are none)."""
+        if not self.pending:
+            return None
+        batches, self.pending, self.pending_n = self.pending, [], 0
+        if len(batches) == 1:
+            return batches[0]
+        return type(batches[0])(np.concatenate([x.t for x in batches]), np.concatenate([x.gyro for x in batches]),
+                                np.concatenate([x.accel for x in batches]))
+
+    # ------------------------------------------------------------------ state
+    def fresh(self, now: Optional[float] = None) -> bool:
+        now = time.monotonic() if now is None else now
+        return self.states[self.active].age_s(now) <= self._timeout_s()
+
+    def active_counters(self) -> dict:
+        return self.sources[self.active].counters()
+
+    def totals(self) -> dict:
+        """Input errors summed over the sources (SYS_STATUS)."""
+        t = {"link_errors": 0, "decode_errors": 0, "signing_rejected": 0, "foreign_imu": 0}
+        for src in self.sources:
+            c = src.input_counters()
+            dec = c["crc_errors"] + c["truncated"]
+            t["decode_errors"] += dec
+            t["link_errors"] += dec + c["unknown_ids"] + c["mavlink1"] + c["signing_rejected"]
+            t["signing_rejected"] += c["signing_rejected"]
+            t["foreign_imu"] += c["foreign_imu"]
+        return t
+
+    # ------------------------------------------------------------------ housekeeping
+    def service(self, now: float) -> None:
+        """The sources' own housekeeping (those a pump thread does not read)."""
+        for i, src in enumerate(self.sources):
+            if i not in self._pumped:
+                src.service(now)
+
+    def check_lost(self, now: float) -> bool:
+        """The lost-IMU rule; True when the active source has just been declared lost."""
+        timeout = self._timeout_s()
+        st = self.states[self.active]
+        lost_now = False
+        if st.last is not None and not st.lost and st.age_s(now) > timeout:
+            st.lost = lost_now = True
+            self.report("CRITICAL", f"IMU {self.active} lost: no samples for {st.age_s(now):.1f} s", False)
+        for j, other in enumerate(self.states):  # standby sources going quiet
+            if j != self.active and other.last is not None and not other.lost and other.age_s(now) > timeout:
+                other.lost = True
+        return lost_now
+
+    def update_rates(self, now: float) -> None:
+        """Once a second: the sources' sample rates, and their new input errors reported."""
+        if now >= self._next_rate:
+            dt = now - (self._next_rate - 1.0)
+            for s in self.states:
+                s.rate_hz, s.window = s.window / dt, 0
+            self._next_rate = now + 1.0
+            self._report_decode_errors()
+
+    def failover_candidate(self, now: float) -> Optional[int]:
+        """While the active source is lost: the next one that delivers, if any."""
+        if not self.states[self.active].lost:
+            return None
+        for k in range(1, len(self.sources)):
+            j = (self.active + k) % len(self.sources)
+            if self.states[j].age_s(now) <= self._timeout_s():
+                return j
+        return None
+
+    def switch_to(self, j: int, seamless: bool) -> int:
+        """Make source ``j`` active; seamless: its recent samples continue the stream. Returns
+        the source that was active."""
+        old, self.active = self.active, j
+        st = self.states[j]
+        if seamless:
+            self.catchup = True
+            self.feed_active([b for _, b in st.recent])
+        st.recent.clear()
+        return old
+
+    def _report_decode_errors(self) -> None:
+        for i, src in enumerate(self.sources):
+            c = src.input_counters()
+            prev = self._reported_decode.get(i, {})
+            d = {k: c[k] - prev.get(k, 0) for k in COUNTER_NAMES}
+            self._reported_decode[i] = c
+            parts = [f"{v} {k.replace('_', ' ')}" for k, v in d.items() if v > 0 and k != "foreign_imu"]
+            if parts:
+                self.report("WARNING", f"IMU {i} input: " + ", ".join(parts))
+
+    def close(self) -> None:
+        for p in self.pumps:
+            p.stop.set()
+        for p in self.pumps:
+            p.join(timeout=1.0)
+        for s in self.sources:
+            s.close()
+        for fd in (self._wake_r, self._wake_w):
+            try:
+                os.close(fd)
+            except OSError:
+                pass

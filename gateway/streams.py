@@ -1,0 +1,126 @@
+"""The gateway's output schedule: which messages go out when (configured rates, changed at run
+time by SET_MESSAGE_INTERVAL and by parameters), and when the loop must listen for the sample
+that an attitude output waits for. Times are the monotonic clock in seconds.
+
+An *output stream* here is one periodic message (ATTITUDE_QUATERNION at 50 Hz, ...); the byte
+streams of a ground-station link are :class:`~.mavlink.codec.StreamDecoders`' business.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Optional
+
+from .mavlink import dialect
+
+PREPUSH_S = 0.003  # the loop listens per datagram from this long before an attitude is due
+SYNC_WAIT_MAX_S = 0.02  # an attitude waits at most this (or half its period) for a fresh sample
+
+
+@dataclass
+class OutputStream:
+    msg_id: int
+    name: str
+    rate_attr: str  # GatewaySettings attribute with the default rate
+    sync: bool = False  # sent right after the next sample once due
+    override: object = "default"  # SET_MESSAGE_INTERVAL: None (off) or an interval [s]
+    next_due: float = 0.0
+    interval: Optional[float] = None  # in force now (None: off)
+
+    def sync_wait_s(self) -> float:
+        return min(0.5 * self.interval, SYNC_WAIT_MAX_S)
+
+
+def output_streams(ml) -> dict:
+    """msg_id -> OutputStream, the attitude streams first (they go out at once, alone)."""
+    return {st.msg_id: st for st in (
+        OutputStream(ml.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, "ATTITUDE_QUATERNION", "attitude_hz", sync=True),
+        OutputStream(ml.MAVLINK_MSG_ID_ATTITUDE, "ATTITUDE", "attitude_hz", sync=True),
+        OutputStream(ml.MAVLINK_MSG_ID_HEARTBEAT, "HEARTBEAT", "heartbeat_hz"),
+        OutputStream(ml.MAVLINK_MSG_ID_SYS_STATUS, "SYS_STATUS", "status_hz"),
+        OutputStream(ml.MAVLINK_MSG_ID_ROCKETALIGN_DRIFT_ESTIMATE, dialect.DRIFT_ESTIMATE, "drift_hz"),
+        OutputStream(ml.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT, "NAMED_VALUE_FLOAT", "drift_hz"),
+        OutputStream(ml.MAVLINK_MSG_ID_DEBUG_VECT, "DEBUG_VECT", "drift_hz"),
+        OutputStream(ml.MAVLINK_MSG_ID_ROCKETALIGN_ALIGN_STATUS, dialect.ALIGN_STATUS, "status_hz"),
+        OutputStream(ml.MAVLINK_MSG_ID_ROCKETALIGN_INPUT_STATUS, dialect.INPUT_STATUS, "status_hz"),
+    )}
+
+
+class OutputSchedule:
+    """The periodic outputs of one gateway; ``settings`` (GatewaySettings) holds the configured
+    rates and is read again whenever they may have changed."""
+
+    def __init__(self, ml, settings):
+        self.settings = settings
+        self.streams = output_streams(ml)
+        self.update_intervals()
+
+    def __contains__(self, msg_id) -> bool:
+        return msg_id in self.streams
+
+    def interval_s(self, msg_id: int) -> Optional[float]:
+        """Current interval of a stream [s], None if off."""
+        return self.streams[msg_id].interval
+
+    def intervals(self) -> dict:
+        return {mid: st.interval for mid, st in self.streams.items()}
+
+    def update_intervals(self) -> None:
+        for st in self.streams.values():
+            if st.override != "default":
+                st.interval = st.override
+            else:
+                hz = float(getattr(self.settings, st.rate_attr))
+                st.interval = None if hz <= 0 else 1.0 / hz
+
+    def set_interval(self, msg_id: int, interval: Optional[float], now: float) -> None:
+        """SET_MESSAGE_INTERVAL: None = off, 0.0 = back to the configured rate."""
+        st = self.streams[msg_id]
+        st.override = "default" if interval == 0.0 else interval
+        st.next_due = now
+        self.update_intervals()
+
+    def rates_changed(self, now: float) -> None:
+        self.update_intervals()
+        for st in self.streams.values():
+            st.next_due = min(st.next_due, now)
+
+    def due(self, now: float, fresh_sample: bool) -> list:
+        """The streams to send now, each advanced to its next slot. An attitude stream that is
+        due waits for the next sample (at most half a period) so that the attitude is fresh."""
+        out = []
+        for st in self.streams.values():
+            iv = st.interval
+            if iv is None or now < st.next_due:
+                continue
+            if st.sync and not fresh_sample and now < st.next_due + st.sync_wait_s():
+                continue
+            out.append(st)
+            st.next_due += iv
+            if st.next_due <= now:
+                st.next_due = now + iv
+        return out
+
+    def listen_at(self) -> float:
+        """When the loop should start waking on every IMU datagram."""
+        t = math.inf
+        for st in self.streams.values():
+            if st.sync and st.interval is not None:
+                t = min(t, st.next_due - PREPUSH_S)
+        return t
+
+    def attitude_soon(self, now: float) -> bool:
+        """An attitude output falls due within PREPUSH_S."""
+        for st in self.streams.values():
+            if st.sync and st.interval is not None and st.next_due - now < PREPUSH_S:
+                return True
+        return False
+
+    def next_deadline(self) -> float:
+        """The earliest time an output may have to go out."""
+        t = math.inf
+        for st in self.streams.values():
+            if st.interval is not None:
+                t = min(t, st.next_due + (st.sync_wait_s() if st.sync else 0.0))
+        return t
