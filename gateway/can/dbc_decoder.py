@@ -49,7 +49,7 @@ class DbcImuDecoder(FrameDecoderBase):
     it resolves drop-outs longer than the 4-bit counter can span.
 
     ``node_id`` 0 locks on to the first node whose frame passes its CRC; frames of other nodes
-    are counted (``other_node``) and ignored, likewise frames of the other format (classic vs
+    are counted (``foreign_imu``) and ignored, likewise frames of the other format (classic vs
     FD) once one has been seen from the locked node.
     """
 
@@ -58,7 +58,7 @@ class DbcImuDecoder(FrameDecoderBase):
     def __init__(self, node_id: int = 0, reorder_window_frames: int = 1, interval_s: Optional[float] = None):
         lay = layouts()
         self.counters = dict.fromkeys(DECODER_COUNTER_NAMES, 0)
-        self.unknown_ids: dict = {}
+        self.unknown_id_counts: dict = {}
         self.node_id = int(node_id) or None
         self.locked_fd: Optional[bool] = None
         self.window = max(int(reorder_window_frames), 0)
@@ -116,14 +116,14 @@ class DbcImuDecoder(FrameDecoderBase):
             c["bad_length"] += 1
             return
         if node != self.node_id and self.node_id is not None:
-            c["other_node"] += 1
+            c["foreign_imu"] += 1
             return
         if kind == KIND_FD:
             ok = crc16.ibm_3740(data[2:], crc0) == (data[0] | data[1] << 8)
         else:
             ok = crc8.autosar(data[1:], crc0) == data[0]
         if not ok:
-            c["bad_crc"] += 1
+            c["crc_errors"] += 1
             return
         if self.node_id is None:
             self.node_id = node
@@ -430,6 +430,6 @@ class DbcImuDecoder(FrameDecoderBase):
         out["node_id"] = self.node_id or 0
         out["format"] = "dbc-fd" if self.locked_fd else "dbc"
         out["interval_s"] = self.timebase.nominal
-        if self.unknown_ids:
-            out["unknown_ids"] = dict(self.unknown_ids)
+        if self.unknown_id_counts:
+            out["unknown_id_counts"] = dict(self.unknown_id_counts)
         return out

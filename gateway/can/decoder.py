@@ -4,7 +4,7 @@ unknown identifiers, events out."""
 from __future__ import annotations
 
 DECODER_COUNTER_NAMES = (
-    "frames_in", "frames_used", "unknown_id", "other_node", "other_format", "bad_length", "bad_crc",
+    "frames_in", "frames_used", "unknown_ids", "foreign_imu", "other_format", "bad_length", "crc_errors",
     "bad_counter", "remote_frames", "error_frames", "duplicate_frames", "reordered_frames", "late_frames",
     "samples_out", "samples_missing", "frames_missing", "incomplete_samples", "saturated_samples",
     "sensor_fault_samples", "no_data_fields", "counter_resyncs", "interval_changes",
@@ -16,7 +16,7 @@ class FrameDecoderBase:
     unknown identifiers, events out."""
 
     counters: dict
-    unknown_ids: dict
+    unknown_id_counts: dict
     events: list
 
     def feed_message(self, msg) -> None:
@@ -33,10 +33,10 @@ class FrameDecoderBase:
         raise NotImplementedError
 
     def _unknown(self, arbitration_id: int, is_extended: bool) -> None:
-        self.counters["unknown_id"] += 1
+        self.counters["unknown_ids"] += 1
         key = f"{arbitration_id:08X}x" if is_extended else f"{arbitration_id:03X}"
-        if key in self.unknown_ids or len(self.unknown_ids) < 64:
-            self.unknown_ids[key] = self.unknown_ids.get(key, 0) + 1
+        if key in self.unknown_id_counts or len(self.unknown_id_counts) < 64:
+            self.unknown_id_counts[key] = self.unknown_id_counts.get(key, 0) + 1
 
     def drain_events(self) -> list:
         ev, self.events = self.events, []

@@ -44,9 +44,9 @@ _RAW_IMU = struct.Struct("<7sf3e3f3e3f")
 _RAW_IMU_PACK = struct.Struct("<7sf3H3f3H3f")  # float16 fields as bits from dronecan's converter
 
 COUNTER_NAMES = (
-    "frames_in", "frames_used", "unknown_id", "other_node", "other_messages", "service_frames",
+    "frames_in", "frames_used", "unknown_ids", "foreign_imu", "other_messages", "service_frames",
     "anonymous_frames", "node_status", "remote_frames", "error_frames", "bad_length", "transfer_errors",
-    "orphan_frames", "duplicate_frames", "incomplete_transfers", "bad_crc", "bad_payload",
+    "orphan_frames", "duplicate_frames", "incomplete_transfers", "crc_errors", "bad_payload",
     "duplicate_transfers", "samples_out", "samples_missing", "timestamp_unknown", "point_samples",
 )
 
@@ -96,7 +96,7 @@ class DroneCanImuDecoder(FrameDecoderBase):
     def __init__(self, node_id: int = 0, interval_s: Optional[float] = None):
         _, self._dtid, self._crc_seed = raw_imu_type()
         self.counters = dict.fromkeys(COUNTER_NAMES, 0)
-        self.unknown_ids: dict = {}
+        self.unknown_id_counts: dict = {}
         self.node_id = int(node_id) or None
         if self.node_id is not None and not 1 <= self.node_id <= 127:
             raise ValueError(f"DroneCAN node id must be 1..127, got {node_id}")
@@ -145,7 +145,7 @@ class DroneCanImuDecoder(FrameDecoderBase):
             self.node_id = src
             self.events.append(("info", f"locked on to DroneCAN IMU node {src}"))
         if src != self.node_id:
-            c["other_node"] += 1
+            c["foreign_imu"] += 1
             self._note(src, "raw_imu_frames_ignored")
             return
         data = bytes(data)
@@ -200,7 +200,7 @@ class DroneCanImuDecoder(FrameDecoderBase):
             crc = payload[0] | payload[1] << 8
             payload = payload[2:]
             if crc16.ibm_3740(payload, self._crc_seed) != crc:
-                c["bad_crc"] += 1
+                c["crc_errors"] += 1
                 return
         self._last_done = (tid, data)
         self._sample(tid, payload)
@@ -262,8 +262,8 @@ class DroneCanImuDecoder(FrameDecoderBase):
         out["format"] = "dronecan"
         if self.nodes:
             out["nodes"] = {str(k): v for k, v in self.nodes.items()}
-        if self.unknown_ids:
-            out["unknown_ids"] = dict(self.unknown_ids)
+        if self.unknown_id_counts:
+            out["unknown_id_counts"] = dict(self.unknown_id_counts)
         return out
 
 

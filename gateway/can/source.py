@@ -293,11 +293,9 @@ class CanImuSource(ImuSource):
         out["bus"] = self.describe()
         if self.last_error:
             out["last_error"] = self.last_error
-        # the names every source shares (the gateway adds them up across transports)
-        out["crc_errors"] = out.get("bad_crc", 0)
-        out["truncated"] = out.get("bad_length", 0) + out.get("bad_payload", 0)
-        out["unknown_ids"] = out.get("unknown_id", 0)
-        out["foreign_imu"] = out.get("other_node", 0)
+        # the decoders count under the shared COUNTER_NAMES; a frame of the wrong length (or a
+        # DroneCAN payload that does not unpack) is what "truncated" is on the other transports
+        out["truncated"] = out["bad_length"] + out.get("bad_payload", 0)
         return out
 
     def close(self) -> None:

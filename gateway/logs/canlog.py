@@ -179,7 +179,7 @@ def _reason(e: BaseException) -> str:
 class CanLogImuBatches:
     """Iterable of ImuBatch from a CAN log; ``report()`` afterwards (also after a partial read)."""
 
-    REJECTS = ("unknown_id", "bad_length", "bad_crc", "bad_counter", "other_node", "other_format",
+    REJECTS = ("unknown_ids", "bad_length", "crc_errors", "bad_counter", "foreign_imu", "other_format",
                "bad_payload", "transfer_errors", "orphan_frames")
 
     def __init__(self, path, can_format: str = "dbc", node_id: int = 0, progress: Optional[bool] = None,

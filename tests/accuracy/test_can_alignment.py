@@ -87,7 +87,7 @@ def test_classic_fd_and_candump_log_give_the_in_memory_alignment(paper, classic_
     np.testing.assert_array_equal(lb, b.t)
     np.testing.assert_array_equal(np.vstack([x.gyro for x in batches]), b.gyro)
     rep = reader.report()
-    assert rep["messages"] == 4 * run.t.size and rep["skipped_lines"] == 0 and rep["decoder"]["bad_crc"] == 0
+    assert rep["messages"] == 4 * run.t.size and rep["skipped_lines"] == 0 and rep["decoder"]["crc_errors"] == 0
 
 
 def test_dronecan_gives_the_in_memory_alignment(paper):
@@ -116,7 +116,7 @@ def _oracle(sent_objs, out):
         if i in seen:
             dup += 1
         seen.add(i)
-    return {"bad_crc": corrupt, "duplicate_frames": dup, "reordered_frames": reord,
+    return {"crc_errors": corrupt, "duplicate_frames": dup, "reordered_frames": reord,
             "frames_missing": len(sent_objs) - len(seen)}
 
 
@@ -145,7 +145,7 @@ def test_injected_faults_are_counted_exactly_and_the_alignment_holds(paper, clas
     inj_c = inj.counters
     # the oracle agrees with the injector wherever the stream can show a fault at all
     assert expect["frames_missing"] == inj_c.dropped + inj_c.corrupted
-    assert expect["bad_crc"] >= inj_c.corrupted and expect["duplicate_frames"] <= inj_c.duplicated
+    assert expect["crc_errors"] >= inj_c.corrupted and expect["duplicate_frames"] <= inj_c.duplicated
     assert inj_c.dropped > 0.009 * len(sent) and inj_c.reordered > 0 and inj_c.duplicated > 0
     for k, v in expect.items():
         assert c[k] == v, (k, c[k], v, inj_c.as_dict())

@@ -154,7 +154,7 @@ def test_sim_imu_process_to_gateway_process_over_vcan0_meets_the_core_bounds(liv
     e, floors = truth_errors([att.q1, att.q2, att.q3, att.q4], att.time_boot_ms / 1000.0)
     assert_within_core_bounds(e, floors)
     src = r["summary"]["sources"][0]
-    assert src["format"] == "dbc-fd" and src["bad_crc"] == 0 and src["unknown_id"] == 0
+    assert src["format"] == "dbc-fd" and src["crc_errors"] == 0 and src["unknown_ids"] == 0
     assert src["samples_out"] + src["samples_missing"] == 90001
     assert r["summary"]["solution"]["phase"] == "aligned"
 
@@ -169,7 +169,7 @@ def test_replay_of_the_candump_recording_gives_the_live_alignment(live_paper_run
     live = r["summary"]["solution"]
     src = r["summary"]["sources"][0]
     dec = rep["log"]["decoder"]
-    assert rep["log"]["skipped_lines"] == 0 and dec["bad_crc"] == 0
+    assert rep["log"]["skipped_lines"] == 0 and dec["crc_errors"] == 0
     assert min(dec["samples_out"], src["samples_out"]) >= 0.99 * 90001  # both saw (nearly) every sample
     assert rep["phase"] == live["phase"] == "aligned" and rep["time_s"] == pytest.approx(live["time_s"])
     if dec["samples_out"] == src["samples_out"]:  # the same samples: the same numbers
@@ -202,7 +202,7 @@ def test_canplayer_plays_a_paper_run_log_while_the_gateway_listens(tmp_path):
     assert att is not None, summary.get("solution", {}).get("phase")
     e, floors = truth_errors([att.q1, att.q2, att.q3, att.q4], att.time_boot_ms / 1000.0)
     assert_within_core_bounds(e, floors)
-    assert summary["sources"][0]["bad_crc"] == 0
+    assert summary["sources"][0]["crc_errors"] == 0
 
 
 @pytest.mark.parametrize("fmt,speed", [("dbc", 5.0), ("dronecan", 3.0)])

@@ -113,7 +113,7 @@ def test_other_nodes_messages_and_standard_ids_are_counted_not_used():
     dec.feed((16 << 24) | (1001 << 8) | 42, b"\xc0", True)  # another message type, single frame
     b = dec.take()
     c = dec.counters
-    assert len(b) == 10 and c["other_node"] == 70 and c["unknown_id"] == 1 and c["other_messages"] == 1
+    assert len(b) == 10 and c["foreign_imu"] == 70 and c["unknown_ids"] == 1 and c["other_messages"] == 1
 
 
 def test_duplicated_frames_are_skipped_other_faults_cost_the_transfer():

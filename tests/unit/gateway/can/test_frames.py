@@ -150,7 +150,7 @@ def test_every_single_bit_flip_of_a_frame_is_rejected(fd):
             b[bit // 8] ^= 1 << (bit % 8)
             dec = dbc_decoder.DbcImuDecoder()
             dec.feed(fid, bytes(b))
-            assert dec.counters["bad_crc"] + dec.counters["bad_counter"] == 1
+            assert dec.counters["crc_errors"] + dec.counters["bad_counter"] == 1
             assert dec.counters["frames_used"] == 0
 
 
@@ -340,7 +340,7 @@ def test_locks_on_to_one_node_and_counts_the_rest():
     b2, _ = _stream(node=7, seed=2)
     mixed = [f for pair in zip(a, b2) for s in pair for f in s]
     dec, b = _run(mixed)
-    assert dec.node_id == 2 and len(b) == 40 and dec.counters["other_node"] == 160
+    assert dec.node_id == 2 and len(b) == 40 and dec.counters["foreign_imu"] == 160
     dec, b = _run(mixed, node_id=7)
     assert dec.node_id == 7 and len(b) == 40
 
@@ -352,10 +352,10 @@ def test_unknown_ids_bad_lengths_and_the_other_format_are_counted_not_used():
     junk = [(0x7FF, b"\x00" * 8), (0x101, b"\x00" * 7), (0x100, b"\x00" * 8)] + [f for s in fd_per[:3] for f in s]
     dec, b = _run(frames[:8] + junk + frames[8:])
     c = dec.counters
-    assert (c["unknown_id"], c["bad_length"], c["other_format"]) == (2, 1, 3)
-    assert dec.unknown_ids == {"7FF": 1, "100": 1} and len(b) == 40
+    assert (c["unknown_ids"], c["bad_length"], c["other_format"]) == (2, 1, 3)
+    assert dec.unknown_id_counts == {"7FF": 1, "100": 1} and len(b) == 40
     dec.feed(0x101, bytes(8), is_extended=True)
-    assert dec.counters["unknown_id"] == 3 and "00000101x" in dec.unknown_ids
+    assert dec.counters["unknown_ids"] == 3 and "00000101x" in dec.unknown_id_counts
 
 
 def test_classic_and_fd_carry_identical_values():

@@ -240,8 +240,8 @@ def test_simulated_faults_reach_the_core_exactly_as_injected():
     k = al.counters
     # (exact accounting is test_can_alignment's; here a corrupted frame that was also
     # duplicated is two bad frames and no duplicate)
-    assert inj["corrupted"] > 0 and inj["corrupted"] <= c["bad_crc"] <= inj["corrupted"] + inj["duplicated"]
-    assert c["duplicate_frames"] + (c["bad_crc"] - inj["corrupted"]) == inj["duplicated"]
+    assert inj["corrupted"] > 0 and inj["corrupted"] <= c["crc_errors"] <= inj["corrupted"] + inj["duplicated"]
+    assert c["duplicate_frames"] + (c["crc_errors"] - inj["corrupted"]) == inj["duplicated"]
     assert c["no_data_fields"] >= 1
     # every NaN sample that was not lost on the way is dropped by the core as non-finite
     assert 0 < k["nonfinite"] <= inj["nan_samples"]

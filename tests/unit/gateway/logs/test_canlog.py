@@ -81,7 +81,7 @@ def test_candump_lines_as_can_utils_writes_them_are_read(tmp_path):
     t, g, rep = read_all(p, "dbc-fd")
     assert len(t) == 2 and rep["skipped_lines"] == 0
     d = rep["decoder"]
-    assert d["unknown_id"] == 3 and d["remote_frames"] == 1 and d["error_frames"] == 1
+    assert d["unknown_ids"] == 3 and d["remote_frames"] == 1 and d["error_frames"] == 1
 
 
 @pytest.mark.parametrize("suffix", [".asc", ".blf", ".trc"])
@@ -94,7 +94,7 @@ def test_vector_asc_blf_and_peak_trc_give_the_samples_of_the_candump_log(run60, 
             w.on_message_received(m)
     t, g, rep = read_all(p)
     ref = direct(run)
-    assert rep["decoder"]["samples_out"] == run.t.size and rep["decoder"]["bad_crc"] == 0
+    assert rep["decoder"]["samples_out"] == run.t.size and rep["decoder"]["crc_errors"] == 0
     np.testing.assert_allclose(t, ref.t, atol=2e-6 if suffix == ".trc" else 1e-9)
     np.testing.assert_array_equal(g, ref.gyro)
 
@@ -125,8 +125,8 @@ def test_garbage_lines_are_skipped_with_their_numbers_and_nothing_else_is_lost(r
     assert all(s["reason"] for s in rep["skipped"])
     assert any("truncated" in x for x in rep["problems"])
     d = rep["decoder"]
-    assert d["unknown_id"] == 1 and d["samples_out"] == run.t.size  # every real frame was still used
-    assert any(r["reason"] == "unknown_id" for r in rep["rejected_frames"])
+    assert d["unknown_ids"] == 1 and d["samples_out"] == run.t.size  # every real frame was still used
+    assert any(r["reason"] == "unknown_ids" for r in rep["rejected_frames"])
     np.testing.assert_array_equal(g, direct(run).gyro)
 
 
