@@ -9,8 +9,8 @@ from typing import Optional
 import numpy as np
 
 from .rotations import dcm_to_quat, euler_from_dcm, heading_from_yaw
+from .units import ARCSEC
 
-ARCSEC = math.pi / 180.0 / 3600.0
 
 
 @dataclass

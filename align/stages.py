@@ -14,10 +14,8 @@ from .fir import StreamingFir, design_kaiser_lowpass
 from .kalman import FineAlignmentKf, discretize, process_noise_psd
 from .kalman import system_matrix
 from .rotations import dcm_from_rotvec, quat_from_rotvec, quat_to_dcm
+from .units import ARCSEC, DPH, UG  # noqa: F401  (the aligner imports them from here)
 
-DPH = math.pi / 180.0 / 3600.0
-UG = 1e-6 * earth.G0
-ARCSEC = math.pi / 180.0 / 3600.0
 #: the loci must hold this much data before a coarse solution is given
 MIN_COARSE_DATA_S = 10.0
 

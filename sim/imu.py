@@ -16,12 +16,10 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.signal import lfilter
 
-from ..align.earth import G0
+from ..align.units import DPH, UG
 from .motion import kinematics
 from .scenario import Scenario
 
-DPH = np.pi / 180.0 / 3600.0  # 1 °/h in rad/s
-UG = 1e-6 * G0  # 1 µg in m/s^2
 
 
 @dataclass

@@ -14,11 +14,10 @@ import time
 from pathlib import Path
 from typing import Iterator, Optional
 
-from ..mavlink.codec import FrameDecoder, LinkPolicy, new_counters
+from ..mavlink.codec import MAGIC_V1, MAGIC_V2, FrameDecoder, LinkPolicy, new_counters
 from ..mavlink.settings import GatewaySettings
 
 _TS = struct.Struct(">Q")
-MAGIC_V1, MAGIC_V2 = 0xFE, 0xFD
 BATCH_SAMPLES = 20000
 
 

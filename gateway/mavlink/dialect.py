@@ -23,6 +23,8 @@ import tempfile
 import threading
 from pathlib import Path
 
+from ...align.aligner import PHASES  # the core's phases; the dialect's PHASE enum numbers them
+
 XML_PATH = Path(__file__).with_name("rocketalign.xml")
 DIALECT_NAME = "rocketalign"
 
@@ -32,7 +34,6 @@ ALIGN_STATUS = "ROCKETALIGN_ALIGN_STATUS"
 INPUT_STATUS = "ROCKETALIGN_INPUT_STATUS"
 
 #: alignment phase names of the core -> ROCKETALIGN_PHASE values
-PHASES = ("waiting", "warmup", "coarse", "fine", "aligned")
 PHASE_CODE = {p: i for i, p in enumerate(PHASES)}
 
 _lock = threading.Lock()

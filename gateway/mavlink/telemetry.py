@@ -15,11 +15,10 @@ import numpy as np
 
 from ... import __version__
 from ...align.frames import frd_to_rfu, mavlink_attitude, mounting_dcm
+from ...align.units import ARCSEC
 from . import dialect
 from .params import PARAMS, get_value
 
-DPH = math.pi / 180.0 / 3600.0
-ARCSEC = math.pi / 180.0 / 3600.0
 U16, U32 = 0xFFFF, 0xFFFFFFFF
 I32_MAX = 0x7FFFFFFF
 

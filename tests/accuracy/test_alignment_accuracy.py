@@ -9,7 +9,8 @@ import pytest
 from rocketalign.align import earth, floors
 from rocketalign.align.aligner import Aligner
 from rocketalign.align.rotations import dcm_from_euler, dcm_from_rotvec
-from rocketalign.sim.imu import DPH, UG, SimulatedImu
+from rocketalign.align.units import DPH, UG
+from rocketalign.sim.imu import SimulatedImu
 from rocketalign.sim.scenario import preset
 from rocketalign.tools.cli.common import align_config_for
 from rocketalign.tools.paper.report import attitude_errors, scenario_floors

@@ -15,13 +15,13 @@ from ...align.aligner import Aligner
 from ...align.config import AlignConfig
 from ...align.kalman import process_noise_psd, system_matrix
 from ...align.rotations import dcm_from_euler
-from ...sim.imu import DPH, UG, SimulatedImu
+from ...align.units import ARCSEC, DPH, UG
+from ...sim.imu import SimulatedImu
 from ...sim.motion import kinematics
 from ...sim.scenario import Scenario, preset
 from . import report
 from ..cli.common import align_config_for
 
-ARCSEC = math.pi / 180 / 3600
 
 #: the compensation levels of the paper's Figs 7-9, and the paper's own lever-arm variant
 LEVELS = {

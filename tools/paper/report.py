@@ -9,10 +9,9 @@ import numpy as np
 
 from ...align import earth, floors
 from ...align.rotations import attitude_error, dcm_from_euler
-from ...sim.imu import DPH, UG
+from ...align.units import ARCSEC, DPH, UG
 from ...sim.scenario import Scenario
 
-ARCSEC = math.pi / 180.0 / 3600.0
 
 
 def scenario_floors(sc: Scenario) -> dict:

@@ -20,14 +20,13 @@ from rocketalign.align.kalman import (
 from rocketalign.align.lever_arm import lever_arm_centrifugal, lever_arm_tangential
 from rocketalign.align.rotations import dcm_from_euler, dcm_from_rotvec, quat_from_rotvec, quat_to_dcm, rotvec_from_dcm
 from rocketalign.align.strapdown import epoch_increments
+from rocketalign.align.units import ARCSEC, DPH, UG
 from rocketalign.sim.motion import kinematics
 from rocketalign.sim.scenario import preset
 
 LAT, LON = math.radians(32.0), math.radians(118.0)
 G = float(earth.normal_gravity(LAT))
-DPH = math.pi / 180 / 3600
-UG = 9.80665e-6
-AS = math.pi / 180 / 3600
+AS = ARCSEC
 
 
 # ---------------------------------------------------------------- FIR (eq. 10-14)

@@ -8,7 +8,8 @@ import pytest
 from scipy.integrate import quad
 
 from rocketalign.align import coarse, earth
-from rocketalign.sim.imu import DPH, UG, SimulatedImu, simulate
+from rocketalign.align.units import DPH, UG
+from rocketalign.sim.imu import SimulatedImu, simulate
 from rocketalign.sim.motion import kinematics
 from rocketalign.sim.scenario import preset
 

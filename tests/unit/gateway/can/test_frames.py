@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from rocketalign.gateway.can import dbc_decoder, encoder, timebase, frames as cf
-from rocketalign.sim.imu import DPH, UG
+from rocketalign.align.units import DPH, UG
 
 KINDS = (cf.KIND_X, cf.KIND_Y, cf.KIND_Z, cf.KIND_TIME, cf.KIND_FD)
 
