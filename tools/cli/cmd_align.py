@@ -1,4 +1,4 @@
-"""Commands of the numerical core: ``sim`` and ``align``."""
+"""``rocketalign align``: align an IMU CSV file offline (the numerical core alone)."""
 
 from __future__ import annotations
 
@@ -8,23 +8,15 @@ import time
 import numpy as np
 
 from ...align.aligner import Aligner
-from ...align.rotations import dcm_to_quat, quat_to_dcm
+from ...align.rotations import quat_to_dcm
 from ...config import load_config
-from ...gateway.logs.csvlog import read_imu_csv, read_truth, truth_paths, write_imu_csv, write_truth
-from ...sim.imu import SimulatedImu
+from ...gateway.logs.csvlog import read_imu_csv, read_truth, truth_paths
 from ...sim.scenario import Scenario
 from ..paper import report
-from .common import add_config_arg, add_scenario_args, parse_vec3, scenario_from_args, write_json
+from .common import SITE_OPTIONS, add_config_arg, options_given, parse_vec3, write_json
 
 
 def register(sub):
-    p = sub.add_parser("sim", help="simulate a swaying-base IMU run and write it as CSV (and truth)")
-    add_scenario_args(p)
-    add_config_arg(p)
-    p.add_argument("--out", required=True, metavar="RUN.csv", help="IMU samples t,gx,gy,gz,ax,ay,az")
-    p.add_argument("--can-log", metavar="OUT.log", help="also write the run as a candump log (DBC frames)")
-    p.set_defaults(func=cmd_sim)
-
     p = sub.add_parser("align", help="align an IMU CSV file (t,gx,gy,gz,ax,ay,az; body x right y fwd z up)")
     p.add_argument("file", metavar="FILE.csv")
     p.add_argument("--lat", type=float, metavar="DEG", help="latitude [deg]")
@@ -38,40 +30,10 @@ def register(sub):
     p.set_defaults(func=cmd_align)
 
 
-def cmd_sim(args):
-    sc = scenario_from_args(args)
-    t0 = time.perf_counter()
-    imu = SimulatedImu(sc, args.seed)
-    chunk = imu.next_chunk(imu.n_total)
-    write_imu_csv(args.out, chunk.t, chunk.gyro, chunk.accel)
-    meta = {
-        "scenario": sc.to_dict(),
-        "seed": args.seed,
-        "sway_phase_rad": [float(x) for x in imu.phases],
-        "gyro_drift_dph": list(sc.gyro_drift_dph),
-        "accel_bias_ug": list(sc.accel_bias_ug),
-        "frames": "body x right, y forward, z up; navigation ENU; quaternion q_nb (C_b^n), w first",
-    }
-    write_truth(args.out, chunk.t, chunk.euler, dcm_to_quat(chunk.c_b_n), meta)
-    if args.can_log:
-        from ...gateway.logs.canlog import write_sim_candump
-
-        write_sim_candump(args.can_log, chunk)
-    tc, tj = truth_paths(args.out)
-    print(f"wrote {imu.n_total} samples to {args.out} (truth: {tc}, {tj}) in {time.perf_counter() - t0:.2f} s")
-    return 0
-
-
 def align_settings(args, n_duration=None):
     """AlignConfig from --config, then the explicit site/lever-arm options."""
     cfg = load_config(args.config).align
-    over = {}
-    if args.lat is not None:
-        over["lat_deg"] = args.lat
-    if args.lon is not None:
-        over["lon_deg"] = args.lon
-    if args.height is not None:
-        over["height_m"] = args.height
+    over = options_given(args, SITE_OPTIONS)
     if args.lever_arm:
         over["lever_arm_m"] = parse_vec3(args.lever_arm)
     dur = args.duration if args.duration is not None else None

@@ -23,7 +23,7 @@ from ...align.aligner import Aligner
 from ...sim.imu import SimulatedImu
 from ...sim.scenario import preset
 from ..paper import report
-from .common import align_config_for
+from .common import SCENARIO_OPTIONS, align_config_for, options_given
 
 DEFAULT_SPEED = 30.0
 
@@ -42,12 +42,7 @@ def register(sub):
 
 
 def scenario(args):
-    over = {}
-    if args.yaw is not None:
-        over["yaw0_deg"] = args.yaw
-    if args.duration is not None:
-        over["duration_s"] = args.duration
-    return preset("paper", **over)
+    return preset("paper", **options_given(args, SCENARIO_OPTIONS))
 
 
 def cmd_demo(args):

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import signal
 import time
 from pathlib import Path
@@ -35,12 +34,6 @@ def register(sub):
     p.add_argument("--quiet", action="store_true", help="do not print status texts and status lines")
     p.add_argument("--status-every", type=float, default=10.0, metavar="S", help="print a status line every S s (0: never)")
     p.set_defaults(func=cmd_gateway)
-
-    b = sub.add_parser("bench-mavlink", help="benchmark the gateway: loss, latency, CPU at 1-2 kHz; MAVProxy; decoder fuzz")
-    from ..bench.mavlink import add_arguments
-
-    add_arguments(b)
-    b.set_defaults(func=cmd_bench_mavlink)
 
 
 def load_or_new_config(path):
@@ -109,12 +102,3 @@ def cmd_gateway(args):
 def status_line_final(summary) -> str:
     s = summary["solution"]
     return f"gateway stopped: phase {s['phase']}, {s['counters']['samples_accepted']} samples, restarts {s['restarts']}"
-
-
-def cmd_bench_mavlink(args):
-    from ..bench.mavlink import run_bench
-
-    result = run_bench(args)
-    if args.json:
-        Path(args.json).write_text(json.dumps(result, indent=2, default=float) + "\n")
-    return 0 if result.get("ok", True) else 1

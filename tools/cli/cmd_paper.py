@@ -1,9 +1,7 @@
-"""``rocketalign paper`` (the paper's experiment), ``experiment`` (design measurements),
-``observability`` and ``bench`` (speed and memory of the core)."""
+"""``rocketalign paper``: the paper's experiment (Figs 5-9 and a results table)."""
 
 from __future__ import annotations
 
-import json
 import math
 import time
 from pathlib import Path
@@ -23,24 +21,6 @@ def register(sub):
     p.add_argument("--duration", type=float, default=900.0, help="run length [s] (default 900, as DESIGN.md)")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=cmd_paper)
-
-    p = sub.add_parser("experiment", help="the measurements behind the design choices (FIR frame/rate, KF rate, "
-                                          "lever-arm and coarse methods)")
-    p.add_argument("--seeds", type=int, default=4)
-    p.add_argument("--yaws", default="30,0")
-    p.add_argument("--json", metavar="OUT.json")
-    p.add_argument("--no-progress", action="store_true")
-    p.set_defaults(func=cmd_experiment)
-
-    p = sub.add_parser("observability", help="observability of the 10-state model, fixed and swaying base")
-    p.add_argument("--yaw", type=float, default=30.0)
-    p.add_argument("--json", metavar="OUT.json")
-    p.set_defaults(func=cmd_observability)
-
-    p = sub.add_parser("bench", help="speed and memory of the core: offline run, 1-sample streaming, 1 h at 200 Hz")
-    p.add_argument("--json", metavar="OUT.json")
-    p.add_argument("--quick", action="store_true", help="shorter memory run (10 min instead of 1 h)")
-    p.set_defaults(func=cmd_bench)
 
 
 def _progress(total, disable, desc):
@@ -130,52 +110,4 @@ def cmd_paper(args):
     write_json({f"yaw{k:g}": v for k, v in summaries.items()}, str(out / "summary.json"))
     print(md)
     print(f"wrote figures and tables to {out}/ in {time.perf_counter() - t0:.1f} s")
-    return 0
-
-
-def cmd_experiment(args):
-    yaws = _yaws(args.yaws)
-    seeds = tuple(range(1, args.seeds + 1))
-    n = len(experiments.DESIGN_VARIANTS) * len(yaws) * len(seeds)
-    bar = _progress(n, args.no_progress, "experiment")
-    res = experiments.design_measurements(seeds, yaws, progress=lambda: bar.update(1))
-    bar.close()
-    print(f"Design measurements: paper scenario, seeds {list(seeds)}, yaws {yaws}; RMS (max) over runs")
-    print("| variant | 900 s pitch [″] | 900 s roll [″] | 900 s heading [′] | 120 s pitch [″] | 120 s roll [″] | "
-          "120 s heading [′] | s/run |")
-    print("|---|---|---|---|---|---|---|---|")
-    for name, r in res.items():
-        f, fm, c, cm = r["final_rms"], r["final_max"], r["coarse_rms"], r["coarse_max"]
-        print(
-            f"| {name} | {f['pitch_arcsec']:.2f} ({fm['pitch_arcsec']:.2f}) | {f['roll_arcsec']:.2f} ({fm['roll_arcsec']:.2f}) | "
-            f"{f['heading_arcmin']:.3f} ({fm['heading_arcmin']:.3f}) | {c['pitch_arcsec']:.2f} ({cm['pitch_arcsec']:.2f}) | "
-            f"{c['roll_arcsec']:.2f} ({cm['roll_arcsec']:.2f}) | {c['heading_arcmin']:.2f} ({cm['heading_arcmin']:.2f}) | "
-            f"{r['seconds_per_run']:.2f} |"
-        )
-    write_json(res, args.json)
-    return 0
-
-
-def cmd_observability(args):
-    sc = preset("paper", yaw0_deg=args.yaw)
-    rep = experiments.observability_for(sc)
-    for key in ("fixed_base", "swaying_base"):
-        r = rep[key]
-        sv = ", ".join(f"{x:.1e}" for x in r["singular_values_rel"])
-        print(f"{key.replace('_', ' ')}: rank {r['rank']} of 10; relative singular values {sv}")
-        print("  state    degree  1σ after " + f"{rep['duration_s']:.0f} s")
-        for st in r["states"]:
-            print(f"  {st['state']:7s}  {st['degree']:.3f}   {st['sigma_final']:.3e}")
-        nav = ", ".join(f"{k} {v:.3f}" for k, v in r["nav_frame_degree"].items())
-        print(f"  sensor errors in ENU, degree: {nav}")
-    write_json(rep, args.json)
-    return 0
-
-
-def cmd_bench(args):
-    from ..bench import core as bench
-
-    res = bench.run_all(quick=args.quick)
-    print(json.dumps(res, indent=2))
-    write_json(res, args.json)
     return 0

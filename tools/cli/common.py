@@ -9,6 +9,17 @@ from ...config import load_config
 from ...sim.scenario import PRESETS, preset
 
 
+#: command-line option (argparse dest) -> field it sets, for the options several commands share
+SCENARIO_OPTIONS = {"yaw": "yaw0_deg", "duration": "duration_s", "rate": "rate_hz"}
+SITE_OPTIONS = {"lat": "lat_deg", "lon": "lon_deg", "height": "height_m"}
+
+
+def options_given(args, options: dict) -> dict:
+    """{field: value} for each option of ``options`` (dest -> field) given on the command line:
+    explicit options override the preset and the configuration file."""
+    return {f: getattr(args, d) for d, f in options.items() if getattr(args, d, None) is not None}
+
+
 def add_config_arg(p):
     p.add_argument("--config", metavar="FILE.toml", help="configuration file ([align], [scenario], [gateway], [can])")
 
@@ -31,14 +42,7 @@ def scenario_from_args(args):
 
             if "scenario" in tomllib.load(f):
                 sc = cfg.scenario
-    over = {}
-    if args.yaw is not None:
-        over["yaw0_deg"] = args.yaw
-    if args.duration is not None:
-        over["duration_s"] = args.duration
-    if args.rate is not None:
-        over["rate_hz"] = args.rate
-    sc = sc.replace(**over)
+    sc = sc.replace(**options_given(args, SCENARIO_OPTIONS))
     sc.validate()
     return sc
 

@@ -1,5 +1,5 @@
-"""``rocketalign``: the command line. Each command lives in its own ``cmd_*`` module that
-registers itself here, so a new command is a new file plus one line below."""
+"""``rocketalign``: the command line. Each command lives in its own ``cmd_<command>.py`` module
+that registers itself here, so a new command is a new file plus one line below."""
 
 from __future__ import annotations
 
@@ -14,12 +14,17 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
 COMMAND_MODULES = [
+    "rocketalign.tools.cli.cmd_sim",
     "rocketalign.tools.cli.cmd_align",
     "rocketalign.tools.cli.cmd_paper",
+    "rocketalign.tools.cli.cmd_experiment",
+    "rocketalign.tools.cli.cmd_observability",
+    "rocketalign.tools.cli.cmd_bench",
     "rocketalign.tools.cli.cmd_demo",
     "rocketalign.tools.cli.cmd_sim_imu",
     "rocketalign.tools.cli.cmd_replay",
     "rocketalign.tools.cli.cmd_gateway",
+    "rocketalign.tools.cli.cmd_bench_mavlink",
     "rocketalign.tools.cli.cmd_bench_can",
 ]
 

@@ -1,0 +1,24 @@
+"""``rocketalign bench-mavlink``: the gateway's loss, latency and CPU at 1-2 kHz, MAVProxy beside
+it, and the decoder fuzz (tools/bench/mavlink.py)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+
+def register(sub):
+    b = sub.add_parser("bench-mavlink", help="benchmark the gateway: loss, latency, CPU at 1-2 kHz; MAVProxy; decoder fuzz")
+    from ..bench.mavlink import add_arguments
+
+    add_arguments(b)
+    b.set_defaults(func=cmd_bench_mavlink)
+
+
+def cmd_bench_mavlink(args):
+    from ..bench.mavlink import run_bench
+
+    result = run_bench(args)
+    if args.json:
+        Path(args.json).write_text(json.dumps(result, indent=2, default=float) + "\n")
+    return 0 if result.get("ok", True) else 1
