@@ -32,13 +32,34 @@ def dataclass_to_dict(obj) -> dict:
     return {k: (list(v) if isinstance(v, tuple) else v) for k, v in d.items() if v is not None}
 
 
+class SettingsMixin:
+    """replace / to_dict / from_dict / validate for the settings dataclasses (AlignConfig,
+    Scenario, GatewaySettings, CanSettings, FaultSpec), written once. A subclass overrides
+    :meth:`validate` with its checks; ``replace`` returns a validated copy."""
+
+    def replace(self, **kw):
+        c = dataclasses.replace(self, **kw)
+        c.validate()
+        return c
+
+    def to_dict(self) -> dict:
+        return dataclass_to_dict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict):
+        return dataclass_from_dict(cls, d)
+
+    def validate(self) -> None:
+        pass
+
+
 COARSE_METHODS = ("wahba_gravity", "wahba_velocity", "wahba_position", "two_epoch", "two_epoch_raw")
 FIR_FRAMES = ("ib0", "body", "off")
 AFTER_ALIGNMENT = ("propagate", "continue")
 
 
 @dataclass
-class AlignConfig:
+class AlignConfig(SettingsMixin):
     # site (of the IMU)
     lat_deg: float = 32.0
     lon_deg: float = 118.0
@@ -78,18 +99,6 @@ class AlignConfig:
     time_reset_samples: int = 50  # this many consecutive backward stamps = the source restarted
     max_abs_lat_deg: float = 80.0  # gyrocompassing degenerates towards the poles
     history_max_s: float = 7200.0  # increments kept for the drift-compensated recomputation
-
-    def replace(self, **kw) -> "AlignConfig":
-        c = dataclasses.replace(self, **kw)
-        c.validate()
-        return c
-
-    def to_dict(self) -> dict:
-        return dataclass_to_dict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "AlignConfig":
-        return dataclass_from_dict(cls, d)
 
     def validate(self) -> None:
         def fin(name):

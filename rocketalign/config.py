@@ -18,16 +18,12 @@ from pathlib import Path
 
 import tomli_w
 
-from .align.config import AlignConfig, dataclass_from_dict, dataclass_to_dict
+from .align.config import AlignConfig
 from .gateway.can.settings import CanSettings
 from .gateway.mavlink.settings import GatewaySettings
 from .sim.scenario import Scenario
 
 SECTIONS = {"align": AlignConfig, "scenario": Scenario, "gateway": GatewaySettings, "can": CanSettings}
-
-
-_section_from_dict = dataclass_from_dict
-_section_to_dict = dataclass_to_dict
 
 
 @dataclass
@@ -42,10 +38,10 @@ class Config:
         unknown = set(d) - set(SECTIONS)
         if unknown:
             raise ValueError(f"unknown config tables: {sorted(unknown)}; known: {sorted(SECTIONS)}")
-        return cls(**{k: _section_from_dict(SECTIONS[k], d.get(k, {})) for k in SECTIONS})
+        return cls(**{k: SECTIONS[k].from_dict(d.get(k, {})) for k in SECTIONS})
 
     def to_dict(self) -> dict:
-        return {k: _section_to_dict(getattr(self, k)) for k in SECTIONS}
+        return {k: getattr(self, k).to_dict() for k in SECTIONS}
 
     @classmethod
     def load(cls, path) -> "Config":

@@ -13,9 +13,11 @@ from typing import Optional
 
 import numpy as np
 
+from ..align.config import SettingsMixin
+
 
 @dataclass
-class FaultSpec:
+class FaultSpec(SettingsMixin):
     drop: float = 0.0  # probability per frame
     duplicate: float = 0.0
     reorder: float = 0.0  # probability a frame is swapped with the one after it

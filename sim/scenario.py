@@ -13,11 +13,11 @@ from typing import Optional
 
 import numpy as np
 
-from ..align.config import dataclass_from_dict, dataclass_to_dict
+from ..align.config import SettingsMixin
 
 
 @dataclass
-class Scenario:
+class Scenario(SettingsMixin):
     # position of the IMU (the sway centre is the lever arm below it)
     lat_deg: float = 32.0
     lon_deg: float = 118.0
@@ -49,16 +49,6 @@ class Scenario:
     rate_hz: float = 100.0
     duration_s: float = 900.0
     t0_s: float = 0.0
-
-    def replace(self, **kw) -> "Scenario":
-        return dataclasses.replace(self, **kw)
-
-    def to_dict(self) -> dict:
-        return dataclass_to_dict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "Scenario":
-        return dataclass_from_dict(cls, d)
 
     def validate(self) -> None:
         for name in ("sway_amp_deg", "sway_period_s", "lever_arm_m", "gyro_drift_dph", "accel_bias_ug"):

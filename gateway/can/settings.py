@@ -11,11 +11,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from ...align.config import SettingsMixin
 from .formats import CAN_FORMATS
 
 
 @dataclass
-class CanSettings:
+class CanSettings(SettingsMixin):
     interface: str = ""  # python-can interface: socketcan, virtual, slcan, serial, socketcand...; "" = python-can's config
     channel: str = ""  # vcan0, can0, /dev/ttyACM0@115200, socket://host:port...; "" = python-can's config
     bitrate: int = 0  # bit/s; 0 = leave it to the interface (SocketCAN sets it with `ip link`)

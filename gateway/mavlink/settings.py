@@ -10,12 +10,14 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from ...align.config import SettingsMixin
+
 SIGNING_POLICIES = ("required", "permissive")
 FAILOVER_MODES = ("restart", "seamless")
 
 
 @dataclass
-class GatewaySettings:
+class GatewaySettings(SettingsMixin):
     # identity: QGroundControl and MAVSDK only accept component 1 as the vehicle
     system_id: int = 1
     component_id: int = 1
