@@ -1,0 +1,109 @@
+"""The Gateway in-process (no child processes): samples in through its input side, what it
+sends captured at the links. The attitude goes out first and alone, carried to the newest
+sample; the vehicle's outbox is carried out (parameters applied and persisted, a restart with
+the pending parameters); a lost IMU stops the attitude and says so."""
+
+import time
+
+import pytest
+
+from rocketalign.align.solution import ImuBatch
+from rocketalign.config import Config
+from rocketalign.gateway import imu_source
+from rocketalign.gateway.loop import Gateway
+from rocketalign.gateway.mavlink import dialect
+from rocketalign.gateway.mavlink.codec import Packer
+from rocketalign.sim.imu import SimulatedImu
+from rocketalign.sim.scenario import preset
+
+ml = dialect.load()
+GCS = Packer(255, 190)
+
+
+class QuietSource(imu_source.ImuSource):
+    """Delivers nothing by itself: the test hands the gateway its samples."""
+
+    def __init__(self, spec, settings=None):
+        self.spec = spec
+
+    def read(self, timeout_s):
+        time.sleep(min(timeout_s, 0.01))
+        return []
+
+    def counters(self):
+        return {}
+
+
+@pytest.fixture
+def gateway(monkeypatch, tmp_path):
+    monkeypatch.setitem(imu_source.SOURCE_SCHEMES, "quiet", f"{__name__}:QuietSource")
+    gw = Gateway(Config(), ["quiet:"], ["udpin:127.0.0.1:0"], config_path=tmp_path / "gw.toml")
+    sent = []
+    monkeypatch.setattr(gw, "_send_all", sent.append)
+    gw.sent = sent
+    yield gw
+    gw.close()
+
+
+def feed(gw, seconds=30.0):
+    ch = SimulatedImu(preset("still", duration_s=seconds), 0).next_chunk(10 ** 6)
+    assert gw._fed(gw.inputs.on_batches(0, [ImuBatch(ch.t, ch.gyro, ch.accel)]))
+    return ch
+
+
+def received(datagrams):
+    mav = dialect.new_mavlink(255, 190)
+    return [[m.get_type() for m in mav.parse_buffer(d) or []] for d in datagrams]
+
+
+def texts(gw):
+    mav = dialect.new_mavlink(255, 190)
+    return [m.text for d in gw.sent for m in (mav.parse_buffer(d) or []) if m.get_type() == "STATUSTEXT"]
+
+
+def test_attitude_first_and_alone_carried_to_the_newest_sample(gateway):
+    gw = gateway
+    ch = feed(gw)
+    gw.sent.clear()
+    gw._emit_due(time.monotonic(), fresh_sample=True)
+    got = received(gw.sent)
+    assert got[0] == ["ATTITUDE_QUATERNION"] and got[1] == ["ATTITUDE"]  # alone, before the rest
+    rest = [t for d in got[2:] for t in d]
+    assert "HEARTBEAT" in rest and "SYS_STATUS" in rest and "ROCKETALIGN_INPUT_STATUS" in rest
+    (q,) = dialect.new_mavlink(255, 190).parse_buffer(gw.sent[0])
+    assert q.time_boot_ms == int(round(ch.t[-1] * 1000))
+    # nothing is due again until its next slot
+    gw.sent.clear()
+    gw._emit_due(time.monotonic(), fresh_sample=True)
+    assert gw.sent == []
+
+
+def test_parameters_applied_persisted_and_held_for_the_next_alignment(gateway):
+    gw = gateway
+    feed(gw)
+    gw.ingest_gcs(0, "t", GCS.pack(GCS.mav.param_set_encode(1, 1, b"SR_ATT_HZ", 10.0, ml.MAV_PARAM_TYPE_REAL32)), True)
+    assert gw.schedule.interval_s(ml.MAVLINK_MSG_ID_ATTITUDE_QUATERNION) == pytest.approx(0.1)  # immediate
+    assert Config.load(gw.config_path).gateway.attitude_hz == 10.0
+    gw.ingest_gcs(0, "t", GCS.pack(GCS.mav.param_set_encode(1, 1, b"ALN_DURATION_S", 600.0, ml.MAV_PARAM_TYPE_REAL32)), True)
+    assert gw.params_pending and gw.pending.align.alignment_duration_s == 600.0
+    assert gw.config.align.alignment_duration_s != 600.0  # the running alignment keeps its settings
+    assert gw.summary()["vehicle"]["param_saves"] == 2
+    gw.ingest_gcs(0, "t", GCS.pack(GCS.mav.command_long_encode(1, 1, ml.MAV_CMD_PREFLIGHT_CALIBRATION, 0, 0, 0, 0, 0, 0, 0, 0)), True)
+    assert gw.aligner.counters["restarts"] == 1 and not gw.params_pending
+    assert gw.config.align.alignment_duration_s == 600.0
+    assert any("SR_ATT_HZ=10 now" in t for t in texts(gw)) and any("at next alignment" in t for t in texts(gw))
+
+
+def test_a_lost_imu_stops_the_attitude_and_says_so(gateway):
+    gw = gateway
+    feed(gw)
+    now = time.monotonic()
+    gw.inputs.states[0].last = now - gw.settings.imu_timeout_s - 1.0
+    gw._service(now)
+    assert gw.inputs.states[0].lost and any("IMU 0 lost" in t for t in texts(gw))
+    gw.sent.clear()
+    gw._emit_due(now + 1.0, fresh_sample=False)
+    sent = [t for d in received(gw.sent) for t in d]
+    assert "HEARTBEAT" in sent and "ATTITUDE_QUATERNION" not in sent and "ATTITUDE" not in sent
+    hb = [m for d in gw.sent for m in dialect.new_mavlink(255, 190).parse_buffer(d) or [] if m.get_type() == "HEARTBEAT"]
+    assert hb[0].system_status == ml.MAV_STATE_CRITICAL

@@ -1,0 +1,74 @@
+"""The output schedule alone (no sockets, no clock: times are given): configured rates,
+SET_MESSAGE_INTERVAL, the attitude's wait for a fresh sample, no bursts after a stall."""
+
+import pytest
+
+from rocketalign.gateway.mavlink import dialect
+from rocketalign.gateway.mavlink.settings import GatewaySettings
+from rocketalign.gateway.streams import PREPUSH_S, SYNC_WAIT_MAX_S, OutputSchedule
+
+ml = dialect.load()
+Q, ATT, HB = ml.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, ml.MAVLINK_MSG_ID_ATTITUDE, ml.MAVLINK_MSG_ID_HEARTBEAT
+
+
+def schedule(**rates):
+    return OutputSchedule(ml, GatewaySettings(**rates))
+
+
+def ids(streams):
+    return [st.msg_id for st in streams]
+
+
+def test_intervals_from_the_configured_rates_and_attitude_first():
+    s = schedule(attitude_hz=50.0, heartbeat_hz=1.0, drift_hz=0.0)
+    assert s.interval_s(Q) == pytest.approx(0.02) and s.interval_s(HB) == 1.0
+    assert s.interval_s(ml.MAVLINK_MSG_ID_DEBUG_VECT) is None  # rate 0: off
+    due = ids(s.due(10.0, fresh_sample=True))
+    assert due[:2] == [Q, ATT] and HB in due and ml.MAVLINK_MSG_ID_DEBUG_VECT not in due
+
+
+def test_attitude_waits_for_a_fresh_sample_but_not_for_long():
+    s = schedule(attitude_hz=50.0)
+    s.due(10.0, True)  # everything sent once; the attitude is next due at 10.02
+    assert ids(s.due(10.02, fresh_sample=False)) == []  # due, but no new sample yet: wait
+    assert ids(s.due(10.02 + 0.5 * 0.02 - 1e-6, fresh_sample=False)) == []
+    assert ids(s.due(10.021, fresh_sample=True))[:2] == [Q, ATT]  # the sample came: out at once
+    # without samples it goes out after half a period (at most SYNC_WAIT_MAX_S)
+    s2 = schedule(attitude_hz=1.0)
+    s2.due(0.0, True)
+    late = ids(s2.due(1.0 + SYNC_WAIT_MAX_S - 1e-6, False))
+    assert HB in late and Q not in late  # the other streams do not wait
+    assert ids(s2.due(1.0 + SYNC_WAIT_MAX_S, False)) == [Q, ATT]
+
+
+def test_no_burst_after_a_stall():
+    s = schedule(attitude_hz=50.0)
+    s.due(0.0, True)
+    assert ids(s.due(5.0, True)).count(Q) == 1  # five late seconds are not 250 attitudes
+    assert s.streams[Q].next_due == pytest.approx(5.02)
+
+
+def test_set_message_interval_off_back_to_default_and_rates_changed():
+    settings = GatewaySettings(attitude_hz=50.0)
+    s = OutputSchedule(ml, settings)
+    s.set_interval(HB, 0.25, now=3.0)
+    assert s.interval_s(HB) == 0.25 and s.streams[HB].next_due == 3.0
+    s.set_interval(HB, None, now=3.0)
+    assert s.interval_s(HB) is None and HB not in ids(s.due(100.0, True))
+    s.set_interval(HB, 0.0, now=3.0)
+    assert s.interval_s(HB) == 1.0  # the configured rate again
+    s.due(4.0, True)
+    settings.attitude_hz = 10.0  # a parameter changed the rate: applies at once
+    s.rates_changed(now=4.001)
+    assert s.interval_s(Q) == pytest.approx(0.1) and s.streams[Q].next_due == 4.001
+
+
+def test_when_to_listen_for_the_attitudes_sample():
+    s = schedule(attitude_hz=50.0)
+    s.due(1.0, True)
+    assert s.listen_at() == pytest.approx(1.02 - PREPUSH_S)
+    assert not s.attitude_soon(1.0) and s.attitude_soon(1.02 - PREPUSH_S / 2)
+    assert s.next_deadline() == pytest.approx(min(1.02 + 0.01, s.streams[HB].next_due))
+    s.set_interval(Q, None, 1.0)
+    s.set_interval(ATT, None, 1.0)
+    assert s.listen_at() == float("inf") and not s.attitude_soon(1.02)
