@@ -1,27 +1,11 @@
-"""The gateway process: IMU sources -> Aligner -> ground stations, in one selector loop.
+"""The gateway's loop: IMU sources (:mod:`.inputs`) -> Aligner -> ground stations (the
+:class:`~.mavlink.vehicle.Vehicle`, on the schedule of :mod:`.streams`), in one selector loop.
 
-* Any number of IMU sources, opened with :func:`rocketalign.gateway.imu_source.open_source` (so the
-  CAN source plugs in through its ``can:`` scheme). A source with a ``fileno()`` joins the
-  selector; one without is read by a small pump thread that hands batches over a queue.
-* Samples are pushed into the Aligner as soon as a read returns (one batch per read, not per
-  message). ATTITUDE_QUATERNION/ATTITUDE are due at their rate and go out right after the next
-  sample arrives (at most half a period late), from ``aligner.solution(latest=True)``, which is
-  computed at most once per loop pass - so the attitude a ground station gets is carried to the
-  newest sample and its age is the processing time, not the output period.
-* Other messages go out on their own timers (SET_MESSAGE_INTERVAL changes them at run time).
-
-The rule for a source that vanishes and returns (documented in the README):
-
-* no sample from the active source for ``imu_timeout_s``: the IMU is *lost*: STATUSTEXT
-  (CRITICAL), HEARTBEAT system status CRITICAL, SYS_STATUS gyro/accel/AHRS unhealthy, and no
-  ATTITUDE* is sent (an attitude that is not being propagated is not valid);
-* with more than one ``--imu`` the next source that delivers becomes active. With
-  ``imu_failover = "restart"`` (default) the alignment restarts, since another source may be
-  another IMU; with ``"seamless"`` (all sources are paths to the same IMU, same clock) its
-  recent samples continue the stream and the core bridges the switch like any short gap;
-* when samples return, STATUSTEXT (NOTICE) says after how long; the core then applies its own
-  gap rule: a gap up to ``max_gap_s`` is bridged, a longer one restarts the alignment (the
-  rotation during the gap is unknown), also after alignment.
+Samples wait in the input buffer until an output needs them (one push into the core per
+output, not per datagram); an attitude goes out right after the sample that follows its due
+time, carried to that sample, so its age is the processing time, not the output period. The
+rule for a source that vanishes and returns (lost IMU, failover, the core's gap rule): README,
+"MAVLink gateway".
 """
 
 from __future__ import annotations

@@ -1,5 +1,5 @@
 """``rocketalign bench-mavlink``: the gateway's loss, latency and CPU at 1-2 kHz, MAVProxy beside
-it, and the decoder fuzz (tools/bench/mavlink.py)."""
+it, and the decoder fuzz (tools/bench/mavlink.py, tools/bench/fuzz.py)."""
 
 from __future__ import annotations
 

@@ -4,7 +4,7 @@ a parser stuck, and never make counters go backwards."""
 
 from hypothesis import HealthCheck, given, settings, strategies as st
 
-from rocketalign.tools.bench.mavlink import fuzz_gateway, fuzz_input
+from rocketalign.tools.bench.fuzz import fuzz_gateway, fuzz_input
 
 
 @settings(max_examples=400, deadline=None, database=None, suppress_health_check=list(HealthCheck))
