@@ -33,11 +33,24 @@ _M = OMEGA_IE**2 * WGS84_A**2 * WGS84_B / WGS84_GM
 
 
 def normal_gravity(lat_rad, height_m=0.0):
-    """Magnitude of WGS-84 normal gravity [m/s^2] at geodetic latitude and ellipsoidal height.
+    """Magnitude of WGS-84 normal gravity at geodetic latitude and ellipsoidal height.
 
     Somigliana's closed formula at the ellipsoid, with the second-order free-air height
-    correction (NIMA TR8350.2, eq. 4-1 and 4-3). Includes the centrifugal part, i.e. it is
-    the "g" of the paper's equation (5), not the mass attraction alone.
+    correction. Includes the centrifugal part, i.e. it is the "g" of the paper's equation
+    (5), not the mass attraction alone.
+
+    Parameters
+    ----------
+    lat_rad : geodetic latitude [rad], scalar or array.
+    height_m : ellipsoidal height [m], scalar or array.
+
+    Returns
+    -------
+    gamma [m/s^2], the broadcast shape of the inputs.
+
+    References
+    ----------
+    NIMA TR8350.2 (WGS-84), eq. 4-1 and 4-3; the paper, eq. (5).
     """
     s2 = np.sin(lat_rad) ** 2
     gamma0 = GAMMA_E * (1.0 + _K_SOMIGLIANA * s2) / np.sqrt(1.0 - WGS84_E2 * s2)
@@ -83,9 +96,19 @@ def c_e_n(lat_rad, lon_rad):
 
 
 def c_i_e(dt_s):
-    """C_i^e(t - t0): inertial (earth axes frozen at t0) -> earth, paper eq. (1).
+    """C_i^e(t - t0): inertial frame (earth axes frozen at t0) -> earth axes at t.
 
-    Accepts a scalar or an array of elapsed times; returns (3, 3) or (n, 3, 3).
+    Parameters
+    ----------
+    dt_s : elapsed time t - t0 [s], scalar or (n,).
+
+    Returns
+    -------
+    (3, 3) or (n, 3, 3) direction cosine matrix, a rotation by Omega_ie (t - t0) about z.
+
+    References
+    ----------
+    The paper, eq. (1).
     """
     a = OMEGA_IE * np.asarray(dt_s, dtype=float)
     if a.ndim == 0:

@@ -62,7 +62,24 @@ class FirDesign:
 
 
 def design_kaiser_lowpass(fs_hz: float, f_pass_hz: float, f_stop_hz: float, atten_db: float = 60.0) -> FirDesign:
-    """Linear-phase Kaiser low-pass: unity DC gain, >= atten_db from f_stop_hz to Nyquist."""
+    """Linear-phase Kaiser-window low-pass: unity DC gain, at least ``atten_db`` from
+    ``f_stop_hz`` to Nyquist (the taps grow until the designed filter meets it).
+
+    Parameters
+    ----------
+    fs_hz : sample rate of the filtered stream [Hz].
+    f_pass_hz, f_stop_hz : edges of the transition band [Hz], 0 < f_pass < f_stop < fs/2.
+    atten_db : stop-band attenuation [dB], >= 21.
+
+    Returns
+    -------
+    FirDesign with an odd number of taps (type I, integer delay ``(numtaps - 1) / 2``).
+
+    References
+    ----------
+    The paper, eq. (10)-(14) (Kaiser window, beta and order from the attenuation and the
+    transition width); scipy.signal.kaiserord and firwin, which implement them.
+    """
     nyq = fs_hz / 2.0
     if not (0.0 < f_pass_hz < f_stop_hz < nyq):
         raise ValueError(f"need 0 < f_pass ({f_pass_hz}) < f_stop ({f_stop_hz}) < fs/2 ({nyq}) [Hz]")

@@ -18,17 +18,62 @@ import numpy as np
 
 
 def lever_arm_centrifugal(omega_ib_b, r_b):
-    """Centrifugal acceleration omega x (omega x r) [m/s^2], rows of omega (..., 3)."""
+    """Centrifugal term of the lever-arm acceleration, omega x (omega x r).
+
+    Parameters
+    ----------
+    omega_ib_b : (..., 3) angular rate of the body, body axes [rad/s].
+    r_b : (3,) lever arm from the sway centre to the IMU, body axes [m].
+
+    Returns
+    -------
+    (..., 3) acceleration [m/s^2], body axes.
+
+    References
+    ----------
+    The paper, eq. (9), third term; its compensation in section 3.
+    """
     omega = np.asarray(omega_ib_b, dtype=float)
     r = np.asarray(r_b, dtype=float)
     return np.cross(omega, np.cross(omega, r))
 
 
 def lever_arm_tangential(omega_dot_b, r_b):
-    """Tangential acceleration d(omega)/dt x r [m/s^2] (used by the simulator and tests)."""
+    """Tangential term of the lever-arm acceleration, d(omega)/dt x r (simulator and tests).
+
+    Parameters
+    ----------
+    omega_dot_b : (..., 3) angular acceleration of the body, body axes [rad/s^2].
+    r_b : (3,) lever arm, body axes [m].
+
+    Returns
+    -------
+    (..., 3) acceleration [m/s^2], body axes.
+
+    References
+    ----------
+    The paper, eq. (9), second term.
+    """
     return np.cross(np.asarray(omega_dot_b, dtype=float), np.asarray(r_b, dtype=float))
 
 
 def lever_arm_velocity(omega_ib_b, r_b):
-    """Velocity of the lever-arm point relative to the centre, omega x r [m/s], body axes."""
+    """Velocity of the lever-arm point relative to the sway centre, omega x r.
+
+    Its change over an epoch, resolved in an inertial frame, is the exact integral of the whole
+    of eq. (9) (module docstring), with no derivative of the gyro rates.
+
+    Parameters
+    ----------
+    omega_ib_b : (..., 3) angular rate of the body, body axes [rad/s].
+    r_b : (3,) lever arm, body axes [m].
+
+    Returns
+    -------
+    (..., 3) velocity [m/s], body axes.
+
+    References
+    ----------
+    The paper, eq. (8)-(9).
+    """
     return np.cross(np.asarray(omega_ib_b, dtype=float), np.asarray(r_b, dtype=float))

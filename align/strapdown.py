@@ -50,6 +50,11 @@ def epoch_increments(t, gyro, accel, edges, lever_arm_m=(0.0, 0.0, 0.0), lever_a
     -------
     dtheta : (K, 3) rotation vector of each epoch [rad].
     dv : (K, 3) velocity increment in the body axes at the epoch start [m/s].
+
+    References
+    ----------
+    Bortz rotation vector and rotation/sculling terms to second order: Savage, Strapdown
+    Analytics (2000), ch. 7; Titterton & Weston (2004) §11.2. Lever arm: the paper, eq. (9).
     """
     t = np.asarray(t, dtype=float)
     gyro = np.asarray(gyro, dtype=float)
@@ -103,9 +108,20 @@ def epoch_increments(t, gyro, accel, edges, lever_arm_m=(0.0, 0.0, 0.0), lever_a
 
 
 def rotation_since(t, gyro, t_from):
-    """Rotation vector from ``t_from`` to the last sample (rate samples ``t``, ``gyro`` with
-    ``t[0] <= t_from``): the same trapezoid and second-order coning term as
-    :func:`epoch_increments`, for a partial epoch. Cheap: used for every low-latency output."""
+    """Rotation vector from ``t_from`` to the last sample: the trapezoid and second-order
+    coning term of :func:`epoch_increments`, for a partial epoch. Cheap: used for every
+    low-latency output.
+
+    Parameters
+    ----------
+    t : (m,) increasing sample times [s], ``t[0] <= t_from``.
+    gyro : (m, 3) angular rate omega_ib^b [rad/s].
+    t_from : start of the rotation [s].
+
+    Returns
+    -------
+    (3,) rotation vector from the body axes at ``t_from`` to those at ``t[-1]`` [rad].
+    """
     i = int(np.searchsorted(t, t_from, side="right"))
     if i >= t.size:
         return np.zeros(3)
