@@ -39,7 +39,8 @@ import numpy as np
 from . import coarse
 from .config import AlignConfig
 from .rotations import quat_from_rotvec, quat_to_dcm
-from .solution import Event, ImuBatch, Solution, _FastBatch
+from .imu_batch import ImuBatch, _FastBatch
+from .solution import Event, Solution
 from .stages import DPH, MIN_COARSE_DATA_S, UG, FineStage, Ib0Stage, _propagate, _qmul
 from .strapdown import epoch_increments, rotation_since
 

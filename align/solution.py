@@ -1,4 +1,4 @@
-"""The types that cross the core's boundary: IMU batches in, solutions and events out."""
+"""What comes out of the core: solutions and events (IMU batches go in: :mod:`.imu_batch`)."""
 
 from __future__ import annotations
 
@@ -11,45 +11,6 @@ import numpy as np
 from .rotations import dcm_to_quat, euler_from_dcm, heading_from_yaw
 from .units import ARCSEC
 
-
-
-@dataclass
-class ImuBatch:
-    """A block of IMU samples: sensor time [s], rate omega_ib^b [rad/s], specific force [m/s^2],
-    body axes x right, y forward, z up."""
-
-    t: np.ndarray
-    gyro: np.ndarray
-    accel: np.ndarray
-
-    def __post_init__(self):
-        t = np.asarray(self.t, dtype=float)
-        if t.ndim > 1 and not (t.ndim == 2 and t.shape[1] == 1):
-            raise ValueError(f"ImuBatch needs t of shape (n,) or (n, 1), got {t.shape}")
-        self.t = t.reshape(-1)
-        self.gyro = np.asarray(self.gyro, dtype=float)
-        self.accel = np.asarray(self.accel, dtype=float)
-        n = self.t.size
-        if self.gyro.shape != (n, 3) or self.accel.shape != (n, 3):
-            raise ValueError(
-                f"ImuBatch needs t (n,), gyro (n, 3), accel (n, 3); got {self.t.shape}, "
-                f"{self.gyro.shape}, {self.accel.shape}"
-            )
-
-    def __len__(self):
-        return self.t.size
-
-
-class _FastBatch:
-    """Already-checked arrays (the hot path of small pushes skips ImuBatch's conversions)."""
-
-    __slots__ = ("t", "gyro", "accel")
-
-    def __init__(self, t, gyro, accel):
-        self.t, self.gyro, self.accel = t, gyro, accel
-
-    def __len__(self):
-        return self.t.size
 
 
 @dataclass

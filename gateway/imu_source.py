@@ -16,7 +16,7 @@ import importlib
 from abc import ABC, abstractmethod
 from typing import Optional
 
-from ..align.solution import ImuBatch
+from ..align.imu_batch import ImuBatch
 
 __all__ = ["Closing", "ImuSource", "ImuBatch", "COUNTER_NAMES", "SOURCE_SCHEMES", "open_source"]
 

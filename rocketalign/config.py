@@ -2,7 +2,7 @@
 
     [align]     AlignConfig       (rocketalign.align.config)
     [scenario]  Scenario          (rocketalign.sim.scenario)
-    [gateway]   GatewaySettings   (rocketalign.gateway.mavlink.settings)
+    [gateway]   GatewaySettings   (rocketalign.gateway.settings)
     [can]       CanSettings       (rocketalign.gateway.can.settings)
 
 Unknown keys are errors (a typo must not silently fall back to a default).
@@ -20,7 +20,7 @@ import tomli_w
 
 from .align.config import AlignConfig
 from .gateway.can.settings import CanSettings
-from .gateway.mavlink.settings import GatewaySettings
+from .gateway.settings import GatewaySettings
 from .sim.scenario import Scenario
 
 SECTIONS = {"align": AlignConfig, "scenario": Scenario, "gateway": GatewaySettings, "can": CanSettings}

@@ -7,7 +7,7 @@ from typing import Optional
 
 from fastcrc import crc8, crc16
 
-from ...align.solution import ImuBatch
+from ...align.imu_batch import ImuBatch
 from .decoder import DECODER_COUNTER_NAMES, FrameDecoderBase
 from .frames import (ANGLE_STEP_RAD, COUNT_MODULO, DBC_PATH, FLAG_ACCEL_SATURATED, FLAG_GYRO_SATURATED,
                      FLAG_SENSOR_FAULT, KIND_FD, KIND_TIME, KIND_X, KIND_Y, KIND_Z, MAX_NODE_ID, TIME_MODULO,
@@ -424,7 +424,7 @@ class DbcImuDecoder(FrameDecoderBase):
         """Samples are held back (waiting for a reordered frame or the first interval)."""
         return bool(self._pending or self._slots or self.timebase._held)
 
-    def report(self) -> dict:
+    def status(self) -> dict:
         out = dict(self.counters)
         out["interval_changes"] = self.timebase.interval_changes
         out["node_id"] = self.node_id or 0

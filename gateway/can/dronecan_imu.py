@@ -256,7 +256,7 @@ class DroneCanImuDecoder(FrameDecoderBase):
     def holding(self) -> bool:
         return False
 
-    def report(self) -> dict:
+    def status(self) -> dict:
         out = dict(self.counters)
         out["node_id"] = self.node_id or 0
         out["format"] = "dronecan"

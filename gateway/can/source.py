@@ -286,7 +286,7 @@ class CanImuSource(ImuSource):
                 and time.monotonic() - self.last_sample_mono <= self.settings.stale_s)
 
     def counters(self) -> dict:
-        out = self.decoder.report()
+        out = self.decoder.status()
         out.update(self.bus_counters)
         out["bus_open"] = self.bus is not None
         out["rcvbuf_bytes"] = self.rcvbuf_bytes

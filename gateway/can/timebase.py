@@ -6,7 +6,7 @@ from typing import Optional
 
 import numpy as np
 
-from ...align.solution import ImuBatch
+from ...align.imu_batch import ImuBatch
 
 
 class IncrementTimebase:

@@ -8,7 +8,7 @@
   on with the next. Frames that parse but are not usable (unknown id, bad length or CRC) are
   counted by the decoder and the first of them listed with their line numbers. A truncated
   file (no final newline, a BLF shorter than its header says, a BLF object cut off) is
-  reported as such. Nothing in a log raises; ``.report()`` says what was read and skipped.
+  reported as such. Nothing in a log raises; ``.status()`` says what was read and skipped.
 * :func:`replay_to_bus` sends a log's frames with their recorded timing (python-can's
   MessageSync; ``speed`` scales it) and measures how late each frame left.
 * :func:`write_sim_candump` writes a simulator run as a ``candump -L`` log (what candump would
@@ -162,7 +162,7 @@ class LogMessages:
             except Exception:
                 pass
 
-    def report(self) -> dict:
+    def status(self) -> dict:
         out = {"file": str(self.path), "bytes": self.size, "messages": self.messages, "skipped_lines": self.skipped}
         if self.skipped_listed:
             out["skipped"] = [{"line": n, "reason": r, "text": t} for n, r, t in self.skipped_listed]
@@ -177,7 +177,7 @@ def _reason(e: BaseException) -> str:
 
 
 class CanLogImuBatches:
-    """Iterable of ImuBatch from a CAN log; ``report()`` afterwards (also after a partial read)."""
+    """Iterable of ImuBatch from a CAN log; ``status()`` afterwards (also after a partial read)."""
 
     REJECTS = ("unknown_ids", "bad_length", "crc_errors", "bad_counter", "foreign_imu", "other_format",
                "bad_payload", "transfer_errors", "orphan_frames")
@@ -239,12 +239,12 @@ class CanLogImuBatches:
                 break
         self._prev = now
 
-    def report(self) -> dict:
-        out = self.messages.report()
+    def status(self) -> dict:
+        out = self.messages.status()
         out["format"] = self.can_format
         out["samples"] = self.samples
         out["read_s"] = round(self.elapsed_s, 3)
-        out["decoder"] = self.decoder.report()
+        out["decoder"] = self.decoder.status()
         if self.rejected:
             out["rejected_frames"] = [{"line": n, "reason": r, "id": i} for n, r, i in self.rejected]
         return out
@@ -262,7 +262,7 @@ def _progress(total, enabled, desc):
 
 
 def read_imu_batches(path, can_format: str = "dbc", node_id: int = 0, progress: Optional[bool] = None):
-    """ImuBatch iterable from a CAN log (see :class:`CanLogImuBatches`); has ``.report()``."""
+    """ImuBatch iterable from a CAN log (see :class:`CanLogImuBatches`); has ``.status()``."""
     return CanLogImuBatches(path, can_format, node_id, progress)
 
 
@@ -342,7 +342,7 @@ def replay_frames(path, spec: str, speed: float = 1.0, settings=None) -> dict:
         "duration_s": dur,
         "lateness_ms": {"p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99)),
                         "max": float(lat.max())},
-        "log": msgs.report(),
+        "log": msgs.status(),
     }
     if last_error:
         out["last_error"] = last_error

@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Iterator, Optional
 
 from ..mavlink.codec import MAGIC_V1, MAGIC_V2, FrameDecoder, LinkPolicy, new_counters
-from ..mavlink.settings import GatewaySettings
+from ..settings import GatewaySettings
 
 _TS = struct.Struct(">Q")
 BATCH_SAMPLES = 20000
@@ -107,7 +107,7 @@ def iter_frames(path, counters: Optional[dict] = None) -> Iterator[tuple]:
 
 
 class TlogImuReader:
-    """Iterable of ImuBatch from the HIGHRES_IMU in a tlog; ``report()`` says what was found."""
+    """Iterable of ImuBatch from the HIGHRES_IMU in a tlog; ``status()`` says what was found."""
 
     def __init__(self, path, settings: Optional[GatewaySettings] = None, batch_samples: int = BATCH_SAMPLES):
         from ..mavlink.source import HighresImuDecoder
@@ -141,7 +141,7 @@ class TlogImuReader:
         if b is not None:
             yield b
 
-    def report(self) -> dict:
+    def status(self) -> dict:
         return {
             "path": str(self.path),
             "records": self.log_counters,

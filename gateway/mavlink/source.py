@@ -33,7 +33,7 @@ from . import dialect
 from ..imu_source import ImuSource
 from .codec import LinkPolicy, Packer, StreamDecoders, new_counters
 from .link import open_link
-from .settings import GatewaySettings
+from ..settings import GatewaySettings
 
 FIELDS_GYRO_ACCEL = 0x3F  # HIGHRES_IMU_UPDATED_XACC .. _ZGYRO
 MAX_REPORTED_FOREIGN = 16

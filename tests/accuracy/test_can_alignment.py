@@ -86,7 +86,7 @@ def test_classic_fd_and_candump_log_give_the_in_memory_alignment(paper, classic_
     lb = np.concatenate([x.t for x in batches])
     np.testing.assert_array_equal(lb, b.t)
     np.testing.assert_array_equal(np.vstack([x.gyro for x in batches]), b.gyro)
-    rep = reader.report()
+    rep = reader.status()
     assert rep["messages"] == 4 * run.t.size and rep["skipped_lines"] == 0 and rep["decoder"]["crc_errors"] == 0
 
 

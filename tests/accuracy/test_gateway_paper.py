@@ -116,7 +116,7 @@ def test_tlog_replays_to_the_same_attitude(paper_run):
     c_live = internal_attitude_from_mavlink([aq.q1, aq.q2, aq.q3, aq.q4])
     d = report.attitude_errors(sol.c_b_n, c_live)
     assert abs(d["pitch_arcsec"]) < 0.1 and abs(d["roll_arcsec"]) < 0.1 and abs(d["heading_arcmin"]) < 0.01
-    types = reader.report()["message_types"]
+    types = reader.status()["message_types"]
     assert types["HIGHRES_IMU"] == 90001 and types["ATTITUDE_QUATERNION"] > 100  # in and out, one log
 
 

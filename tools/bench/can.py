@@ -79,7 +79,7 @@ def bench_replay(chunk, sc, workdir, repeats=3):
             al.push(b)
         sol = al.solution()
         times.append(time.perf_counter() - t0)
-    rep = reader.report()
+    rep = reader.status()
     return {"frames": n, "bytes": path.stat().st_size, "samples": rep["samples"], "phase": sol.phase,
             "best_s": min(times), "median_s": float(np.median(times)), "log_read_s": rep["read_s"]}
 

@@ -59,5 +59,5 @@ def cmd_replay(args):
     for batch in reader:
         al.push(batch)
     print(f"replayed {path} in {time.perf_counter() - t0:.2f} s")
-    extra = getattr(reader, "report", None)
+    extra = getattr(reader, "status", None)
     return run_and_report(al, args, extra={"log": extra() if callable(extra) else extra} if extra else None)

@@ -7,7 +7,7 @@ import time
 
 import pytest
 
-from rocketalign.align.solution import ImuBatch
+from rocketalign.align.imu_batch import ImuBatch
 from rocketalign.config import Config
 from rocketalign.gateway import imu_source
 from rocketalign.gateway.loop import Gateway

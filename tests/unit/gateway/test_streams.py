@@ -4,7 +4,7 @@ SET_MESSAGE_INTERVAL, the attitude's wait for a fresh sample, no bursts after a 
 import pytest
 
 from rocketalign.gateway.mavlink import dialect
-from rocketalign.gateway.mavlink.settings import GatewaySettings
+from rocketalign.gateway.settings import GatewaySettings
 from rocketalign.gateway.streams import PREPUSH_S, SYNC_WAIT_MAX_S, OutputSchedule
 
 ml = dialect.load()

@@ -46,7 +46,7 @@ def read_all(path, fmt="dbc"):
     bs = list(r)
     t = np.concatenate([b.t for b in bs]) if bs else np.zeros(0)
     g = np.vstack([b.gyro for b in bs]) if bs else np.zeros((0, 3))
-    return t, g, r.report()
+    return t, g, r.status()
 
 
 def test_our_log_is_candump_L_format_and_python_can_reads_the_same_frames(run60, log60):

@@ -81,7 +81,7 @@ def test_read_imu_batches_gives_the_samples_back(tmp_path):
     assert np.allclose(t, ch.t, atol=1e-9)
     assert np.allclose(g, ch.gyro.astype(np.float32), rtol=1e-6, atol=1e-12)  # HIGHRES_IMU carries float32
     assert np.allclose(a, ch.accel.astype(np.float32), rtol=1e-6)
-    rep = r.report()
+    rep = r.status()
     assert rep["locked_imu"] == [1, 200, 0] and rep["imu"]["samples"] == ch.t.size
 
 
@@ -96,7 +96,7 @@ def test_damaged_tlog_is_read_around_the_damage(tmp_path):
     q.write_bytes(bytes(data))
     r = read_imu_batches(q)
     n = sum(len(b) for b in r)
-    rep = r.report()
+    rep = r.status()
     assert 495 <= n <= 500
     assert rep["records"]["resyncs"] >= 1 and rep["records"]["truncated_end"] == 1
 

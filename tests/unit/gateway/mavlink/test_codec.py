@@ -12,7 +12,7 @@ from rocketalign.gateway.mavlink import dialect
 from rocketalign.gateway.mavlink.codec import FrameDecoder, LinkPolicy, Packer, new_counters
 from rocketalign.gateway.mavlink.link import Endpoint, open_link, parse_endpoint
 from rocketalign.gateway.mavlink.source import HighresImuDecoder
-from rocketalign.gateway.mavlink.settings import GatewaySettings
+from rocketalign.gateway.settings import GatewaySettings
 
 ml = dialect.load()
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from ...align.config import SettingsMixin
+from ..align.config import SettingsMixin
 
 SIGNING_POLICIES = ("required", "permissive")
 FAILOVER_MODES = ("restart", "seamless")
@@ -94,7 +94,7 @@ class GatewaySettings(SettingsMixin):
             if getattr(self, name) <= 0:
                 raise ValueError(f"gateway.{name} must be positive")
         for name in ("imu", "gcs"):
-            from .link import parse_endpoint
+            from .mavlink.link import parse_endpoint
 
             for spec in getattr(self, name):
                 if not str(spec).lower().startswith("can:"):
