@@ -40,13 +40,12 @@ from . import coarse
 from .config import AlignConfig
 from .rotations import quat_from_rotvec, quat_to_dcm
 from .imu_batch import ImuBatch, _FastBatch
-from .solution import Event, Solution
+from .solution import PHASES, Event, Solution
 from .stages import DPH, MIN_COARSE_DATA_S, UG, FineStage, Ib0Stage, _propagate, _qmul
 from .strapdown import epoch_increments, rotation_since
 
 __all__ = ["Aligner", "ImuBatch", "Event", "Solution", "align_arrays", "PHASES", "COUNTER_NAMES"]
 
-PHASES = ("waiting", "warmup", "coarse", "fine", "aligned")
 COUNTER_NAMES = (
     "samples_in",
     "samples_accepted",

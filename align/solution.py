@@ -11,12 +11,15 @@ import numpy as np
 from .rotations import dcm_to_quat, euler_from_dcm, heading_from_yaw
 from .units import ARCSEC
 
+#: the phases of an alignment, in order (Solution.phase; the MAVLink dialect numbers them)
+PHASES = ("waiting", "warmup", "coarse", "fine", "aligned")
+
 
 
 @dataclass
 class Event:
     time_s: float
-    kind: str  # "phase", "restart", "fault", "info"
+    kind: str  # "phase", "restart", "fault", "info"; sources also "recovered" (time_s NaN: no sample time)
     message: str
 
 

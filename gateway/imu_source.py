@@ -13,12 +13,25 @@ Backends are chosen by the scheme of an endpoint string (``udpin:127.0.0.1:14560
 from __future__ import annotations
 
 import importlib
+import math
 from abc import ABC, abstractmethod
 from typing import Optional
 
 from ..align.imu_batch import ImuBatch
+from ..align.solution import Event
 
-__all__ = ["Closing", "ImuSource", "ImuBatch", "COUNTER_NAMES", "SOURCE_SCHEMES", "open_source"]
+__all__ = ["Closing", "ImuSource", "ImuBatch", "Event", "EVENT_SEVERITY", "source_event", "COUNTER_NAMES",
+           "SOURCE_SCHEMES", "open_source"]
+
+#: STATUSTEXT severity of each kind of Event, the core's and the sources' alike
+EVENT_SEVERITY = {"phase": "INFO", "info": "INFO", "recovered": "NOTICE", "restart": "WARNING", "fault": "WARNING"}
+
+
+def source_event(kind: str, message: str) -> Event:
+    """An Event of a source or decoder: what happened, not when in sensor time (NaN)."""
+    if kind not in EVENT_SEVERITY:
+        raise ValueError(f"unknown event kind {kind!r}")
+    return Event(math.nan, kind, message)
 
 
 class Closing:
@@ -73,7 +86,7 @@ class ImuSource(Closing, ABC):
         """Periodic housekeeping (reconnects, heartbeats) at the loop's pace."""
 
     def drain_events(self) -> list:
-        """``(severity, text)`` pairs since the last call, for STATUSTEXT."""
+        """The :class:`Event` (:func:`source_event`) since the last call, for STATUSTEXT."""
         return []
 
     def attach(self, packer=None, signing=None, tap_in=None, tap_out=None) -> None:

@@ -18,7 +18,7 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from .imu_source import COUNTER_NAMES, open_source
+from .imu_source import COUNTER_NAMES, EVENT_SEVERITY, open_source
 
 PUSH_MAX_SAMPLES = 256  # the buffer is pushed into the core at this size at the latest
 RECENT_S = 2.0  # a standby source keeps this much of its samples, for a seamless failover
@@ -133,8 +133,8 @@ class Inputs:
             got |= self.on_batches(i, batches)
 
     def _source_events(self, i: int, src) -> None:
-        for sev, text in src.drain_events():
-            self.report(sev, f"IMU {i}: {text}", False)
+        for ev in src.drain_events():
+            self.report(EVENT_SEVERITY[ev.kind], f"IMU {i}: {ev.message}", False)
 
     def on_batches(self, i: int, batches) -> bool:
         now = time.monotonic()

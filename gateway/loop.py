@@ -23,6 +23,7 @@ from typing import Optional
 import numpy as np
 
 from ..align.aligner import Aligner
+from .imu_source import EVENT_SEVERITY
 from .inputs import Inputs
 from .logs.tlog import TlogWriter
 from .mavlink import dialect
@@ -35,7 +36,6 @@ SERVICE_S = 0.05
 PUSH_MAX_AGE_S = 0.02
 INPUT_POLL_S = 0.01
 SEVERITY = {"EMERGENCY": 0, "ALERT": 1, "CRITICAL": 2, "ERROR": 3, "WARNING": 4, "NOTICE": 5, "INFO": 6, "DEBUG": 7}
-EVENT_SEVERITY = {"phase": "INFO", "restart": "WARNING", "fault": "WARNING", "info": "INFO"}
 MAX_DATAGRAM = 1400
 
 
@@ -156,7 +156,7 @@ class Gateway:
             phase=self.aligner.phase, core=self.aligner.counters, ever_had_samples=inp.ever_had_samples,
             input_fresh=inp.fresh(), params_pending=self.params_pending, signing=self.signing is not None,
             settings=self.settings, params=self.pending, mounting=self.mounting, last_gyro=inp.last_gyro,
-            active=inp.active, intervals=self.schedule.intervals(), start_ns=self.start_ns, solution=self.solution,
+            active=inp.active, intervals=self.schedule.intervals, start_ns=self.start_ns, solution=self.solution,
             inputs=self._inputs_view, input_totals=inp.totals, active_counters=inp.active_counters)
 
     def _emit_due(self, now: float, fresh_sample: bool) -> None:

@@ -8,6 +8,7 @@ from typing import Optional
 from fastcrc import crc8, crc16
 
 from ...align.imu_batch import ImuBatch
+from ..imu_source import source_event
 from .decoder import DECODER_COUNTER_NAMES, FrameDecoderBase
 from .frames import (ANGLE_STEP_RAD, COUNT_MODULO, DBC_PATH, FLAG_ACCEL_SATURATED, FLAG_GYRO_SATURATED,
                      FLAG_SENSOR_FAULT, KIND_FD, KIND_TIME, KIND_X, KIND_Y, KIND_Z, MAX_NODE_ID, TIME_MODULO,
@@ -127,7 +128,7 @@ class DbcImuDecoder(FrameDecoderBase):
             return
         if self.node_id is None:
             self.node_id = node
-            self.events.append(("info", f"locked on to IMU node {node}"))
+            self.events.append(source_event("info", f"locked on to IMU node {node}"))
         is_fd = kind == KIND_FD
         if self.locked_fd is not is_fd:
             if self.locked_fd is None:
@@ -269,7 +270,7 @@ class DbcImuDecoder(FrameDecoderBase):
         """The sensor's counter restarted (or jumped): start the sequence afresh. The frames just
         collected under this frame's counter nibble belong to this sample (send order)."""
         self.counters["counter_resyncs"] += 1
-        self.events.append(("fault", f"IMU sample count jumped to {n % COUNT_MODULO}: resynchronised"))
+        self.events.append(source_event("fault", f"IMU sample count jumped to {n % COUNT_MODULO}: resynchronised"))
         while self._pending:
             self._release(force=True)
         keep = self._slots.get(nib) if nib is not None else None

@@ -32,6 +32,7 @@ from dronecan.driver.common import AbstractDriver, CANFrame
 from fastcrc import crc16
 
 from ...align.frames import frd_to_rfu, rfu_to_frd
+from ..imu_source import source_event
 from .decoder import FrameDecoderBase
 from .timebase import IncrementTimebase
 
@@ -143,7 +144,7 @@ class DroneCanImuDecoder(FrameDecoderBase):
             return
         if self.node_id is None:
             self.node_id = src
-            self.events.append(("info", f"locked on to DroneCAN IMU node {src}"))
+            self.events.append(source_event("info", f"locked on to DroneCAN IMU node {src}"))
         if src != self.node_id:
             c["foreign_imu"] += 1
             self._note(src, "raw_imu_frames_ignored")

@@ -27,7 +27,7 @@ import time
 from typing import Optional
 from urllib.parse import parse_qsl
 
-from ..imu_source import ImuSource
+from ..imu_source import EVENT_SEVERITY, ImuSource, source_event
 from .formats import CAN_FORMATS, make_decoder
 from .settings import CanSettings, can_settings
 
@@ -171,14 +171,14 @@ class CanImuSource(ImuSource):
         self._backoff = self.settings.reopen_initial_s
         self.rcvbuf_bytes = set_rcvbuf(self.bus, self.settings.rcvbuf_bytes)
         if self.bus_counters["bus_opens"] > 1:
-            self._event("NOTICE", f"CAN bus {self.describe()} reopened")
+            self._event("recovered", f"CAN bus {self.describe()} reopened")
         return True
 
     def _schedule_reopen(self, why: str):
         now = time.monotonic()
         self._next_open = now + self._backoff
         self.last_error = why
-        self._event("WARNING", f"{why}; retrying in {self._backoff:.1f} s")
+        self._event("fault", f"{why}; retrying in {self._backoff:.1f} s")
         self._backoff = min(self._backoff * 2.0, self.settings.reopen_max_s)
 
     def _bus_down(self, why: str):
@@ -193,9 +193,9 @@ class CanImuSource(ImuSource):
         self.decoder.flush()
         self._schedule_reopen(f"CAN bus {self.describe()} down: {why}")
 
-    def _event(self, severity: str, text: str):
-        log.log(logging.WARNING if severity in ("WARNING", "ERROR", "CRITICAL") else logging.INFO, "%s", text)
-        self._events.append((severity, text))
+    def _event(self, kind: str, text: str):
+        log.log(logging.WARNING if EVENT_SEVERITY[kind] == "WARNING" else logging.INFO, "%s", text)
+        self._events.append(source_event(kind, text))
         if len(self._events) > 256:
             del self._events[:128]
 
@@ -243,7 +243,7 @@ class CanImuSource(ImuSource):
         cls = msg.arbitration_id
         if cls & CAN_ERR_RESTARTED:
             c["bus_restarted"] += 1
-            self._event("NOTICE", f"CAN controller {self.describe()} restarted after bus-off")
+            self._event("recovered", f"CAN controller {self.describe()} restarted after bus-off")
         if cls & CAN_ERR_CRTL:
             c["controller_errors"] += 1
         if cls & CAN_ERR_BUSOFF:
@@ -254,7 +254,7 @@ class CanImuSource(ImuSource):
         t0, k = self._err_window
         if now - t0 > 1.0:
             if k:
-                self._event("WARNING", f"CAN bus {self.describe()}: {k} error frames in the last second")
+                self._event("fault", f"CAN bus {self.describe()}: {k} error frames in the last second")
             self._err_window = (now, 1)
         else:
             self._err_window = (t0, k + 1)
@@ -266,8 +266,8 @@ class CanImuSource(ImuSource):
         return False
 
     def _take(self) -> list:
-        for sev, text in self.decoder.drain_events():
-            self._event("INFO" if sev == "info" else "WARNING", text)
+        for ev in self.decoder.drain_events():
+            self._event(ev.kind, ev.message)
         b = self.decoder.take()
         if b is None:
             return []
@@ -276,8 +276,8 @@ class CanImuSource(ImuSource):
 
     # ------------------------------------------------------------------ status
     def drain_events(self) -> list:
-        for sev, text in self.decoder.drain_events():
-            self._event("INFO" if sev == "info" else "WARNING", text)
+        for ev in self.decoder.drain_events():
+            self._event(ev.kind, ev.message)
         ev, self._events = self._events, []
         return ev
 

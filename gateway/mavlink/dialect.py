@@ -23,7 +23,7 @@ import tempfile
 import threading
 from pathlib import Path
 
-from ...align.aligner import PHASES  # the core's phases; the dialect's PHASE enum numbers them
+from ...align.solution import PHASES  # the core's phases; the dialect's PHASE enum numbers them
 
 XML_PATH = Path(__file__).with_name("rocketalign.xml")
 DIALECT_NAME = "rocketalign"

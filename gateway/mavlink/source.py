@@ -30,7 +30,7 @@ import numpy as np
 from ...align.aligner import ImuBatch
 from ...align.frames import frd_to_rfu
 from . import dialect
-from ..imu_source import ImuSource
+from ..imu_source import ImuSource, source_event
 from .codec import LinkPolicy, Packer, StreamDecoders, new_counters
 from .link import open_link
 from ..settings import GatewaySettings
@@ -58,7 +58,7 @@ class HighresImuDecoder:
         self.require_fields = s.require_fields_updated
         self.locked = None  # (sysid, compid, instance)
         self.counters = {k: 0 for k in self.COUNTERS}
-        self.events: list = []  # (severity name, text) for the owner to report
+        self.events: list = []  # Event (source_event) for the owner to report
         self._foreign: set = set()
         self._last_seq = None
         self._rows: list = []
@@ -74,12 +74,12 @@ class HighresImuDecoder:
         if ident != self.locked:
             if self.locked is None and self._accepts(ident):
                 self.locked = ident
-                self.events.append(("INFO", "IMU %d/%d id %d locked on" % ident))
+                self.events.append(source_event("info", "IMU %d/%d id %d locked on" % ident))
             else:
                 self.counters["foreign_imu"] += 1
                 if ident not in self._foreign and len(self._foreign) < MAX_REPORTED_FOREIGN:
                     self._foreign.add(ident)
-                    self.events.append(("WARNING", "2nd IMU %d/%d id %d ignored" % ident))
+                    self.events.append(source_event("fault", "2nd IMU %d/%d id %d ignored" % ident))
                 return
         self.note_seq(hdr.seq)
         if self.require_fields and (m.fields_updated & FIELDS_GYRO_ACCEL) != FIELDS_GYRO_ACCEL:

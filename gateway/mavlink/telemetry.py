@@ -8,8 +8,7 @@ from __future__ import annotations
 import math
 import re
 import time
-from dataclasses import dataclass
-from typing import Callable
+from typing import Callable, NamedTuple
 
 import numpy as np
 
@@ -35,10 +34,9 @@ def f32(v) -> float:
     return float(v) if v is not None and math.isfinite(v) else float("nan")
 
 
-@dataclass(frozen=True)
-class VehicleState:
-    """What the vehicle knows of the gateway: a read-only snapshot taken when messages are
-    built or a ground station's message is handled. The costly parts (the solution, the
+class VehicleState(NamedTuple):
+    """What the vehicle knows of the gateway: a read-only snapshot (a tuple: cheap enough to
+    take for every output) taken when messages are built or a ground station's message is handled. The costly parts (the solution, the
     per-source counters) are functions, evaluated only by the messages that need them."""
 
     phase: str  # the core's phase
@@ -52,7 +50,7 @@ class VehicleState:
     mounting: tuple  # IMU -> vehicle rotation in force [deg]
     last_gyro: object  # newest valid gyro sample (IMU axes) or None
     active: int  # index of the active source
-    intervals: dict  # msg_id -> interval [s] (None: off) of the periodic outputs
+    intervals: Callable  # () -> {msg_id: interval [s] or None (off)} of the periodic outputs
     start_ns: int  # monotonic ns at start (TIMESYNC)
     solution: Callable  # () -> Solution, carried to the newest sample
     inputs: Callable  # () -> [InputView] per source
@@ -60,8 +58,7 @@ class VehicleState:
     active_counters: Callable  # () -> counters of the active source
 
 
-@dataclass(frozen=True)
-class InputView:
+class InputView(NamedTuple):
     counters: dict  # the source's counters
     shared: dict  # its COUNTER_NAMES (0 where the transport has none)
     age_s: float  # since its last batch

@@ -184,7 +184,7 @@ class Vehicle(Telemetry):
         if not math.isfinite(value) or value != int(value):
             return None
         i = int(value)
-        return i if i in s.intervals else None
+        return i if i in s.intervals() else None
 
     def _cmd_set_interval(self, params, src, s):
         ml = self.ml
@@ -196,7 +196,7 @@ class Vehicle(Telemetry):
         return ml.MAV_RESULT_ACCEPTED, []
 
     def _message_interval(self, mid, s):
-        iv = s.intervals[mid]
+        iv = s.intervals()[mid]
         return self.mav.message_interval_encode(mid, -1 if iv is None else min(int(round(iv * 1e6)), I32_MAX))
 
     def _cmd_get_interval(self, params, src, s):
@@ -217,7 +217,7 @@ class Vehicle(Telemetry):
         if mid == ml.MAVLINK_MSG_ID_MESSAGE_INTERVAL:
             sid = self._stream_id(params[1], s)
             return (ml.MAV_RESULT_ACCEPTED, [self._message_interval(sid, s)]) if sid is not None else (ml.MAV_RESULT_DENIED, [])
-        if mid in s.intervals:
+        if mid in s.intervals():
             msgs = self.stream(mid, s)
             return (ml.MAV_RESULT_ACCEPTED, msgs) if msgs else (ml.MAV_RESULT_TEMPORARILY_REJECTED, [])
         return ml.MAV_RESULT_DENIED, []

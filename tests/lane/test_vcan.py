@@ -315,6 +315,6 @@ def test_interface_down_and_removed_under_a_running_source():
             subprocess.run(["ip", "link", "set", IFACE, "up"], capture_output=True)
     assert all(v > 0 for v in phases.values()), phases
     assert c["bus_down"] >= 2 and c["bus_opens"] >= 3, c
-    texts = " | ".join(t for _, t in events)
+    texts = " | ".join(e.message for e in events)
     assert "down" in texts and "reopened" in texts
     assert al.counters["gap_restarts"] >= 1

@@ -117,7 +117,7 @@ def test_a_missing_interface_is_retried_with_backoff_not_raised(monkeypatch):
     gaps = np.diff(calls)
     assert gaps[-1] >= 0.07
     ev = src.drain_events()
-    assert ev and all(sev == "WARNING" for sev, _ in ev) and "retrying" in ev[0][1]
+    assert ev and all(e.kind == "fault" for e in ev) and "retrying" in ev[0].message
 
 
 def _send(bus, frames, fd):
@@ -154,7 +154,7 @@ def test_bus_failure_is_reported_and_the_bus_reopened(monkeypatch):
         src.decoder.flush(end_of_stream=True)
         n += sum(len(b) for b in src.read(0.0))
         assert n >= 59  # at most the sample held at the failure is lost
-        texts = [t for _, t in src.drain_events()]
+        texts = [e.message for e in src.drain_events()]
         assert any("down" in x for x in texts) and any("reopened" in x for x in texts)
     finally:
         src.close()

@@ -157,7 +157,7 @@ def test_highres_imu_to_rfu_seconds_and_lock_on(packer):
     assert np.allclose(b.t, np.arange(10) * 0.01)
     # FRD (x forward, y right, z down) -> RFU (x right, y forward, z up)
     assert np.allclose(b.accel[0], [0.2, 0.1, 9.8], atol=1e-6) and np.allclose(b.gyro[0], [2e-3, 1e-3, -3e-3])
-    assert any("2nd IMU 1/201" in t for _, t in dec.events)
+    assert any("2nd IMU 1/201" in e.message and e.kind == "fault" for e in dec.events)
 
 
 def test_highres_imu_incomplete_and_sequence_counters(packer):

@@ -36,7 +36,7 @@ def state(sol=None, **over):
     core = Aligner(cfg.align).counters
     kw = dict(phase=sol.phase, core=core, ever_had_samples=True, input_fresh=True, params_pending=False,
               signing=False, settings=cfg.gateway, params=cfg, mounting=(0.0, 0.0, 0.0), last_gyro=None, active=0,
-              intervals={ml.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 0.02, ml.MAVLINK_MSG_ID_HEARTBEAT: 1.0},
+              intervals=lambda: {ml.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 0.02, ml.MAVLINK_MSG_ID_HEARTBEAT: 1.0},
               start_ns=0, solution=lambda: sol, inputs=lambda: [InputView(counters, shared, 0.01, 100.0, 10)],
               input_totals=lambda: {"link_errors": 6, "decode_errors": 3, "signing_rejected": 0, "foreign_imu": 0},
               active_counters=lambda: counters)
