@@ -1,5 +1,5 @@
 """The decoder of our frame set: frames in (any order within the reorder window, duplicates,
-losses), samples out through the :class:`~.timebase.IncrementTimebase`."""
+losses), samples out through the :class:`~.timebase.IncrementSampler`."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from .decoder import DECODER_COUNTER_NAMES, FrameDecoderBase
 from .frames import (ANGLE_STEP_RAD, COUNT_MODULO, DBC_PATH, FLAG_ACCEL_SATURATED, FLAG_GYRO_SATURATED,
                      FLAG_SENSOR_FAULT, KIND_FD, KIND_TIME, KIND_X, KIND_Y, KIND_Z, MAX_NODE_ID, TIME_MODULO,
                      VELOCITY_STEP_MPS, crc_init, layouts)
-from .timebase import IncrementTimebase
+from .sampler import IncrementSampler
 
 # the 4-bit counter places a frame within [newest - _BEHIND, newest + 15 - _BEHIND]
 _BEHIND = 4
@@ -63,7 +63,7 @@ class DbcImuDecoder(FrameDecoderBase):
         self.node_id = int(node_id) or None
         self.locked_fd: Optional[bool] = None
         self.window = max(int(reorder_window_frames), 0)
-        self.timebase = IncrementTimebase(interval_s)
+        self.timebase = IncrementSampler(interval_s)
         self.events: list = []
         self._ids = {}  # arbitration id -> (kind, node, length, CRC state after the id)
         for kind, l in lay.items():

@@ -34,7 +34,7 @@ from fastcrc import crc16
 from ...align.frames import frd_to_rfu, rfu_to_frd
 from ..imu_source import source_event
 from .decoder import FrameDecoderBase
-from .timebase import IncrementTimebase
+from .sampler import IncrementSampler
 
 RAW_IMU_DTID = 1003
 NODE_STATUS_DTID = 341
@@ -102,7 +102,7 @@ class DroneCanImuDecoder(FrameDecoderBase):
         if self.node_id is not None and not 1 <= self.node_id <= 127:
             raise ValueError(f"DroneCAN node id must be 1..127, got {node_id}")
         self.nodes: dict = {}  # node id -> {"raw_imu": n, "node_status": n, "health": h, "mode": m}
-        self.timebase = IncrementTimebase(interval_s)
+        self.timebase = IncrementSampler(interval_s)
         self.events: list = []
         self._active: dict = {}  # transfer id -> _Transfer (locked node)
         self._last_done = None  # (tid, payload) of the last completed transfer

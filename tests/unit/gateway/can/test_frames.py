@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from rocketalign.gateway.can import dbc_decoder, encoder, timebase, frames as cf
+from rocketalign.gateway.can import dbc_decoder, encoder, sampler, frames as cf
 from rocketalign.align.units import DPH, UG
 
 KINDS = (cf.KIND_X, cf.KIND_Y, cf.KIND_Z, cf.KIND_TIME, cf.KIND_FD)
@@ -225,7 +225,7 @@ def test_rates_are_mean_rates_at_the_interval_midpoints():
 
 
 def test_bad_stamps_pass_through_as_such_and_a_real_rate_change_re_anchors():
-    tb = timebase.IncrementTimebase()
+    tb = sampler.IncrementSampler()
     us = [0, 10000, 20000, 20000, 40000, 25000, 60000]  # repeat at 3, step back at 5
     for k, t in enumerate(us):
         tb.push(k, t, [1e-3] * 6)

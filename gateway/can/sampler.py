@@ -1,4 +1,5 @@
-"""Time assignment for increment samples, shared by every CAN decoder (ours, DroneCAN's)."""
+"""Increment samples -> the core's timed rate samples (time assignment and the batch), shared by
+every CAN decoder (ours, DroneCAN's)."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ import numpy as np
 from ...align.imu_batch import ImuBatch
 
 
-class IncrementTimebase:
+class IncrementSampler:
     """Turns increment samples (count, sensor end time, dtheta, dv) into the core's rate
     samples: mean rate and force over the interval, stamped at its middle.
 
