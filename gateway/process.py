@@ -198,6 +198,7 @@ class Gateway:
             Stream(ml.MAVLINK_MSG_ID_ATTITUDE, "ATTITUDE", "attitude_hz", sync=True),
             Stream(ml.MAVLINK_MSG_ID_HEARTBEAT, "HEARTBEAT", "heartbeat_hz"),
             Stream(ml.MAVLINK_MSG_ID_SYS_STATUS, "SYS_STATUS", "status_hz"),
+            Stream(ml.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, "GLOBAL_POSITION_INT", "status_hz"),
             Stream(ml.MAVLINK_MSG_ID_ROCKETALIGN_DRIFT_ESTIMATE, dialect.DRIFT_ESTIMATE, "drift_hz"),
             Stream(ml.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT, "NAMED_VALUE_FLOAT", "drift_hz"),
             Stream(ml.MAVLINK_MSG_ID_DEBUG_VECT, "DEBUG_VECT", "drift_hz"),
@@ -296,6 +297,8 @@ class Gateway:
             return [v.attitude_quaternion(sol)] if self.attitude_valid(sol) else []
         if msg_id == ml.MAVLINK_MSG_ID_ATTITUDE:
             return [v.attitude(sol)] if self.attitude_valid(sol) else []
+        if msg_id == ml.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
+            return [v.global_position_int(sol)]
         if msg_id == ml.MAVLINK_MSG_ID_ROCKETALIGN_DRIFT_ESTIMATE:
             return [v.drift_estimate(sol)]
         if msg_id == ml.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT:

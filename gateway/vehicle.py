@@ -303,6 +303,21 @@ class Vehicle:
             chunks.append(b"")  # a receiver knows the text ended from a chunk shorter than 50
         return [self.mav.statustext_encode(severity, c, self._text_id, k) for k, c in enumerate(chunks)]
 
+    def global_position_int(self, sol):
+        """The pad as ground stations place a vehicle on their map: GLOBAL_POSITION_INT with the
+        configured site (ALN_LAT_DEG/LON_DEG/HEIGHT_M of the running alignment; a surveyed input,
+        not a measurement - alt is that height, which is above the ellipsoid), zero velocity (a
+        pad), and ``hdg`` = our heading in centidegrees (UINT16_MAX while no attitude is valid).
+        MAVSDK's heading telemetry comes from this message only."""
+        a = self.gw.config.align
+        hdg = U16
+        if self.gw.attitude_valid(sol):
+            yaw = self._mavlink_attitude(sol)[3]
+            hdg = int(round(math.degrees(yaw) % 360.0 * 100.0)) % 36000
+        return self.mav.global_position_int_encode(self.time_boot_ms(sol), int(round(a.lat_deg * 1e7)),
+                                                   int(round(a.lon_deg * 1e7)), int(round(a.height_m * 1000.0)),
+                                                   0, 0, 0, 0, hdg)
+
     def autopilot_version(self):
         ml = self.ml
         caps = (ml.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | ml.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
