@@ -1,0 +1,37 @@
+"""A tlog of a real gateway run (shared by the logdump and plot tests): the gateway process and
+the simulated IMU on loopback at 20x real time, with a 20 s coarse phase so that the fine
+alignment (drift estimates, NAMED_VALUE_FLOAT/DEBUG_VECT copies) is in the log after ~3 s."""
+
+import time
+
+import pytest
+
+from rocketalign.config import Config
+from rocketalign.gateway.mavlink_client import MavlinkClient
+from rocketalign.gateway.process import GatewayProcess, stop_process
+from rocketalign.sim.mavlink_imu import spawn_sim_imu
+
+RUN_S = 6.0
+
+
+@pytest.fixture(scope="session")
+def gateway_tlog(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("gateway_tlog")
+    cfg = Config()
+    cfg.align.coarse_duration_s = 20.0
+    cfg.align.alignment_duration_s = 100.0
+    cfg.save(tmp / "gw.toml")
+    path = tmp / "run.tlog"
+    gcs = MavlinkClient("udpin:127.0.0.1:0")
+    sim = None
+    try:
+        with GatewayProcess(["--imu", "udpin:127.0.0.1:0", "--gcs", f"udpout:{gcs.address.split(':', 1)[1]}",
+                             "--config", tmp / "gw.toml", "--tlog", path, "--quiet"], tmp) as gw:
+            sim = spawn_sim_imu(f"udpout:127.0.0.1:{gw.port()}", "--speed", 20, "--duration", 900)
+            gcs.heartbeat()
+            gcs.run_for(RUN_S)
+    finally:
+        stop_process(sim)
+        gcs.close()
+    assert path.exists() and path.stat().st_size > 10000
+    return path
