@@ -17,6 +17,30 @@ from .mavlink_codec import LinkPolicy, Packer, StreamDecoders, new_counters
 from .mavlink_link import open_link
 
 
+class StatusTextAssembler:
+    """STATUSTEXT as ground stations show it: chunks of one text (``id`` > 0, ``chunk_seq``)
+    joined until a chunk shorter than 50 characters ends it. ``add`` returns the finished
+    ``(severity, text)`` or None."""
+
+    MAX_OPEN = 32
+
+    def __init__(self):
+        self._chunks: dict = {}
+
+    def add(self, m):
+        text = m.text if isinstance(m.text, str) else m.text.decode("ascii", "replace")
+        if not m.id:
+            return m.severity, text
+        if m.id not in self._chunks and len(self._chunks) >= self.MAX_OPEN:
+            self._chunks.pop(next(iter(self._chunks)))  # texts that never end do not pile up
+        parts = self._chunks.setdefault(m.id, {})
+        parts[m.chunk_seq] = text
+        if len(text) < 50:
+            del self._chunks[m.id]
+            return m.severity, "".join(parts[k] for k in sorted(parts))
+        return None
+
+
 class MavlinkClient:
     def __init__(self, spec: str = "udpin:127.0.0.1:0", system_id: int = 255, component_id: int = 190,
                  signing=None, policy: str = "permissive", target=(1, 1)):
@@ -32,7 +56,7 @@ class MavlinkClient:
         self.counts: collections.Counter = collections.Counter()
         self.first_seen: dict = {}  # message type -> monotonic time of the first one
         self.statustexts: list = []  # (severity, text)
-        self._chunks: dict = {}
+        self._texts = StatusTextAssembler()
         self.target = tuple(target)
         self.on_message: Optional[Callable] = None  # (msg, monotonic receive time)
         self.t0 = time.monotonic()
@@ -63,15 +87,9 @@ class MavlinkClient:
             self.on_message(m, now)
 
     def _statustext(self, m):
-        text = m.text if isinstance(m.text, str) else m.text.decode("ascii", "replace")
-        if not m.id:
-            self.statustexts.append((m.severity, text))
-            return
-        parts = self._chunks.setdefault(m.id, {})
-        parts[m.chunk_seq] = text
-        if len(text) < 50:
-            self.statustexts.append((m.severity, "".join(parts[k] for k in sorted(parts))))
-            del self._chunks[m.id]
+        done = self._texts.add(m)
+        if done is not None:
+            self.statustexts.append(done)
 
     def run_for(self, seconds: float) -> None:
         end = time.monotonic() + seconds

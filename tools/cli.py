@@ -22,6 +22,7 @@ COMMAND_MODULES = [
     "rocketalign.tools.cmd_gateway",
     "rocketalign.tools.cmd_can",
     "rocketalign.tools.cmd_logdump",
+    "rocketalign.tools.cmd_monitor",
 ]
 
 
