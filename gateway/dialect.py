@@ -81,6 +81,21 @@ def dialect_hash() -> str:
     return h.hexdigest()
 
 
+def export_xml(out_dir) -> list:
+    """Copy rocketalign.xml and every XML it includes (common.xml, standard.xml, ...) into
+    ``out_dir`` side by side, so that mavgen - for any of its languages - finds the includes."""
+    import shutil
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    for p in _include_closure(XML_PATH):
+        dst = out / p.name
+        shutil.copyfile(p, dst)
+        written.append(dst)
+    return written
+
+
 def cache_dir() -> Path:
     base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
     return Path(base) / "rocketalign" / "dialect"

@@ -109,7 +109,10 @@ class Vehicle:
         self._cpu_prev = (time.monotonic(), time.process_time())
         self.load = 0.0
         self.health = {"gyro": False, "accel": False, "ahrs": False, "fresh": False}
-        self.sensors = ml.MAV_SYS_STATUS_SENSOR_3D_GYRO | ml.MAV_SYS_STATUS_SENSOR_3D_ACCEL | ml.MAV_SYS_STATUS_AHRS
+        # PREARM_CHECK healthy only once aligned: ground stations (QGC's "Ready", MAVSDK's
+        # is_armable) must not call a vehicle ready while its attitude is still converging
+        self.sensors = (ml.MAV_SYS_STATUS_SENSOR_3D_GYRO | ml.MAV_SYS_STATUS_SENSOR_3D_ACCEL | ml.MAV_SYS_STATUS_AHRS
+                        | ml.MAV_SYS_STATUS_PREARM_CHECK)
         self._handlers = {
             ml.MAVLink_param_request_list_message: self._param_request_list,
             ml.MAVLink_param_request_read_message: self._param_request_read,
@@ -185,7 +188,8 @@ class Vehicle:
         # says "fence breach" for a clear GEOFENCE bit even when no fence is present)
         bits = (U32 & ~self.sensors) | ((self.ml.MAV_SYS_STATUS_SENSOR_3D_GYRO if h["gyro"] else 0)
                 | (self.ml.MAV_SYS_STATUS_SENSOR_3D_ACCEL if h["accel"] else 0)
-                | (self.ml.MAV_SYS_STATUS_AHRS if h["ahrs"] else 0))
+                | (self.ml.MAV_SYS_STATUS_AHRS if h["ahrs"] else 0)
+                | (self.ml.MAV_SYS_STATUS_PREARM_CHECK if h["ahrs"] and gw.aligner.phase == "aligned" else 0))
         tot = gw.input_totals()
         al = gw.aligner.counters
         rejected = al["nonfinite"] + al["implausible"] + al["time_repeats"] + al["duplicates"] + al["time_backwards"]

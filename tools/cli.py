@@ -23,6 +23,7 @@ COMMAND_MODULES = [
     "rocketalign.tools.cmd_can",
     "rocketalign.tools.cmd_logdump",
     "rocketalign.tools.cmd_monitor",
+    "rocketalign.tools.cmd_dialect",
 ]
 
 

@@ -109,6 +109,18 @@ def test_discovered_as_autopilot_with_version(rig):
     assert Info(system).get_identification().legacy_uid == uid
 
 
+def test_not_armable_while_aligning(rig):
+    """SYS_STATUS's PREARM_CHECK is healthy only once aligned: MAVSDK's health says so."""
+    tel = Telemetry(rig["system"])
+    end = time.monotonic() + 5.0
+    health = tel.health()
+    while not health.is_gyrometer_calibration_ok and time.monotonic() < end:  # SYS_STATUS comes at 1 Hz
+        time.sleep(0.1)
+        health = tel.health()
+    assert health.is_gyrometer_calibration_ok and health.is_accelerometer_calibration_ok
+    assert not health.is_armable
+
+
 def test_telemetry_equals_what_the_gateway_sent(rig):
     system, ours = rig["system"], rig["ours"]
     tel = Telemetry(system)
