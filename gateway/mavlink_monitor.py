@@ -179,7 +179,8 @@ class AlignmentMonitor:
     def _on_attitude(self, m, now):
         self.attitude = m
         t = self._attitude_time(m.time_boot_ms)
-        if not t - ATTITUDE_HISTORY_DT_S < self._euler_last_t <= t:  # thinned (or the clock went back)
+        # thinned to one per ATTITUDE_HISTORY_DT_S (1 ms slack for the ms stamps), or the clock went back
+        if not t - ATTITUDE_HISTORY_DT_S + 1e-3 < self._euler_last_t <= t:
             self._euler_last_t = t
             self.euler.append(t, math.degrees(m.roll), math.degrees(m.pitch), math.degrees(m.yaw) % 360.0)
 

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 
 def write_png(mon, path, title: str = "") -> None:
     import matplotlib
@@ -38,7 +40,7 @@ def write_png(mon, path, title: str = "") -> None:
     te, e = d["euler"]
     ax = axes[2, 1]
     if te.size:
-        h0 = float(e["heading_deg"][0])
+        h0 = float(np.median(e["heading_deg"]))
         ax.plot(te, e["roll_deg"], label="roll")
         ax.plot(te, e["pitch_deg"], label="pitch")
         ax.plot(te, (e["heading_deg"] - h0 + 180.0) % 360.0 - 180.0, label=f"heading − {h0:.3f}°")

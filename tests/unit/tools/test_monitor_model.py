@@ -1,0 +1,121 @@
+"""The monitor's state model (gateway/mavlink_monitor.py), its terminal plots and view, and
+``rocketalign plot`` - on the tlog of a real gateway run and on hand-made messages."""
+
+import math
+
+import numpy as np
+import pytest
+from rich.console import Console
+
+from rocketalign.gateway import dialect
+from rocketalign.gateway.mavlink_client import MavlinkClient
+from rocketalign.gateway.mavlink_monitor import ARCSEC, AlignmentMonitor, monitor_from_tlog
+from rocketalign.gateway.tlog import TlogWriter
+from rocketalign.tools.cli import main
+from rocketalign.tools.cmd_monitor import build_view
+from rocketalign.tools.textplot import render_lines
+
+ml = dialect.load()
+NAN3 = [float("nan")] * 3
+
+
+def packed(msg, sysid=1, compid=1):
+    """A message as a receiver gets it (source ids set by packing and decoding)."""
+    mav = ml.MAVLink(None, sysid, compid)
+    return mav.parse_char(msg.pack(mav))
+
+
+def align_status(t_s, elapsed, restarts, phase=3, sigma=(2e-5, 2e-5, 3e-3), **kw):
+    return packed(ml.MAVLink_rocketalign_align_status_message(
+        int(t_s * 1e6), elapsed, min(elapsed / 900, 1.0), list(sigma), phase, 3, restarts, 100, 100, 0, 0, 0, 0, 0, 0, 0, 0),
+        **kw)
+
+
+def test_state_from_a_gateway_tlog(gateway_tlog):
+    mon = monitor_from_tlog(gateway_tlog)
+    assert mon.phase == "fine" and mon.runs == 1
+    assert mon.state_name() == "CALIBRATING"  # the vehicle's heartbeat, not the one towards the IMU link
+    a = mon.attitude_deg()
+    assert abs(a["heading"] - 330.0) < 1.0 and abs(a["roll"]) < 0.5 and a["sigma_heading_asec"] > 0
+    assert mon.health() == {"gyro": True, "accel": True, "ahrs": True}
+    assert {"IMU_FRESH", "ATTITUDE_VALID"} <= set(mon.flags())
+    assert list(mon.inputs) == [0] and mon.inputs[0][0].imu_compid == 200
+    assert any(text == "align phase: fine" for _, _, text in mon.texts)
+    d = mon.series_since_start()
+    ts, s = d["sigma"]
+    fine = np.isfinite(s["heading_amin"])
+    assert fine.sum() >= 2 and np.all(np.diff(s["heading_amin"][fine]) <= 0)  # heading σ converging
+    tg, g = d["gyro_drift"]
+    assert len(tg) >= 2 and np.all(g["sx"] > 0) and np.all(np.abs(g["x"]) < 0.1)
+    te, e = d["euler"]
+    assert len(te) > 20 and np.all(np.diff(te) >= 0.199)  # thinned to 5 Hz of sensor time
+    assert te[0] >= 0 and te[-1] <= d["progress"][0][-1] + 5.0
+
+
+def test_restarts_start_a_new_alignment_and_other_systems_are_ignored():
+    mon = AlignmentMonitor()
+    for k in range(5):
+        mon.feed(align_status(100.0 + k, 10.0 + k, 0), float(k))
+    assert mon.runs == 1 and mon.run_start == pytest.approx(90.0) and len(mon.sigma) == 5
+    assert mon.sigma.arrays()[1]["heading_amin"][-1] == pytest.approx(3e-3 / ARCSEC / 60.0)
+    mon.feed(align_status(105.0, 0.0, 1, phase=1, sigma=NAN3), 5.0)  # restarted: a new run, plots cleared
+    assert mon.runs == 2 and mon.run_start == pytest.approx(105.0) and len(mon.sigma) == 1
+    mon.feed(align_status(20.0, 0.5, 1, phase=1, sigma=NAN3), 6.0)  # sensor clock reset, same counter
+    assert mon.runs == 3 and mon.run_start == pytest.approx(19.5)
+    mon.feed(align_status(21.0, 1.5, 1, sysid=2), 7.0)  # another vehicle: counted, not shown
+    assert mon.others == 1 and mon.align.time_usec == 20_000_000
+
+
+def test_attitude_time_follows_the_imu_clock_across_the_ms_wrap():
+    mon = AlignmentMonitor()
+    t0 = 2 ** 32 / 1000.0 - 0.1  # time_boot_ms is about to wrap (an IMU stamping a long uptime)
+    mon.feed(align_status(t0, 50.0, 0), 0.0)
+    for k in range(4):
+        t = t0 + 0.2 * k
+        mon.feed(packed(ml.MAVLink_attitude_message(int(round(t * 1000)) % 2 ** 32, 0.001, 0.002, -0.5, 0, 0, 0)), 0.0)
+    te, e = mon.euler.arrays()
+    np.testing.assert_allclose(te, t0 + 0.2 * np.arange(4), atol=1e-3)
+    assert e["heading_deg"][-1] == pytest.approx(math.degrees(-0.5) % 360.0)
+
+
+def test_text_plot_geometry():
+    x = np.linspace(0, 10, 50)
+    lines = render_lines([("up", x, x, "red"), ("bad", [1.0, np.nan], [np.nan, 2.0], "blue")], 60, 10)
+    assert len(lines) == 10 and all(len(ln.plain) <= 60 for ln in lines)
+    plot = [ln.plain[9:] for ln in lines[:-1]]
+    assert plot[0].rstrip()[-1] != " " and plot[-1][0] != " "  # rises from bottom left to top right
+    assert plot[0][0] == " " and plot[-1][-1] == " "
+    assert lines[0].plain.startswith("      10") and "up" in lines[-1].plain
+    log = render_lines([("σ", x, 10.0 ** -x, "c")], 40, 6, log=True)
+    assert log[0].plain.lstrip().startswith("1") and "1.0e-10" in log[-2].plain
+    empty = render_lines([("none", [], [], "c")], 40, 5)
+    assert "(no data yet)" in empty[0].plain and len(empty) == 5
+
+
+@pytest.mark.parametrize("size", [(80, 24), (200, 60)])
+def test_view_renders_at_any_terminal_size(gateway_tlog, size):
+    mon = monitor_from_tlog(gateway_tlog)
+    client = MavlinkClient("udpin:127.0.0.1:0")
+    try:
+        con = Console(width=size[0], height=size[1], force_terminal=True, color_system=None)
+        with con.capture() as cap:
+            con.print(build_view(mon, client, client.address, 0.0, 10.0, size[1]), height=size[1])
+    finally:
+        client.close()
+    text = cap.get()
+    assert "phase FINE" in text and "attitude" in text and "STATUSTEXT" in text
+    assert max(len(ln) for ln in text.splitlines()) <= size[0]
+
+
+def test_plot_command_writes_the_png(gateway_tlog, tmp_path, capsys):
+    out = tmp_path / "run.png"
+    assert main(["plot", str(gateway_tlog), "--out", str(out)]) == 0
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and out.stat().st_size > 20000
+    assert "phase fine" in capsys.readouterr().out
+    # a log without any alignment messages of the vehicle: a clear error, no empty figure
+    bare = tmp_path / "imu.tlog"
+    w = TlogWriter(bare)
+    w.write(ml.MAVLink(None, 1, 200).heartbeat_encode(0, 8, 0, 0, 4).pack(ml.MAVLink(None, 1, 200)), 1.7e9)
+    w.close()
+    assert main(["plot", str(bare), "--out", str(tmp_path / "x.png")]) == 2
+    assert "no alignment messages" in capsys.readouterr().err
