@@ -1,5 +1,6 @@
-"""The monitor's plots as a PNG (matplotlib): the same series the terminal view draws, over the
-sensor time of the current (last) alignment, plus the attitude and accelerometer bias."""
+"""The monitor's plots as a PNG (matplotlib): the series the terminal view draws (attitude 1-sigma,
+gyro drift estimates with their 1-sigma) over the sensor time of the current (last) alignment,
+plus the accelerometer bias estimates and the attitude itself."""
 
 from __future__ import annotations
 
@@ -24,11 +25,13 @@ def write_png(mon, path, title: str = "") -> None:
     ax.set_ylabel("attitude 1σ [arcsec]")
     ax.legend(loc="upper right")
 
-    tp, p = d["progress"]
+    tb, b = d["accel_bias"]
     ax = axes[0, 1]
-    ax.plot(tp, p["progress"] * 100.0, color="k")
-    ax.set_ylabel("progress [%]")
-    ax.set_ylim(0, 105)
+    for k, axis in enumerate(("x", "y")):
+        ax.plot(tb, b[axis], color=f"C{k + 3}", label=f"accel {axis} (FRD)")
+        ax.fill_between(tb, b[axis] - b["s" + axis], b[axis] + b["s" + axis], color=f"C{k + 3}", alpha=0.15)
+    ax.set_ylabel("accelerometer bias ±1σ [µg]")
+    ax.legend(loc="upper right")
 
     tg, g = d["gyro_drift"]
     for k, (ax, axis) in enumerate(((axes[1, 0], "x"), (axes[1, 1], "y"), (axes[2, 0], "z"))):
