@@ -53,6 +53,10 @@ class Series:
     def __len__(self):
         return len(self._rows)
 
+    @property
+    def last_t(self) -> Optional[float]:
+        return self._rows[-1][0] if self._rows else None
+
     def arrays(self, since: float = -math.inf):
         """``(t, {name: values})`` as float arrays, rows with ``t >= since``."""
         rows = [r for r in self._rows if r[0] >= since]

@@ -192,11 +192,39 @@ def _plots(mon):
     )
 
 
-def build_view(mon, client, endpoint, now, view_hz, height):
+class Cached:
+    """A region drawn again only when its ``key`` (what it shows) or its size changed: rich
+    renders tables and plots at a few ms each, and most of the screen changes at 1 Hz while the
+    view refreshes at 10 (so the monitor stays light on a pad console over ssh)."""
+
+    def __init__(self, store: dict, name: str, key, make):
+        self.store, self.name, self.key, self.make = store, name, key, make
+
+    def __rich_console__(self, console, options):
+        from rich.segment import Segment
+
+        full = (self.key, options.max_width, options.height)
+        hit = self.store.get(self.name)
+        if hit is None or hit[0] != full:
+            hit = (full, console.render_lines(self.make(), options, pad=True))
+            self.store[self.name] = hit
+        lines = hit[1]
+        for i, line in enumerate(lines):
+            yield from line
+            if i < len(lines) - 1:
+                yield Segment.line()
+
+
+def build_view(mon, client, endpoint, now, view_hz, height, cache=None):
     from rich.layout import Layout
     from rich.panel import Panel
 
+    store = cache if cache is not None else {}
     texts_rows = max(3, min(8, height // 6))
+    c = client.counters
+    n = mon.counts  # messages of each type so far: what a region shows changes only with them
+    status_key = (n["SYS_STATUS"], n["ROCKETALIGN_ALIGN_STATUS"], c.get("frames", 0) // 200, c.get("crc_errors", 0),
+                  c.get("signing_rejected", 0), c.get("unknown_ids", 0))
     root = Layout()
     root.split_column(Layout(name="head", size=4), Layout(name="body"), Layout(name="texts", size=texts_rows + 2),
                       Layout(name="foot", size=1))
@@ -204,12 +232,23 @@ def build_view(mon, client, endpoint, now, view_hz, height):
     body = root["body"]
     body.split_row(Layout(name="left", ratio=5), Layout(name="right", ratio=6))
     left = body["left"]
-    left.split_column(Layout(_attitude_table(mon), size=5), Layout(_drift_table(mon), size=6),
-                      Layout(_health_table(mon, client), size=6), Layout(_inputs_table(mon, now)))
+    left.split_column(
+        Layout(Cached(store, "att", (n["ATTITUDE"], n["ROCKETALIGN_ALIGN_STATUS"]), lambda: _attitude_table(mon)), size=5),
+        Layout(Cached(store, "drift", n["ROCKETALIGN_DRIFT_ESTIMATE"], lambda: _drift_table(mon)), size=6),
+        Layout(Cached(store, "health", status_key, lambda: _health_table(mon, client)), size=6),
+        Layout(Cached(store, "inputs", n["ROCKETALIGN_INPUT_STATUS"], lambda: _inputs_table(mon, now))))
     right = body["right"]
-    p1, p2, p3 = _plots(mon)
-    right.split_column(Layout(p1), Layout(p2), Layout(p3))
-    root["texts"].update(Panel(_texts_panel(mon, texts_rows), title="STATUSTEXT", title_align="left"))
+    plots_key = (mon.runs, mon.sigma.last_t, mon.gyro_drift.last_t)
+    plots = {}
+
+    def plot(i):
+        if "p" not in plots:
+            plots["p"] = _plots(mon)
+        return plots["p"][i]
+
+    right.split_column(*[Layout(Cached(store, f"plot{i}", plots_key, lambda i=i: plot(i))) for i in range(3)])
+    root["texts"].update(Cached(store, "texts", n["STATUSTEXT"],
+                                lambda: Panel(_texts_panel(mon, texts_rows), title="STATUSTEXT", title_align="left")))
     root["foot"].update("[dim]q quit · plots: sensor time since the current alignment started[/dim]")
     return root
 
@@ -287,6 +326,7 @@ def cmd_monitor(args):
     period = 1.0 / args.refresh
     t_end = None if args.duration is None else time.monotonic() + args.duration
     frames: list = []
+    cache: dict = {}
     next_hb = 0.0
     try:
         with Live(console=console, screen=True, auto_refresh=False, transient=False) as live:
@@ -301,8 +341,8 @@ def cmd_monitor(args):
                 if now >= next_frame:
                     frames = [f for f in frames if now - f < 2.0] + [now]
                     view_hz = (len(frames) - 1) / (frames[-1] - frames[0]) if len(frames) > 2 else 0.0
-                    live.update(build_view(mon, client, client.address, time.time(), view_hz, console.size.height),
-                                refresh=True)
+                    live.update(build_view(mon, client, client.address, time.time(), view_hz, console.size.height,
+                                           cache), refresh=True)
                     next_frame += period
                     if next_frame < now:  # a slow frame: do not try to catch up
                         next_frame = now + period
