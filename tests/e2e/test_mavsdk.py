@@ -10,7 +10,6 @@ every value MAVSDK reports is compared with the very message it came from (same 
 
 import json
 import math
-import socket
 import threading
 import time
 
@@ -38,13 +37,6 @@ except (ImportError, OSError) as e:  # the wheel's native library does not load 
 MAVSDK_PORT_TRIES = 5
 
 
-def free_udp_port():
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
-
 
 class Recorder:
     """Thread-safe list of what a MAVSDK subscription delivered."""
@@ -63,7 +55,7 @@ class Recorder:
 
 
 @pytest.fixture(scope="module")
-def rig(tmp_path_factory):
+def rig(tmp_path_factory, free_udp_port):
     """gateway (two GCS links: MAVSDK and our listener) <- simulated IMU at 10x; MAVSDK connected."""
     tmp = tmp_path_factory.mktemp("mavsdk")
     ours = MavlinkClient("udpin:127.0.0.1:0")

@@ -5,7 +5,6 @@ and checks that it quits cleanly and leaves the terminal as it found it."""
 import os
 import re
 import shutil
-import socket
 import subprocess
 import sys
 import time
@@ -20,13 +19,6 @@ TMUX = shutil.which("tmux")
 pytestmark = pytest.mark.skipif(TMUX is None, reason="tmux is not installed (apt-get install tmux; .ci/run does)")
 COLS, ROWS = 120, 40
 
-
-def free_udp_port():
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
 
 
 class Tmux:
@@ -86,7 +78,7 @@ def wait_file(path, timeout_s):
     return path.read_text().strip() if path.exists() else None
 
 
-def test_monitor_live_view_signed_keys_and_png(tmp_path):
+def test_monitor_live_view_signed_keys_and_png(tmp_path, free_udp_port):
     """A signing gateway; the monitor with its passphrase shows everything, one with a wrong
     passphrase shows no vehicle and counts the rejected frames."""
     (tmp_path / "pass.txt").write_text("pad 39A console\n")
@@ -142,7 +134,7 @@ def test_monitor_live_view_signed_keys_and_png(tmp_path):
         tm.close()
 
 
-def test_monitor_quits_on_ctrl_c_without_a_vehicle(tmp_path):
+def test_monitor_quits_on_ctrl_c_without_a_vehicle(tmp_path, free_udp_port):
     tm = Tmux(tmp_path, monitor_command(tmp_path, f"udpin:127.0.0.1:{free_udp_port()}"))
     try:
         tm.wait(lambda s: "NO VEHICLE" in s and "(no STATUSTEXT yet)" in s, 20)
