@@ -2,8 +2,9 @@
 
 Outgoing: HEARTBEAT (MAV_TYPE_ROCKET, MAV_AUTOPILOT_GENERIC; system status BOOT until the first
 sample, CALIBRATING while aligning, STANDBY once aligned, CRITICAL while the IMU is lost;
-custom_mode = ROCKETALIGN_PHASE), SYS_STATUS (gyro/accel/AHRS health from the real input),
-ATTITUDE_QUATERNION and ATTITUDE (body FRD relative to NED via align.frames), the drift
+custom_mode = ROCKETALIGN_PHASE), SYS_STATUS (gyro/accel/AHRS health from the real input;
+PREARM_CHECK healthy once aligned), ATTITUDE_QUATERNION and ATTITUDE (body FRD relative to NED
+via align.frames), GLOBAL_POSITION_INT (the configured pad site, our heading), the drift
 estimate as ROCKETALIGN_DRIFT_ESTIMATE plus NAMED_VALUE_FLOAT / DEBUG_VECT for ground stations
 without our dialect, ROCKETALIGN_ALIGN_STATUS / ROCKETALIGN_INPUT_STATUS, STATUSTEXT.
 
