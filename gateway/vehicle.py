@@ -34,6 +34,7 @@ DPH = math.pi / 180.0 / 3600.0
 ARCSEC = math.pi / 180.0 / 3600.0
 U16, U32 = 0xFFFF, 0xFFFFFFFF
 I32_MAX = 0x7FFFFFFF
+ATT_REUSE_S = 0.25  # GLOBAL_POSITION_INT repeats an attitude computed this recently
 CMD_REPEAT_WINDOW_S = 3.0  # a retransmitted command (confirmation > 0) is ACKed again, not re-run
 
 
@@ -107,6 +108,7 @@ class Vehicle:
                          "not_for_us": 0, "timesync": 0, "handler_errors": 0}
         self._health_prev = None
         self._att_cache = (None, None)
+        self._att_at = -math.inf
         self._cpu_prev = (time.monotonic(), time.process_time())
         self.load = 0.0
         self.health = {"gyro": False, "accel": False, "ahrs": False, "fresh": False}
@@ -213,6 +215,7 @@ class Vehicle:
         if self._att_cache[0] is not sol:
             q, roll, pitch, yaw = mavlink_attitude(sol.c_b_n, self.gw.mounting)
             self._att_cache = (sol, ([float(x) for x in q], float(roll), float(pitch), float(yaw), self._rates_frd()))
+            self._att_at = time.monotonic()
         return self._att_cache[1]
 
     def attitude_quaternion(self, sol):
@@ -312,10 +315,13 @@ class Vehicle:
         """The pad as ground stations place a vehicle on their map: GLOBAL_POSITION_INT with the
         configured site (ALN_LAT_DEG/LON_DEG/HEIGHT_M of the running alignment; a surveyed input,
         not a measurement - alt is that height, which is above the ellipsoid), zero velocity (a
-        pad), and ``hdg`` = our heading in centidegrees (UINT16_MAX while no attitude is valid).
-        MAVSDK's heading telemetry comes from this message only."""
+        pad), and ``hdg`` = our heading in centidegrees (UINT16_MAX while no attitude is valid), of
+        the ATTITUDE just sent (same time stamp) when there is one. MAVSDK's heading telemetry
+        comes from this message only."""
         a = self.gw.config.align
         hdg = U16
+        if self._att_cache[0] is not None and time.monotonic() - self._att_at <= ATT_REUSE_S:
+            sol = self._att_cache[0]  # the heading (and time stamp) of the attitude just sent, not a third one
         if self.gw.attitude_valid(sol):
             yaw = self._mavlink_attitude(sol)[3]
             hdg = int(round(math.degrees(yaw) % 360.0 * 100.0)) % 36000

@@ -220,7 +220,10 @@ def build_view(mon, client, endpoint, now, view_hz, height, cache=None):
     from rich.panel import Panel
 
     store = cache if cache is not None else {}
-    texts_rows = max(3, min(8, height // 6))
+    # the tables on the left need ~20 rows; what is left goes to STATUSTEXT (2..8 lines), and on a
+    # small terminal (80x24 over ssh) the IMU sources move under the plots
+    texts_rows = max(2, min(8, height - 30))
+    small = height < 32
     c = client.counters
     n = mon.counts  # messages of each type so far: what a region shows changes only with them
     status_key = (n["SYS_STATUS"], n["ROCKETALIGN_ALIGN_STATUS"], c.get("frames", 0) // 200, c.get("crc_errors", 0),
@@ -232,11 +235,12 @@ def build_view(mon, client, endpoint, now, view_hz, height, cache=None):
     body = root["body"]
     body.split_row(Layout(name="left", ratio=5), Layout(name="right", ratio=6))
     left = body["left"]
+    inputs = Cached(store, "inputs", n["ROCKETALIGN_INPUT_STATUS"], lambda: _inputs_table(mon, now))
     left.split_column(
         Layout(Cached(store, "att", (n["ATTITUDE"], n["ROCKETALIGN_ALIGN_STATUS"]), lambda: _attitude_table(mon)), size=5),
         Layout(Cached(store, "drift", n["ROCKETALIGN_DRIFT_ESTIMATE"], lambda: _drift_table(mon)), size=6),
-        Layout(Cached(store, "health", status_key, lambda: _health_table(mon, client)), size=6),
-        Layout(Cached(store, "inputs", n["ROCKETALIGN_INPUT_STATUS"], lambda: _inputs_table(mon, now))))
+        *([Layout(Cached(store, "health", status_key, lambda: _health_table(mon, client)))] if small else
+          [Layout(Cached(store, "health", status_key, lambda: _health_table(mon, client)), size=6), Layout(inputs)]))
     right = body["right"]
     plots_key = (mon.runs, mon.sigma.last_t, mon.gyro_drift.last_t)
     plots = {}
@@ -246,7 +250,8 @@ def build_view(mon, client, endpoint, now, view_hz, height, cache=None):
             plots["p"] = _plots(mon)
         return plots["p"][i]
 
-    right.split_column(*[Layout(Cached(store, f"plot{i}", plots_key, lambda i=i: plot(i))) for i in range(3)])
+    right.split_column(*[Layout(Cached(store, f"plot{i}", plots_key, lambda i=i: plot(i))) for i in range(3)],
+                       *([Layout(inputs, size=3 + max(len(mon.inputs), 1))] if small else []))
     root["texts"].update(Cached(store, "texts", n["STATUSTEXT"],
                                 lambda: Panel(_texts_panel(mon, texts_rows), title="STATUSTEXT", title_align="left")))
     root["foot"].update("[dim]q quit · plots: sensor time since the current alignment started[/dim]")

@@ -124,6 +124,7 @@ def test_telemetry_equals_what_the_gateway_sent(rig):
         tel.unsubscribe_attitude_quaternion(subs[0])
         tel.unsubscribe_attitude_euler(subs[1])
         tel.unsubscribe_heading(subs[2])
+    msgs += listen(ours, 0.3)  # what was on its way to both when MAVSDK stopped listening
     att = {m.time_boot_ms: m for m in msgs if m.get_type() == "ATTITUDE"}
     attq = {m.time_boot_ms: m for m in msgs if m.get_type() == "ATTITUDE_QUATERNION"}
     assert len(att) > 50 and len(attq) > 50
@@ -142,23 +143,15 @@ def test_telemetry_equals_what_the_gateway_sent(rig):
         # the paper pad: heading 330°, level within the sway
         assert abs(e.yaw_deg + 30.0) < 1.0 and abs(e.roll_deg) < 0.5 and abs(e.pitch_deg) < 0.5
 
-    # heading: MAVSDK takes it from GLOBAL_POSITION_INT.hdg (cdeg); each hdg is our ATTITUDE yaw at
-    # the same sensor time (interpolated between the 50 Hz attitudes) within 0.01°
+    # heading: MAVSDK takes it from GLOBAL_POSITION_INT.hdg (cdeg), which repeats the yaw of the
+    # ATTITUDE just sent (same time stamp): within the 0.005° of its rounding
     gpi = [m for m in msgs if m.get_type() == "GLOBAL_POSITION_INT" and m.hdg != 0xFFFF]
     assert len(gpi) >= 2
-    times = sorted(att)
-    checked = 0
     for m in gpi:
-        k = next((i for i in range(1, len(times)) if times[i - 1] <= m.time_boot_ms <= times[i]), None)
-        if k is None:
-            continue
-        a, b = att[times[k - 1]], att[times[k]]
-        w = 0.0 if b.time_boot_ms == a.time_boot_ms else (m.time_boot_ms - a.time_boot_ms) / (b.time_boot_ms - a.time_boot_ms)
-        yaw = math.degrees(a.yaw + w * (b.yaw - a.yaw)) % 360.0
-        assert abs(m.hdg / 100.0 - yaw) < 0.01, (m.hdg, yaw)
+        assert m.time_boot_ms in att, "GLOBAL_POSITION_INT without the ATTITUDE of its time stamp"
+        yaw = math.degrees(att[m.time_boot_ms].yaw) % 360.0
+        assert abs(m.hdg / 100.0 - yaw) <= 0.005 + 1e-4, (m.hdg, yaw)
         assert m.lat == 320000000 and m.lon == 1180000000 and m.vx == m.vy == m.vz == 0  # the configured pad
-        checked += 1
-    assert checked >= 2
     sent = {m.hdg / 100.0 for m in gpi}
     seen = [h.heading_deg for _, h in headings.snapshot() if math.isfinite(h.heading_deg)]
     assert seen, "MAVSDK reported no heading"
