@@ -84,6 +84,7 @@ class AlignmentMonitor:
         self.attitude = None  # latest ATTITUDE
         self.inputs: dict = {}  # source index -> (ROCKETALIGN_INPUT_STATUS, receive time)
         self.texts: collections.deque = collections.deque(maxlen=TEXTS_MAX)  # (time, severity, text)
+        self.acks: dict = {}  # command -> (MAV_RESULT, receive time) of its latest COMMAND_ACK
         self._texts = StatusTextAssembler()
         self.t_sensor: Optional[float] = None  # newest IMU time heard [s]
         self.run_start: Optional[float] = None  # IMU time the current alignment started [s]
@@ -124,6 +125,9 @@ class AlignmentMonitor:
         custom = bool(m.base_mode & 1)  # MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
         if custom or self.heartbeat is None or not self.heartbeat.base_mode & 1:
             self.heartbeat, self.heartbeat_at = m, now
+
+    def _on_command_ack(self, m, now):
+        self.acks[m.command] = (m.result, now)
 
     def _on_sys_status(self, m, now):
         self.sys_status = m

@@ -7,7 +7,8 @@ udpin/tcpin knows where to send, and draws the vehicle's state with rich in the 
 alternate screen at ``--refresh`` Hz (10 by default): phase and progress, attitude with 1-sigma,
 heading and tilt sigma and the drift estimates converging as plots over the sensor time of the
 current alignment, SYS_STATUS health, input counters per IMU source, the link's own counters,
-and STATUSTEXT. Keys: q (or Ctrl-C) quits and restores the terminal.
+and STATUSTEXT. Keys: q (or Ctrl-C) quits and restores the terminal; r twice restarts the alignment
+(MAV_CMD_PREFLIGHT_CALIBRATION, retransmitted until ACKed).
 """
 
 from __future__ import annotations
@@ -215,7 +216,62 @@ class Cached:
                 yield Segment.line()
 
 
-def build_view(mon, client, endpoint, now, view_hz, height, cache=None):
+class RestartCommand:
+    """The one command the monitor sends: MAV_CMD_PREFLIGHT_CALIBRATION (the gateway restarts the
+    alignment, e.g. after the rocket was moved). ``r`` arms it, a second ``r`` within CONFIRM_S sends
+    it; it is retransmitted with a rising ``confirmation`` until its COMMAND_ACK (at most TRIES)."""
+
+    CONFIRM_S = 3.0
+    RETRY_S = 1.0
+    TRIES = 3
+
+    def __init__(self, client, mon):
+        self.client, self.mon = client, mon
+        self.command = client.ml.MAV_CMD_PREFLIGHT_CALIBRATION
+        self.armed_until = -math.inf
+        self.sent_at = None  # monotonic, of the first transmission
+        self.sent_wall = None
+        self.tries = 0
+        self._next_try = math.inf
+
+    def key(self, now: float) -> None:
+        if now <= self.armed_until:
+            self.armed_until = -math.inf
+            self.sent_at, self.sent_wall, self.tries = now, time.time(), 0
+            self._send(now)
+        else:
+            self.armed_until = now + self.CONFIRM_S
+
+    def _send(self, now: float) -> None:
+        t = self.client.target
+        self.client.send(self.client.mav.command_long_encode(t[0], t[1], self.command, self.tries, 0, 0, 0, 0, 0, 0, 0))
+        self.tries += 1
+        self._next_try = now + self.RETRY_S
+
+    def answer(self):
+        """(MAV_RESULT, time) of the ACK to the latest request, or None."""
+        ack = self.mon.acks.get(self.command)
+        return ack if ack is not None and self.sent_wall is not None and ack[1] >= self.sent_wall else None
+
+    def service(self, now: float) -> None:
+        if self.sent_at is not None and self.answer() is None and now >= self._next_try and self.tries < self.TRIES:
+            self._send(now)
+
+    def status(self, now: float) -> str:
+        if now <= self.armed_until:
+            return "[bold yellow]press r again to restart the alignment[/bold yellow]"
+        if self.sent_at is None:
+            return ""
+        ack = self.answer()
+        if ack is not None:
+            name = {0: "ACCEPTED", 1: "TEMPORARILY REJECTED", 2: "DENIED", 3: "UNSUPPORTED", 4: "FAILED"}.get(ack[0], str(ack[0]))
+            return f"restart: {name}"
+        if self.tries >= self.TRIES and now >= self._next_try:
+            return "[bold red]restart: no answer[/bold red]"
+        return f"restart: sent ({self.tries})"
+
+
+def build_view(mon, client, endpoint, now, view_hz, height, cache=None, footer=""):
     from rich.layout import Layout
     from rich.panel import Panel
 
@@ -254,7 +310,8 @@ def build_view(mon, client, endpoint, now, view_hz, height, cache=None):
                        *([Layout(inputs, size=3 + max(len(mon.inputs), 1))] if small else []))
     root["texts"].update(Cached(store, "texts", n["STATUSTEXT"],
                                 lambda: Panel(_texts_panel(mon, texts_rows), title="STATUSTEXT", title_align="left")))
-    root["foot"].update("[dim]q quit · plots: sensor time since the current alignment started[/dim]")
+    root["foot"].update(f"{footer}  [dim]q quit[/dim]" if footer else
+                        "[dim]q quit · r r restart the alignment · plots: sensor time since it started[/dim]")
     return root
 
 
@@ -332,6 +389,7 @@ def cmd_monitor(args):
     t_end = None if args.duration is None else time.monotonic() + args.duration
     frames: list = []
     cache: dict = {}
+    restart = RestartCommand(client, mon)
     next_hb = 0.0
     try:
         with Live(console=console, screen=True, auto_refresh=False, transient=False) as live:
@@ -347,7 +405,7 @@ def cmd_monitor(args):
                     frames = [f for f in frames if now - f < 2.0] + [now]
                     view_hz = (len(frames) - 1) / (frames[-1] - frames[0]) if len(frames) > 2 else 0.0
                     live.update(build_view(mon, client, client.address, time.time(), view_hz, console.size.height,
-                                           cache), refresh=True)
+                                           cache, restart.status(now)), refresh=True)
                     next_frame += period
                     if next_frame < now:  # a slow frame: do not try to catch up
                         next_frame = now + period
@@ -357,9 +415,14 @@ def cmd_monitor(args):
                     ready, _, _ = select.select(fds, [], [], wait)
                 except InterruptedError:
                     ready = []
-                if keys.fd is not None and keys.fd in ready and "q" in keys.read().lower():
-                    break
+                if keys.fd is not None and keys.fd in ready:
+                    typed = keys.read().lower()
+                    if "q" in typed:
+                        break
+                    for _ in range(typed.count("r")):
+                        restart.key(time.monotonic())
                 client.poll(0.0)
+                restart.service(time.monotonic())
     except KeyboardInterrupt:
         pass
     finally:

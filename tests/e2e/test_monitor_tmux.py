@@ -121,6 +121,12 @@ def test_monitor_live_view_signed_keys_and_png(tmp_path, free_udp_port):
             assert t2 > t1
             hz = float(re.search(r"view (\d+\.\d) Hz", screen2).group(1))
             assert hz >= 5.0, screen2
+            # r, r: the alignment restarts (MAV_CMD_PREFLIGHT_CALIBRATION, ACKed), the plots start again
+            tm.keys("r")
+            tm.wait(lambda s: "press r again" in s, 5)
+            tm.keys("r")
+            screen = tm.wait(lambda s: "restart: ACCEPTED" in s and "alignments 2" in s
+                             and "PREFLIGHT_CALIBRATION from 255/191" in s, 10)
             stop_process(sim)
             sim = None
             tm.wait(lambda s: "IMU 0 lost" in s and "state CRITICAL" in s, 10)  # a vanished IMU is shown, view goes on

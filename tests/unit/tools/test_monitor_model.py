@@ -119,3 +119,37 @@ def test_plot_command_writes_the_png(gateway_tlog, tmp_path, capsys):
     w.close()
     assert main(["plot", str(bare), "--out", str(tmp_path / "x.png")]) == 2
     assert "no alignment messages" in capsys.readouterr().err
+
+
+def test_restart_key_confirmed_retransmitted_until_acked():
+    import socket
+
+    from rocketalign.tools.cmd_monitor import RestartCommand
+
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    rx.settimeout(2.0)
+    client = MavlinkClient(f"udpout:127.0.0.1:{rx.getsockname()[1]}", 255, 191)
+    mon = AlignmentMonitor()
+    try:
+        r = RestartCommand(client, mon)
+        r.key(100.0)
+        assert "press r again" in r.status(100.0)
+        r.key(104.0)  # too late: armed again instead of sent
+        assert r.sent_at is None and "press r again" in r.status(104.0)
+        r.key(105.0)
+        for t in (105.5, 106.1, 107.2, 108.3, 109.4):  # no ACK: resent after 1 s, three times in all
+            r.service(t)
+        parser = ml.MAVLink(None)
+        sent = []
+        while len(sent) < 3:
+            sent += [m for m in parser.parse_buffer(rx.recv(2048)) or [] if m.get_type() == "COMMAND_LONG"]
+        assert [(m.command, m.confirmation, m.target_system, m.target_component) for m in sent] == \
+            [(ml.MAV_CMD_PREFLIGHT_CALIBRATION, k, 1, 1) for k in range(3)]
+        assert "no answer" in r.status(109.5)
+        mon.feed(packed(ml.MAVLink_command_ack_message(ml.MAV_CMD_PREFLIGHT_CALIBRATION, ml.MAV_RESULT_ACCEPTED, 0, 0,
+                                                       255, 191)), r.sent_wall + 0.5)
+        assert r.status(110.0) == "restart: ACCEPTED"
+    finally:
+        client.close()
+        rx.close()
