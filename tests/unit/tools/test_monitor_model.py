@@ -153,3 +153,35 @@ def test_restart_key_confirmed_retransmitted_until_acked():
     finally:
         client.close()
         rx.close()
+
+
+def test_hostile_values_are_shown_not_fatal():
+    """NaN, inf and extreme values in every message the monitor reads: it keeps its state, the view
+    draws (as "—" or "nan"), nothing raises."""
+    inf, nan = float("inf"), float("nan")
+    mon = AlignmentMonitor()
+    msgs = [
+        ml.MAVLink_rocketalign_align_status_message(2 ** 64 - 1, nan, inf, [inf, -inf, nan], 200, 0xFFFF, 0xFFFF,
+                                                    *([2 ** 32 - 1] * 7), 0xFFFF, 0xFFFF, 2 ** 32 - 1),
+        ml.MAVLink_rocketalign_align_status_message(5, -inf, -1.0, [1e38, -1e38, 0.0], 3, 0, 3, *([0] * 7), 0, 0, 0),
+        ml.MAVLink_attitude_message(2 ** 32 - 1, nan, inf, -inf, nan, nan, nan),
+        ml.MAVLink_rocketalign_drift_estimate_message(0, [inf, nan, 1e38], [-1.0, 0.0, nan], [nan] * 3, [inf] * 3, 99),
+        ml.MAVLink_rocketalign_input_status_message(255, 7, 0, 0, 0, 2 ** 32 - 1, nan, *([2 ** 32 - 1] * 10)),
+        ml.MAVLink_sys_status_message(0xFFFFFFFF, 0, 0, 0xFFFF, 0, 0, 0, 0, 0, 0, 0, 0, 0),
+        ml.MAVLink_heartbeat_message(9, 0, 0xFF, 0xFFFFFFFF, 0xFF, 3),
+    ]
+    msgs += [ml.MAVLink_statustext_message(6, b"x" * 50, k, 0) for k in range(1, 100)]  # chunked texts that never end
+    msgs.append(ml.MAVLink_statustext_message(9, b"\xff\xfe[bold]not markup[/bold]", 0, 0))
+    for k, m in enumerate(msgs):
+        mon.feed(packed(m), float(k))
+    assert mon.phase == "fine" and len(mon._texts._chunks) <= mon._texts.MAX_OPEN
+    assert mon.texts[-1][2].endswith("[bold]not markup[/bold]")
+    client = MavlinkClient("udpin:127.0.0.1:0")
+    try:
+        con = Console(width=100, height=30, force_terminal=True, color_system=None)
+        with con.capture() as cap:
+            con.print(build_view(mon, client, client.address, 0.0, 10.0, 30), height=30)
+    finally:
+        client.close()
+    text = cap.get()
+    assert "[bold]not markup[/bold]" in text and "phase FINE" in text
