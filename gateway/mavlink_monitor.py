@@ -193,9 +193,12 @@ class AlignmentMonitor:
             self.euler.append(t, math.degrees(m.roll), math.degrees(m.pitch), math.degrees(m.yaw) % 360.0)
 
     # ------------------------------------------------------------------ views of the state
-    def rate_hz(self) -> float:
-        """Messages per second from the vehicle over the last second."""
-        return float(len(self._rate_window))
+    def rate_hz(self, now: Optional[float] = None) -> float:
+        """Messages per second from the vehicle over the second before ``now`` (default: the
+        last message), in the time base ``feed`` was given."""
+        if now is None:
+            return float(len(self._rate_window))
+        return float(sum(1 for t in self._rate_window if 0.0 <= now - t <= 1.0))
 
     def link_ok(self, now: float) -> bool:
         return self.last_heard is not None and now - self.last_heard <= LINK_LOST_S

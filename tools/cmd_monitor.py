@@ -76,7 +76,7 @@ def _header(mon, endpoint, now, view_hz):
     t.add_row(Text.assemble("phase ", (phase.upper(), PHASE_STYLE.get(phase, "bold"))),
               Text.assemble(bar, f" {_fmt(prog * 100 if math.isfinite(prog) else None, '5.1f')} %"),
               Text(f"elapsed {_fmt(elapsed, '.1f')} s  IMU t {_fmt(mon.t_sensor, '.2f')} s  alignments {mon.runs}"),
-              Text(f"{mon.rate_hz():.0f} msg/s  view {view_hz:.1f} Hz", style="dim"))
+              Text(f"{mon.rate_hz(now):.0f} msg/s  view {view_hz:.1f} Hz", style="dim"))
     return t
 
 

@@ -64,6 +64,7 @@ def test_restarts_start_a_new_alignment_and_other_systems_are_ignored():
     assert mon.runs == 3 and mon.run_start == pytest.approx(19.5)
     mon.feed(align_status(21.0, 1.5, 1, sysid=2), 7.0)  # another vehicle: counted, not shown
     assert mon.others == 1 and mon.align.time_usec == 20_000_000
+    assert mon.rate_hz(6.0) == 2.0 and mon.rate_hz(60.0) == 0.0  # a silent link shows 0 msg/s, not the last rate
 
 
 def test_attitude_time_follows_the_imu_clock_across_the_ms_wrap():
