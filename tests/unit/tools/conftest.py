@@ -1,6 +1,6 @@
 """A tlog of a real gateway run (shared by the logdump and plot tests): the gateway process and
-the simulated IMU on loopback at 20x real time, with a 20 s coarse phase so that the fine
-alignment (drift estimates, NAMED_VALUE_FLOAT/DEBUG_VECT copies) is in the log after ~3 s."""
+the simulated IMU on loopback at 20x real time, with a 20 s coarse phase, until the fine
+alignment (drift estimates, NAMED_VALUE_FLOAT/DEBUG_VECT copies) is in the log (~4 s)."""
 
 import time
 
@@ -11,7 +11,7 @@ from rocketalign.gateway.mavlink_client import MavlinkClient
 from rocketalign.gateway.process import GatewayProcess, stop_process
 from rocketalign.sim.mavlink_imu import spawn_sim_imu
 
-RUN_S = 6.0
+MAX_RUN_S = 45.0
 
 
 @pytest.fixture(scope="session")
@@ -29,7 +29,15 @@ def gateway_tlog(tmp_path_factory):
                              "--config", tmp / "gw.toml", "--tlog", path, "--quiet"], tmp) as gw:
             sim = spawn_sim_imu(f"udpout:127.0.0.1:{gw.port()}", "--speed", 20, "--duration", 900)
             gcs.heartbeat()
-            gcs.run_for(RUN_S)
+            # until three drift estimates of the fine phase are in the log (not a fixed time: on a
+            # busy machine the simulated IMU runs slower than 20x)
+            fine = []
+            gcs.on_message = lambda m, now: fine.append(m) if (
+                m.get_type() == "ROCKETALIGN_DRIFT_ESTIMATE" and m.phase == 3) else None
+            end = time.monotonic() + MAX_RUN_S
+            while len(fine) < 3 and time.monotonic() < end:
+                gcs.run_for(0.2)
+            assert len(fine) >= 3, "the gateway did not reach its fine alignment in time"
     finally:
         stop_process(sim)
         gcs.close()
