@@ -155,7 +155,8 @@ class Gateway:
         return VehicleState(
             phase=self.aligner.phase, core=self.aligner.counters, ever_had_samples=inp.ever_had_samples,
             input_fresh=inp.fresh(), params_pending=self.params_pending, signing=self.signing is not None,
-            settings=self.settings, params=self.pending, mounting=self.mounting, last_gyro=inp.last_gyro,
+            settings=self.settings, params=self.pending, mounting=self.mounting,
+            site=(self.config.align.lat_deg, self.config.align.lon_deg, self.config.align.height_m), last_gyro=inp.last_gyro,
             active=inp.active, intervals=self.schedule.intervals, start_ns=self.start_ns, solution=self.solution,
             inputs=self._inputs_view, input_totals=inp.totals, active_counters=inp.active_counters)
 

@@ -39,6 +39,7 @@ def output_streams(ml) -> dict:
         OutputStream(ml.MAVLINK_MSG_ID_ATTITUDE, "ATTITUDE", "attitude_hz", sync=True),
         OutputStream(ml.MAVLINK_MSG_ID_HEARTBEAT, "HEARTBEAT", "heartbeat_hz"),
         OutputStream(ml.MAVLINK_MSG_ID_SYS_STATUS, "SYS_STATUS", "status_hz"),
+        OutputStream(ml.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, "GLOBAL_POSITION_INT", "status_hz"),
         OutputStream(ml.MAVLINK_MSG_ID_ROCKETALIGN_DRIFT_ESTIMATE, dialect.DRIFT_ESTIMATE, "drift_hz"),
         OutputStream(ml.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT, "NAMED_VALUE_FLOAT", "drift_hz"),
         OutputStream(ml.MAVLINK_MSG_ID_DEBUG_VECT, "DEBUG_VECT", "drift_hz"),

@@ -20,6 +20,7 @@ from .params import PARAMS, get_value
 
 U16, U32 = 0xFFFF, 0xFFFFFFFF
 I32_MAX = 0x7FFFFFFF
+ATT_REUSE_S = 0.25  # GLOBAL_POSITION_INT repeats an attitude computed this recently
 
 
 def u16(v) -> int:
@@ -48,6 +49,7 @@ class VehicleState(NamedTuple):
     settings: object  # GatewaySettings in force
     params: object  # the Config the parameters say (what PARAM_VALUE reports)
     mounting: tuple  # IMU -> vehicle rotation in force [deg]
+    site: tuple  # (lat_deg, lon_deg, height_m) of the running alignment: where the pad is
     last_gyro: object  # newest valid gyro sample (IMU axes) or None
     active: int  # index of the active source
     intervals: Callable  # () -> {msg_id: interval [s] or None (off)} of the periodic outputs
@@ -77,10 +79,14 @@ class Telemetry:
         self._text_id = 0
         self._health_prev = None
         self._att_cache = (None, None)
+        self._att_at = -math.inf
         self._cpu_prev = (time.monotonic(), time.process_time())
         self.load = 0.0
         self.health = {"gyro": False, "accel": False, "ahrs": False, "fresh": False}
-        self.sensors = ml.MAV_SYS_STATUS_SENSOR_3D_GYRO | ml.MAV_SYS_STATUS_SENSOR_3D_ACCEL | ml.MAV_SYS_STATUS_AHRS
+        # PREARM_CHECK healthy only once aligned: ground stations (QGC's "Ready", MAVSDK's
+        # is_armable) must not call a vehicle ready while its attitude is still converging
+        self.sensors = (ml.MAV_SYS_STATUS_SENSOR_3D_GYRO | ml.MAV_SYS_STATUS_SENSOR_3D_ACCEL | ml.MAV_SYS_STATUS_AHRS
+                        | ml.MAV_SYS_STATUS_PREARM_CHECK)
 
     # ================================================================== outgoing messages
     def time_boot_ms(self, sol) -> int:
@@ -138,7 +144,8 @@ class Telemetry:
         # says "fence breach" for a clear GEOFENCE bit even when no fence is present)
         bits = (U32 & ~self.sensors) | ((self.ml.MAV_SYS_STATUS_SENSOR_3D_GYRO if h["gyro"] else 0)
                 | (self.ml.MAV_SYS_STATUS_SENSOR_3D_ACCEL if h["accel"] else 0)
-                | (self.ml.MAV_SYS_STATUS_AHRS if h["ahrs"] else 0))
+                | (self.ml.MAV_SYS_STATUS_AHRS if h["ahrs"] else 0)
+                | (self.ml.MAV_SYS_STATUS_PREARM_CHECK if h["ahrs"] and s.phase == "aligned" else 0))
         tot = s.input_totals()
         al = s.core
         rejected = al["nonfinite"] + al["implausible"] + al["time_repeats"] + al["duplicates"] + al["time_backwards"]
@@ -162,6 +169,7 @@ class Telemetry:
         if self._att_cache[0] is not sol:
             q, roll, pitch, yaw = mavlink_attitude(sol.c_b_n, s.mounting)
             self._att_cache = (sol, ([float(x) for x in q], float(roll), float(pitch), float(yaw), self._rates_frd(s)))
+            self._att_at = time.monotonic()
         return self._att_cache[1]
 
     def attitude_quaternion(self, s: VehicleState, sol):
@@ -172,6 +180,23 @@ class Telemetry:
     def attitude(self, s: VehicleState, sol):
         _, roll, pitch, yaw, (p, qr, rr) = self._mavlink_attitude(s, sol)
         return self.mav.attitude_encode(self.time_boot_ms(sol), roll, pitch, yaw, p, qr, rr)
+
+    def global_position_int(self, s: VehicleState, sol):
+        """The pad as ground stations place a vehicle on their map: GLOBAL_POSITION_INT with the
+        site of the running alignment (a surveyed input, not a measurement - alt is that height,
+        which is above the ellipsoid), zero velocity (a pad), and ``hdg`` = our heading in
+        centidegrees (UINT16_MAX while no attitude is valid), of the ATTITUDE just sent (same time
+        stamp) when there is one. MAVSDK's heading telemetry comes from this message only."""
+        lat_deg, lon_deg, height_m = s.site
+        hdg = U16
+        if self._att_cache[0] is not None and time.monotonic() - self._att_at <= ATT_REUSE_S:
+            sol = self._att_cache[0]  # the heading (and time stamp) of the attitude just sent, not a third one
+        if self.attitude_valid(s, sol):
+            yaw = self._mavlink_attitude(s, sol)[3]
+            hdg = int(round(math.degrees(yaw) % 360.0 * 100.0)) % 36000
+        return self.mav.global_position_int_encode(self.time_boot_ms(sol), int(round(lat_deg * 1e7)),
+                                                   int(round(lon_deg * 1e7)), int(round(height_m * 1000.0)),
+                                                   0, 0, 0, 0, hdg)
 
     @staticmethod
     def drift_frd(sol):
@@ -289,6 +314,8 @@ class Telemetry:
             return [self.attitude_quaternion(s, sol)] if self.attitude_valid(s, sol) else []
         if msg_id == ml.MAVLINK_MSG_ID_ATTITUDE:
             return [self.attitude(s, sol)] if self.attitude_valid(s, sol) else []
+        if msg_id == ml.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
+            return [self.global_position_int(s, sol)]
         if msg_id == ml.MAVLINK_MSG_ID_ROCKETALIGN_DRIFT_ESTIMATE:
             return [self.drift_estimate(sol)]
         if msg_id == ml.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT:

@@ -26,6 +26,9 @@ COMMAND_MODULES = [
     "rocketalign.tools.cli.cmd_gateway",
     "rocketalign.tools.cli.cmd_bench_mavlink",
     "rocketalign.tools.cli.cmd_bench_can",
+    "rocketalign.tools.cli.cmd_logdump",
+    "rocketalign.tools.cli.cmd_monitor",
+    "rocketalign.tools.cli.cmd_dialect",
 ]
 
 
