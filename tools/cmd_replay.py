@@ -9,6 +9,7 @@ from pathlib import Path
 from ..align.aligner import Aligner
 from ..config import load_config
 from .cmd_core import align_settings, run_and_report
+from .cmd_campaign import add_cluster_args, cmd_replay_many
 from .common import add_config_arg
 
 TLOG_SUFFIXES = {".tlog"}
@@ -17,7 +18,7 @@ CAN_LOG_SUFFIXES = {".log", ".asc", ".blf", ".trc"}
 
 def register(sub):
     p = sub.add_parser("replay", help="align offline from a tlog or CAN log, or replay a CAN log onto a bus")
-    p.add_argument("file", metavar="LOG")
+    p.add_argument("file", metavar="LOG", nargs="?")
     p.add_argument("--to", metavar="can:IFACE:CHANNEL", help="put the CAN log back on this bus instead")
     p.add_argument("--speed", type=float, default=1.0, help="with --to: multiple of real time")
     p.add_argument("--can-format", choices=("dbc", "dbc-fd", "dronecan"), default="dbc")
@@ -29,6 +30,11 @@ def register(sub):
     p.add_argument("--json", metavar="OUT.json")
     p.add_argument("--no-progress", action="store_true")
     add_config_arg(p)
+    # fleet replay: every matching log, one Dask task each, a Parquet row each (tools/campaign)
+    p.add_argument("--many", metavar="GLOB", help="replay every log matching GLOB ('**' recurses) on Dask")
+    p.add_argument("--out", metavar="DIR", help="with --many: results folder")
+    p.add_argument("--baseline", metavar="DIR", help="with --many: compare with an earlier --many results folder")
+    add_cluster_args(p, progress_flag=False)
     p.set_defaults(func=cmd_replay)
 
 
@@ -47,6 +53,8 @@ def log_batches(path: Path, args):
 
 
 def cmd_replay(args):
+    if args.many or not args.file:
+        return cmd_replay_many(args)
     path = Path(args.file)
     if args.to:
         from ..gateway.canlog import replay_to_bus
