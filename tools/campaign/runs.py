@@ -44,7 +44,7 @@ SIM_FLOAT_COLUMNS = (
     + [f"gyro_drift_err_{a}_dph" for a in ("east", "north")]
     + [f"accel_bias_{a}_ug" for a in "xy"] + [f"accel_bias_sigma_{a}_ug" for a in "xy"]
     + ["floor_pitch_arcsec", "floor_roll_arcsec", "floor_heading_arcmin", "floor_east_drift_dph"]
-    + ["duration_s", "time_s", "wall_s", "sim_s", "align_s"]
+    + ["duration_s", "time_s", "wall_s"]
 )
 SIM_INT_COLUMNS = ("samples", "restarts", "samples_rejected")
 
@@ -108,15 +108,13 @@ def _error_text(e: BaseException) -> str:
 # ------------------------------------------------------------------ simulated runs
 def simulate_and_align(sc, al_cfg, seed: int) -> dict:
     """One seeded run: simulate, align in one push (batch is one big push), errors against
-    the simulator's truth. Returns the result columns."""
-    t0 = time.perf_counter()
+    the simulator's truth. Returns the result columns (nothing that depends on the machine:
+    the same run gives the same values on any worker)."""
     imu = SimulatedImu(sc, seed)
     data = imu.next_chunk(imu.n_total)
-    t1 = time.perf_counter()
     al = Aligner(al_cfg)
     al.push(data.t, data.gyro, data.accel)
     sol = al.solution()
-    t2 = time.perf_counter()
 
     def truth_at(t):
         return imu.truth_at(t)[0][0]
@@ -165,7 +163,7 @@ def simulate_and_align(sc, al_cfg, seed: int) -> dict:
     out.update(floor_pitch_arcsec=f["pitch_arcsec"], floor_roll_arcsec=f["roll_arcsec"],
                floor_heading_arcmin=f["heading_arcmin"], floor_east_drift_dph=f["east_drift_dph"])
     c = sol.counters
-    out.update(duration_s=float(sc.duration_s), time_s=float(sol.time_s), sim_s=t1 - t0, align_s=t2 - t1,
+    out.update(duration_s=float(sc.duration_s), time_s=float(sol.time_s),
                samples=int(c["samples_in"]), restarts=int(sol.restarts),
                samples_rejected=int(c["samples_in"] - c["samples_accepted"]), phase=sol.phase)
     return {k: (float(v) if k in SIM_FLOAT_COLUMNS else v) for k, v in out.items()}
