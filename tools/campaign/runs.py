@@ -172,7 +172,7 @@ def simulate_and_align(sc, al_cfg, seed: int) -> dict:
 def run_sim_batch(static: dict, runs: list) -> list:
     """A task: simulated runs. ``static`` holds the campaign (as a dict) and the driver's code
     version; ``runs`` hold index, seed and parameters (see Campaign.run)."""
-    campaign = Campaign.from_dict(static["campaign"])
+    campaign = Campaign.from_dict(static["campaign"], check=False)  # the driver checked it
     worker = worker_name()
     rows = []
     for r in runs:

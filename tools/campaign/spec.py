@@ -11,6 +11,10 @@ its index, so a campaign of 10^6 runs is never a list in memory.
     [align]                            # AlignConfig fields (align/config.py)
     [sweep]                            # dotted key -> list of values; every combination
     "scenario.yaw0_deg" = [0.0, 30.0]
+    [[sweep.grade]]                    # a linked axis: each value sets several keys together
+    label = "tactical"
+    "scenario.gyro_drift_dph" = [0.1, 0.1, 0.1]
+    "align.kf_gyro_drift_sigma0_dph" = 0.2
     [draw]                             # dotted key -> distribution
     "scenario.lat_deg" = { dist = "uniform", low = 0.0, high = 60.0 }
     "align.lever_arm_m" = { dist = "normal", mean = [0.7, 0.7, 40.0], std = [0.01, 0.01, 0.05] }
@@ -109,10 +113,10 @@ class Draw:
         rng = np.random.default_rng([draw_seed, sample, zlib.crc32(self.key.encode())])
         if self.dist == "uniform":
             lo, hi = np.asarray(self.args["low"], float), np.asarray(self.args["high"], float)
-            v = rng.uniform(lo, hi)
+            v = np.asarray(rng.uniform(lo, hi))
         elif self.dist == "normal":
             m, s = np.asarray(self.args["mean"], float), np.asarray(self.args["std"], float)
-            v = m + s * rng.standard_normal(np.broadcast(m, s).shape)
+            v = np.asarray(m + s * rng.standard_normal(np.broadcast(m, s).shape))
         else:
             vals = self.args["values"]
             return normalise_value(self.key, vals[int(rng.integers(len(vals)))])
@@ -136,7 +140,7 @@ class Campaign:
 
     # ------------------------------------------------------------------ loading
     @classmethod
-    def from_dict(cls, d: dict, name: str = "campaign") -> "Campaign":
+    def from_dict(cls, d: dict, name: str = "campaign", check: bool = True) -> "Campaign":
         unknown = set(d) - TOP_KEYS
         if unknown:
             raise ValueError(f"unknown campaign keys {sorted(unknown)}; known: {sorted(TOP_KEYS)}")
@@ -164,14 +168,23 @@ class Campaign:
             tables[t] = {k: normalise_value(f"{t}.{k}", v) for k, v in tab.items()}
         sweep = {}
         for k, vals in d.get("sweep", {}).items():
-            split_key(k)
             if not isinstance(vals, list) or not vals:
                 raise ValueError(f"sweep {k!r}: expected a non-empty list of values")
-            sweep[k] = [normalise_value(k, v) for v in vals]
+            if "." in k:
+                split_key(k)
+                sweep[k] = [normalise_value(k, v) for v in vals]
+            else:
+                sweep[k] = _linked_axis(k, vals)
+        seen = set()
+        for k, vals in sweep.items():
+            for inner in ([k] if "." in k else [x for x in vals[0] if x != "label"]):
+                if inner in seen:
+                    raise ValueError(f"{inner!r} is set by two sweep axes")
+                seen.add(inner)
         draws = []
         for k, spec in d.get("draw", {}).items():
             split_key(k)
-            if k in sweep:
+            if k in seen:
                 raise ValueError(f"{k!r} is both swept and drawn")
             if not isinstance(spec, dict) or spec.get("dist") not in DISTRIBUTIONS:
                 raise ValueError(f"draw {k!r}: expected {{ dist = one of {sorted(DISTRIBUTIONS)}, ... }}")
@@ -192,7 +205,8 @@ class Campaign:
             scenario=tables["scenario"], align=tables["align"], seeds=seeds, sweep=sweep,
             draws=tuple(draws), samples=samples, draw_seed=int(d.get("draw_seed", 0)),
         )
-        c.check()
+        if check:
+            c.check()
         return c
 
     @classmethod
@@ -233,7 +247,12 @@ class Campaign:
 
     @property
     def param_keys(self) -> list:
-        return list(self.sweep) + [d.key for d in self.draws]
+        """The result columns of the parameters: each sweep axis (a linked axis by its label,
+        then its keys), then the drawn keys."""
+        keys = []
+        for k, vals in self.sweep.items():
+            keys += [k] if "." in k else [k, *(x for x in vals[0] if x != "label")]
+        return keys + [d.key for d in self.draws]
 
     def base_hash(self) -> str:
         """What every run shares; part of each run_id."""
@@ -246,7 +265,14 @@ class Campaign:
             vals = self.sweep[k]
             p, j = divmod(p, len(vals))
             out[k] = vals[j]
-        return {k: out[k] for k in self.sweep}
+        params = {}
+        for k in self.sweep:
+            if "." in k:
+                params[k] = out[k]
+            else:  # linked axis: its label, then the values it sets together
+                params[k] = out[k]["label"]
+                params.update((x, v) for x, v in out[k].items() if x != "label")
+        return params
 
     def run(self, i: int) -> dict:
         """Run i: its index, grid point, sample, seed and parameter values."""
@@ -272,6 +298,8 @@ class Campaign:
         sc_d = dict(self.scenario)
         al_d = dict(self.align)
         for k, v in params.items():
+            if "." not in k:
+                continue  # a linked axis' label
             t, name = split_key(k)
             (sc_d if t == "scenario" else al_d)[name] = v
         sc = dataclasses.replace(PRESETS[self.preset], **{k: _tup(v) for k, v in sc_d.items()})
@@ -285,6 +313,24 @@ class Campaign:
     def iter_runs(self, start: int = 0):
         for i in range(start, self.n_runs):
             yield self.run(i)
+
+
+def _linked_axis(name: str, vals: list) -> list:
+    """A sweep axis whose values set several keys together (``[[sweep.NAME]]`` tables, each
+    with a ``label``): sensor grades, named robustness cases."""
+    out = []
+    for v in vals:
+        if not isinstance(v, dict) or not isinstance(v.get("label"), str):
+            raise ValueError(f"sweep axis {name!r} has no dot, so it is a linked axis: each value must be a table "
+                             "with a string 'label' and dotted keys ([[sweep.NAME]])")
+        out.append({"label": v["label"], **{k: normalise_value(k, x) for k, x in v.items() if k != "label"}})
+    keys = [set(v) for v in out]
+    if any(k != keys[0] for k in keys):
+        raise ValueError(f"sweep axis {name!r}: every value must set the same keys (give the default where a case "
+                         "keeps it)")
+    if len({v["label"] for v in out}) != len(out):
+        raise ValueError(f"sweep axis {name!r}: labels repeat")
+    return out
 
 
 def _tup(v):
