@@ -13,7 +13,7 @@ import numpy as np
 import pyarrow as pa
 
 from . import engine, results, runs
-from .spec import Campaign, canonical, short_hash
+from .spec import Campaign, short_hash
 
 SIM_COLUMNS_HEAD = ["run_id", "run_index", "point", "sample", "seed"]
 SIM_COLUMNS_TAIL = ["phase", "error", *runs.SIM_FLOAT_COLUMNS, *runs.SIM_INT_COLUMNS, "worker", "code_version"]
@@ -101,11 +101,9 @@ def run_campaign(path, out, workers=None, scheduler=None, resume=False, batch_si
     writer = results.ResultsWriter(out, schema)
 
     def failure_row(item, reason):
-        row = {"run_id": item["run_id"], "run_index": item["run_index"], "point": item["point"],
-               "sample": item["sample"], "seed": item["seed"], **item["params"], "phase": "error", "error": reason,
-               "worker": "", "code_version": code}
-        row.update(dict.fromkeys(runs.SIM_FLOAT_COLUMNS, float("nan")), dict.fromkeys(runs.SIM_INT_COLUMNS, 0))
-        return row
+        return {"run_id": item["run_id"], "run_index": item["run_index"], "point": item["point"],
+                "sample": item["sample"], "seed": item["seed"], **item["params"], **runs.failed_sim_columns(reason),
+                "worker": "", "code_version": code}
 
     stats = {"n_runs": c.n_runs, "skipped": c.n_runs - n_todo}
     if n_todo:
@@ -190,11 +188,7 @@ def replay_many(args, log=print) -> dict:
     writer = results.ResultsWriter(out, log_schema())
 
     def failure_row(item, reason):
-        row = {**item, "log_sha256": "", "phase": "error", "error": reason, "log_report": "", "worker": "",
-               "code_version": code}
-        row.update(dict.fromkeys(runs.LOG_FLOAT_COLUMNS, float("nan")),
-                   dict.fromkeys(("samples", "samples_accepted", "restarts"), 0))
-        return row
+        return {**item, "log_sha256": "", **runs.failed_log_columns(reason), "worker": "", "code_version": code}
 
     stats = {"n_runs": len(logs), "skipped": len(logs) - len(items)}
     if items:
@@ -224,5 +218,3 @@ def _picklable_args(args):
     keep["no_progress"] = True
     return argparse.Namespace(**keep)
 
-
-__all__ = ["run_campaign", "replay_many", "find_logs", "canonical"]

@@ -132,6 +132,7 @@ def clean_temporaries(out_dir) -> int:
 
 
 def write_manifest(out_dir, manifest: dict):
+    Path(out_dir).mkdir(parents=True, exist_ok=True)
     path = Path(out_dir) / MANIFEST
     tmp = path.with_suffix(".json.tmp")
     tmp.write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")

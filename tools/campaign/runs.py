@@ -90,6 +90,18 @@ def check_code_version(expected: str):
                            "install the same version on every worker")
 
 
+def failed_sim_columns(error: str) -> dict:
+    """The result columns of a simulated run that did not finish."""
+    return {**dict.fromkeys(SIM_FLOAT_COLUMNS, NAN), **dict.fromkeys(SIM_INT_COLUMNS, 0), "phase": "error",
+            "error": error}
+
+
+def failed_log_columns(error: str) -> dict:
+    """The result columns of a log that could not be replayed."""
+    return {**dict.fromkeys(LOG_FLOAT_COLUMNS, NAN), **dict.fromkeys(("samples", "samples_accepted", "restarts"), 0),
+            "phase": "error", "log_report": "", "error": error}
+
+
 def worker_name() -> str:
     try:
         from distributed import get_worker
@@ -184,8 +196,7 @@ def run_sim_batch(static: dict, runs: list) -> list:
             sc, al = campaign.resolve(r["params"])
             row.update(simulate_and_align(sc, al, r["seed"]), error="")
         except Exception as e:  # a failed run is a row with its reason; the campaign goes on
-            row.update(dict.fromkeys(SIM_FLOAT_COLUMNS, NAN), dict.fromkeys(SIM_INT_COLUMNS, 0),
-                       phase="error", error=_error_text(e))
+            row.update(failed_sim_columns(_error_text(e)))
         row["wall_s"] = time.perf_counter() - t0
         row["worker"] = worker
         rows.append(row)
@@ -256,9 +267,7 @@ def run_log_batch(static: dict, logs: list) -> list:
             row["log_sha256"] = file_sha256(r["log"])
             row.update(replay_and_align(r["log"], static["args"]), error="")
         except Exception as e:
-            row.update(dict.fromkeys(LOG_FLOAT_COLUMNS, NAN),
-                       dict.fromkeys(("samples", "samples_accepted", "restarts"), 0),
-                       phase="error", log_report="", error=_error_text(e))
+            row.update(failed_log_columns(_error_text(e)))
         row["wall_s"] = time.perf_counter() - t0
         row["worker"] = worker
         rows.append(row)
