@@ -123,6 +123,7 @@ def run_campaign(path, out, workers=None, scheduler=None, resume=False, batch_si
         from . import summary as summ
 
         stats["summary"] = summ.write_campaign_summary(out, log=log)
+        stats["failed_rows"] = stats["summary"]["failed"]
     return stats
 
 
@@ -207,6 +208,7 @@ def replay_many(args, log=print) -> dict:
     from . import summary as summ
 
     stats["summary"] = summ.write_replay_summary(out, baseline=getattr(args, "baseline", None), log=log)
+    stats["failed_rows"] = stats["summary"]["failed"]
     return stats
 
 

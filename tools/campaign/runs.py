@@ -249,7 +249,8 @@ def replay_and_align(path, args) -> dict:
         phase=sol.phase, log_report=json.dumps(rep, default=str, sort_keys=True),
     )
     if not c["samples_in"]:
-        raise ValueError("no IMU samples in the log")
+        brief = {k: v for k, v in rep.items() if isinstance(v, (int, float, str)) and k not in ("file", "path")}
+        raise ValueError(f"no IMU samples in the log (reader: {json.dumps(brief, default=str)[:300]})")
     return out
 
 
