@@ -55,6 +55,9 @@ def dask_client(workers=None, scheduler=None, log=print):
         )
         client = Client(cluster)
     try:
+        # import the run code on every worker now, not inside the first tasks (keeps the
+        # first tasks' cost, which sizes the batches, and the ETA honest)
+        client.run(_warm_worker)
         yield client
     finally:
         with contextlib.suppress(Exception):
@@ -62,6 +65,13 @@ def dask_client(workers=None, scheduler=None, log=print):
         if cluster is not None:
             with contextlib.suppress(Exception):
                 cluster.close(timeout=20)
+
+
+def _warm_worker():
+    import importlib
+
+    importlib.import_module("rocketalign.tools.campaign.runs").code_version()
+    return True
 
 
 def dashboard_link(client) -> str:
@@ -79,17 +89,46 @@ def n_threads(client) -> int:
         return 1
 
 
-def _batched(it, n):
-    it = iter(it)
-    while True:
-        b = list(itertools.islice(it, n))
-        if not b:
-            return
-        yield b
+class Batcher:
+    """Cuts the stream of runs into tasks. Fixed size if given; otherwise sized from the
+    measured cost of the runs so far (rows carry ``wall_s``): tasks of about
+    ``target_task_s``, so that the scheduler's per-task cost is small beside the work, the
+    tail at the end and the work a dying worker takes with it stay short. Never more than a
+    quarter of the remaining runs per worker thread, so the last tasks spread out."""
+
+    def __init__(self, items, n_items, fixed=None, target_task_s=2.0, threads=1):
+        self.it = iter(items)
+        self.left = n_items
+        self.fixed = fixed
+        self.target = target_task_s
+        self.threads = threads
+        self.cost_s = None  # running mean seconds per run
+        self._n = 0
+
+    def observe(self, rows):
+        for r in rows:
+            w = r.get("wall_s")
+            if w and w == w:
+                self._n += 1
+                self.cost_s = w if self.cost_s is None else self.cost_s + (w - self.cost_s) / min(self._n, 200)
+
+    def size(self) -> int:
+        if self.fixed:
+            return self.fixed
+        if self.cost_s is None:
+            return 1  # the first tasks measure the cost
+        by_time = max(1, int(self.target / max(self.cost_s, 1e-4)))
+        return max(1, min(by_time, self.left // (4 * self.threads) or 1))
+
+    def next(self):
+        b = list(itertools.islice(self.it, self.size()))
+        self.left -= len(b)
+        return b or None
 
 
 def execute(client, task_fn, static, items, n_items: int, n_runs_index: int, writer, failure_row, *,
-            batch_size: int = 1, window: int = None, progress=True, desc="runs", stats=None):
+            batch_size: int = None, window: int = None, progress=True, desc="runs", stats=None,
+            target_task_s: float = 2.0):
     """Run ``task_fn(static, batch) -> rows`` over ``items`` (dicts with ``run_index``).
 
     ``failure_row(item, error)`` makes the row of a run whose task failed as a whole.
@@ -101,8 +140,10 @@ def execute(client, task_fn, static, items, n_items: int, n_runs_index: int, wri
     written = np.zeros(n_runs_index, dtype=bool)
     counts = {"rows": 0, "failed": 0, "duplicates": 0, "task_failures": 0}
     prefix = f"rocketalign-{uuid.uuid4().hex[:8]}"
-    batches = _batched(items, max(1, int(batch_size)))
-    win = window or min(MAX_WINDOW, 2 * n_threads(client) + 2)
+    threads = n_threads(client)
+    batches = Batcher(items, n_items, batch_size, target_task_s, threads)
+    win = window or min(MAX_WINDOW, 2 * threads + 2)
+    sizes = []
     inflight = {}
     ac = as_completed()
     k = itertools.count()
@@ -112,9 +153,10 @@ def execute(client, task_fn, static, items, n_items: int, n_runs_index: int, wri
     t_start = time.perf_counter()
 
     def submit_next():
-        b = next(batches, None)
+        b = batches.next()
         if b is None:
             return False
+        sizes.append(len(b))
         f = client.submit(task_fn, static, b, key=f"{prefix}-{next(k)}", pure=False)
         inflight[f.key] = (f, b)
         ac.add(f)
@@ -147,6 +189,7 @@ def execute(client, task_fn, static, items, n_items: int, n_runs_index: int, wri
                 if r.get("error"):
                     counts["failed"] += 1
                 busy_s += r.get("wall_s") or 0.0
+            batches.observe(fresh)
             writer.add(fresh)
             counts["rows"] += len(fresh)
             bar.update(len(fresh))
@@ -166,5 +209,7 @@ def execute(client, task_fn, static, items, n_items: int, n_runs_index: int, wri
     writer.close()
     counts["elapsed_s"] = time.perf_counter() - t_start
     counts["busy_s"] = busy_s
+    counts["tasks"] = len(sizes)
+    counts["runs_per_task_max"] = max(sizes, default=0)
     stats.update(counts)
     return counts

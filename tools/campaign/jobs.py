@@ -61,21 +61,6 @@ def _prepare_dir(out: Path, manifest: dict, resume: bool, same_keys) -> np.ndarr
     return results.existing_run_keys(out)
 
 
-def auto_batch(n_todo: int, threads: int, est_run_s: float, target_task_s: float = 2.0) -> int:
-    """Runs per task: tasks of about ``target_task_s`` (so the tail at the end and the work a
-    killed worker loses stay short) but at least 4 tasks per worker thread."""
-    by_time = max(1, int(target_task_s / max(est_run_s, 1e-3)))
-    by_spread = max(1, n_todo // (4 * threads))
-    return max(1, min(by_time, by_spread))
-
-
-def estimated_run_s(c: Campaign) -> float:
-    """Seconds one run costs here (measured: ~0.38 s for the 900 s, 100 Hz paper run, of which
-    ~0.2 s is fixed cost of setting up the filters)."""
-    sc, _ = c.resolve(c.run(0)["params"])
-    return 0.2 + 2.0e-6 * sc.duration_s * sc.rate_hz
-
-
 def run_campaign(path, out, workers=None, scheduler=None, resume=False, batch_size=None, progress=True,
                  log=print, summary=True) -> dict:
     c = path if isinstance(path, Campaign) else Campaign.load(path)
@@ -109,15 +94,15 @@ def run_campaign(path, out, workers=None, scheduler=None, resume=False, batch_si
     if n_todo:
         with engine.dask_client(workers, scheduler) as client:
             threads = engine.n_threads(client)
-            bs = batch_size or auto_batch(n_todo, threads, estimated_run_s(c))
-            log(f"dask: {threads} worker threads, {bs} runs per task; dashboard {engine.dashboard_link(client)}")
+            per_task = f"{batch_size} runs" if batch_size else "about 2 s of runs (measured as they finish)"
+            log(f"dask: {threads} worker threads, {per_task} per task; dashboard {engine.dashboard_link(client)}")
             try:
                 engine.execute(client, runs.run_sim_batch, {"campaign": c.to_dict(), "code_version": code}, todo(),
-                               n_todo, c.n_runs, writer, failure_row, batch_size=bs, progress=progress,
+                               n_todo, c.n_runs, writer, failure_row, batch_size=batch_size, progress=progress,
                                desc=c.name, stats=stats)
             finally:
                 _end_session(out, stats)
-            stats.update(workers=threads, batch_size=bs)
+            stats.update(workers=threads)
     log(_done_line(stats, out))
     if summary:
         from . import summary as summ

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from rocketalign.tools import report
-from rocketalign.tools.campaign import jobs, results, runs, summary
+from rocketalign.tools.campaign import engine, jobs, results, runs, summary
 from rocketalign.tools.campaign.spec import Campaign
 
 SHORT = {
@@ -134,7 +134,14 @@ def test_summary_per_point_with_plots(tmp_path, campaign, sim_rows):
         assert (out / name).stat().st_size > 5000
 
 
-def test_auto_batch_keeps_tasks_short_and_spread():
-    assert jobs.auto_batch(1000, 2, 0.4) == 5  # ~2 s of work per task
-    assert jobs.auto_batch(10, 2, 0.01) == 1  # at least 4 tasks per worker thread
-    assert jobs.auto_batch(10**6, 3200, 0.4) == 5
+def test_tasks_are_sized_from_the_measured_run_cost():
+    b = engine.Batcher(iter(range(10_000)), 10_000, threads=2, target_task_s=2.0)
+    assert len(b.next()) == 1  # nothing measured yet
+    b.observe([{"wall_s": 0.4}] * 3)
+    assert len(b.next()) == 5  # ~2 s of work per task
+    cheap = engine.Batcher(iter(range(10_000)), 10_000, threads=2, target_task_s=2.0)
+    cheap.observe([{"wall_s": 0.01}] * 10)
+    assert cheap.size() == 200
+    cheap.left = 40
+    assert cheap.size() == 5  # the tail spreads over the workers
+    assert engine.Batcher(iter(range(5)), 5, fixed=3).next() == [0, 1, 2]
