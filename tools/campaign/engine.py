@@ -152,12 +152,15 @@ def execute(client, task_fn, static, items, n_items: int, n_runs_index: int, wri
     busy_s = 0.0
     t_start = time.perf_counter()
 
+    # what every task shares goes to the workers once, not with each task
+    static_f = client.scatter([static], broadcast=True, hash=False)[0]  # (a dict alone would be split)
+
     def submit_next():
         b = batches.next()
         if b is None:
             return False
         sizes.append(len(b))
-        f = client.submit(task_fn, static, b, key=f"{prefix}-{next(k)}", pure=False)
+        f = client.submit(task_fn, static_f, b, key=f"{prefix}-{next(k)}", pure=False)
         inflight[f.key] = (f, b)
         ac.add(f)
         return True
@@ -207,6 +210,7 @@ def execute(client, task_fn, static, items, n_items: int, n_runs_index: int, wri
         raise Interrupted(counts) from None
     bar.close()
     writer.close()
+    static_f.release()
     counts["elapsed_s"] = time.perf_counter() - t_start
     counts["busy_s"] = busy_s
     counts["tasks"] = len(sizes)

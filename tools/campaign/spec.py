@@ -225,7 +225,9 @@ class Campaign:
     def to_dict(self) -> dict:
         return {
             "name": self.name, "description": self.description, "preset": self.preset,
-            "scenario": self.scenario, "align": self.align, "seeds": list(self.seeds),
+            "scenario": self.scenario, "align": self.align,
+            # 1..N as the count: a task carries the campaign, and 10^5 seeds as a list is 0.6 MB
+            "seeds": len(self.seeds) if self.seeds == tuple(range(1, len(self.seeds) + 1)) else list(self.seeds),
             "sweep": self.sweep, "samples": self.samples, "draw_seed": self.draw_seed,
             "draw": {d.key: {"dist": d.dist, **d.args} for d in self.draws},
         }
@@ -304,6 +306,9 @@ class Campaign:
             (sc_d if t == "scenario" else al_d)[name] = v
         sc = dataclasses.replace(PRESETS[self.preset], **{k: _tup(v) for k, v in sc_d.items()})
         sc.validate()
+        if "alignment_duration_s" in al_d and "coarse_duration_s" not in al_d:
+            # as the align/replay commands do for --duration: a short alignment has a short coarse phase
+            al_d["coarse_duration_s"] = min(AlignConfig.coarse_duration_s, al_d["alignment_duration_s"])
         al = AlignConfig.from_dict(al_d)
         told = align_config_for(sc, base=al)
         # explicit site or lever arm: the aligner is told that, not the truth (a mismatch)

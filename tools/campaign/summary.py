@@ -70,27 +70,49 @@ def _f(v, nd=2):
     return "–" if v is None else f"{v:.{nd}f}"
 
 
+def read_columns(out, cols) -> dict:
+    """Numeric columns as numpy arrays, the others as Python lists (10^5 rows of ~25 float
+    columns stay ~20 MB instead of millions of Python floats)."""
+    import pyarrow as pa
+
+    t = results.read_table(out, columns=cols)
+    res = {}
+    for c in cols:
+        col = t.column(c)
+        if pa.types.is_floating(col.type) or pa.types.is_integer(col.type):
+            res[c] = col.to_numpy(zero_copy_only=False).astype(float if pa.types.is_floating(col.type) else np.int64)
+        else:
+            res[c] = col.to_pylist()
+    return res
+
+
+def _campaign_of(m):
+    from .spec import Campaign
+
+    return Campaign.from_dict(m["campaign"], check=False)
+
+
 # ------------------------------------------------------------------ campaign
 def campaign_summary(out) -> dict:
     m = results.read_manifest(out)
     if not m or m.get("kind") != "campaign":
         raise ValueError(f"{out}: not a campaign results folder")
+    camp = _campaign_of(m)
     sweep, draws = m["sweep_keys"], m["draw_keys"]
-    cols = ["point", "seed", "error", *sweep, *draws, *(c for c, _, _ in ERRORS),
+    cols = ["point", "error", *(c for c, _, _ in ERRORS),
             *(c for pair in CONSISTENCY for c in pair[:2]), *(c for c, _, _ in FLOORS), "wall_s"]
-    t = results.read_table(out, columns=cols).to_pydict()
-    point = np.asarray(t["point"])
-    err = np.asarray([bool(e) for e in t["error"]])
-    arr = {c: np.asarray(t[c], dtype=float) for c in cols if c not in ("point", "seed", "error", *sweep, *draws)}
-    reasons = Counter(e.split(" (")[0] for e in t["error"] if e)
+    arr = read_columns(out, cols)
+    point = arr["point"]
+    err = np.asarray([bool(e) for e in arr["error"]])
+    reasons = Counter(e.split(" (")[0] for e in arr["error"] if e)
     points = []
-    for p in sorted(set(point.tolist())):
+    for p in np.unique(point).tolist():
         sel = point == p
         ok = sel & ~err
-        first = int(np.flatnonzero(sel)[0])
+        params = camp.point_params(p)
         entry = {
             "point": p,
-            "params": {k: t[k][first] for k in sweep},
+            "params": {k: params[k] for k in sweep},
             "runs": int(sel.sum()),
             "failed": int((sel & err).sum()),
             "errors": {c: stats(arr[c][ok]) for c, _, _ in ERRORS},
@@ -160,34 +182,44 @@ def campaign_plots(out, s: dict) -> list:
 
     out = Path(out)
     keys = s["sweep_keys"] + s["draw_keys"]
-    cols = ["point", "error", *keys, "final_pitch_err_arcsec", "final_roll_err_arcsec", "final_heading_err_arcmin"]
-    t = results.read_table(out, columns=cols).to_pydict()
-    ok = np.asarray([not e for e in t["error"]])
+    scalar_draws = [d.key for d in _campaign_of(results.read_manifest(out)).draws
+                    if d.dist != "choice" and np.ndim(d.args.get("low", d.args.get("mean"))) == 0]
     panels = [("final_pitch_err_arcsec", "pitch error [″]"), ("final_roll_err_arcsec", "roll error [″]"),
               ("final_heading_err_arcmin", "heading error [′]")]
+    t = read_columns(out, ["point", "error", *scalar_draws, *(c for c, _ in panels)])
+    ok = np.asarray([not e for e in t["error"]])
+    by_point = {p["point"]: p["params"] for p in s["points"]}
+    pts_ok = t["point"][ok]
+    # a scatter of more than 20 000 dots says nothing more; the bands use every run
+    thin = np.arange(pts_ok.size) if pts_ok.size <= 20000 else np.linspace(0, pts_ok.size - 1, 20000).astype(int)
     written = []
     for k in keys:
-        vals = [t[k][i] for i in np.flatnonzero(ok)]
-        if not vals:
+        drawn = k in s["draw_keys"]
+        if drawn and k not in scalar_draws:
+            continue  # vector or choice draws: in the table, not on an axis
+        if drawn:
+            vals = t[k][ok]
+            numeric, labels = True, None
+        else:
+            pv = {p: v[k] for p, v in by_point.items()}
+            numeric = all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in pv.values())
+            labels = None if numeric else sorted({fmt_value(v) for v in pv.values()}, key=lambda x: (len(x), x))
+            xmap = {p: (float(v) if numeric else float(labels.index(fmt_value(v)))) for p, v in pv.items()}
+            vals = np.asarray([xmap[p] for p in pts_ok.tolist()], float)
+        if vals.size == 0:
             continue
         fig, axes = plt.subplots(1, 3, figsize=(13, 3.8), constrained_layout=True)
-        numeric = all(isinstance(v, (int, float)) for v in vals)
-        drawn = k in s["draw_keys"]
-        labels = sorted({fmt_value(v) for v in vals}, key=lambda x: (len(x), x)) if not numeric else None
         for ax, (col, ylab) in zip(axes, panels):
-            y = np.asarray(t[col], float)[ok]
-            if numeric:
-                x = np.asarray(vals, float)
-            else:
-                x = np.asarray([labels.index(fmt_value(v)) for v in vals], float)
-            ax.plot(x, y, ".", alpha=0.35, ms=3, color="0.4", label="runs")
+            y = t[col][ok]
+            x = np.asarray(vals, float)
+            ax.plot(x[thin], y[thin], ".", alpha=0.35, ms=3, color="0.4", label="runs")
             if not drawn:
                 xs = np.unique(x)
                 rms = [np.sqrt(np.nanmean(y[x == u] ** 2)) for u in xs]
                 lo = [np.nanpercentile(y[x == u], 2.5) for u in xs]
                 hi = [np.nanpercentile(y[x == u], 97.5) for u in xs]
                 ax.fill_between(xs, lo, hi, alpha=0.25, color="C0", label="95 % band")
-                ax.plot(xs, rms, "o-", color="C3", label="RMS")
+                ax.plot(xs, rms, "o-", color="C3", label="±RMS")
                 ax.plot(xs, -np.asarray(rms), "o--", color="C3", alpha=0.6)
             if labels:
                 ax.set_xticks(range(len(labels)), labels, rotation=20, fontsize=8)
@@ -201,11 +233,11 @@ def campaign_plots(out, s: dict) -> list:
         plt.close(fig)
         written.append(p.name)
     # CDFs of |error| per sweep point
-    point = np.asarray(t["point"])
+    point = t["point"]
     pts = s["points"]
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.8), constrained_layout=True)
     for ax, (col, ylab) in zip(axes, panels):
-        y = np.abs(np.asarray(t[col], float))
+        y = np.abs(t[col])
         for j, p in enumerate(pts[:12]):
             v = np.sort(y[(point == p["point"]) & ok])
             v = v[np.isfinite(v)]
