@@ -67,7 +67,7 @@ def run_campaign(path, out, workers=None, scheduler=None, resume=False, batch_si
     out = Path(out)
     code = runs.code_version()
     base = c.base_hash()
-    manifest = {"kind": "campaign", "campaign": c.to_dict(), "campaign_hash": short_hash(c.to_dict()),
+    manifest = {"kind": "campaign", "campaign": c.to_dict(), "campaign_hash": short_hash([c.to_dict(), c.param_keys]),
                 "code_version": code, "param_keys": c.param_keys, "sweep_keys": list(c.sweep),
                 "draw_keys": [d.key for d in c.draws], "n_runs": c.n_runs}
     have = _prepare_dir(out, manifest, resume, ("kind", "campaign_hash", "code_version"))

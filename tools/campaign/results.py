@@ -135,7 +135,8 @@ def write_manifest(out_dir, manifest: dict):
     Path(out_dir).mkdir(parents=True, exist_ok=True)
     path = Path(out_dir) / MANIFEST
     tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
+    # keys in their order: the order of the sweep axes numbers the grid points
+    tmp.write_text(json.dumps(manifest, indent=2) + "\n")
     os.replace(tmp, path)
 
 

@@ -151,3 +151,12 @@ def test_a_linked_axis_sets_its_keys_together_and_names_the_point_by_label():
 def test_bad_linked_axes_are_refused(tmp_path, sweep, match):
     with pytest.raises(ValueError, match=match):
         load(tmp_path, sweep)
+
+
+def test_the_manifest_keeps_the_sweep_order_that_numbers_the_points(tmp_path):
+    from rocketalign.tools.campaign import results
+
+    c = load(tmp_path, ISSUE_EXAMPLE)
+    results.write_manifest(tmp_path / "out", {"campaign": c.to_dict()})
+    again = Campaign.from_dict(results.read_manifest(tmp_path / "out")["campaign"])
+    assert [again.point_params(p) for p in range(4)] == [c.point_params(p) for p in range(4)]
