@@ -21,7 +21,9 @@ import contextlib
 import itertools
 import logging
 import os
+import signal
 import sys
+import threading
 import time
 import uuid
 
@@ -48,11 +50,14 @@ def dask_client(workers=None, scheduler=None, log=print):
         n = int(workers or os.cpu_count() or 1)
         if n < 1:
             raise ValueError("--workers must be at least 1")
-        # dashboard on an ephemeral loopback port: never clash with another cluster on 8787
-        cluster = LocalCluster(
-            n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1", scheduler_port=0,
-            dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR, env=dict(BLAS_ENV),
-        )
+        # dashboard on an ephemeral loopback port: never clash with another cluster on 8787.
+        # The worker processes start with SIGINT ignored (inherited): a terminal's Ctrl-C goes
+        # to the whole process group, and only the driver should act on it, by closing them.
+        with _sigint_ignored():
+            cluster = LocalCluster(
+                n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1", scheduler_port=0,
+                dashboard_address="127.0.0.1:0", silence_logs=logging.CRITICAL, env=dict(BLAS_ENV),
+            )
         client = Client(cluster)
     try:
         # import the run code on every worker now, not inside the first tasks (keeps the
@@ -65,6 +70,18 @@ def dask_client(workers=None, scheduler=None, log=print):
         if cluster is not None:
             with contextlib.suppress(Exception):
                 cluster.close(timeout=20)
+
+
+@contextlib.contextmanager
+def _sigint_ignored():
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
 
 
 def _warm_worker():
