@@ -116,10 +116,12 @@ def memory(work: Path, runs: int, duration: float) -> dict:
     t0 = time.perf_counter()
     p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     proc = psutil.Process(p.pid)
-    peak, samples = 0, []
+    peak, samples, cpu = 0, [], 0.0
     while p.poll() is None:
         try:
             rss = proc.memory_info().rss
+            ct = proc.cpu_times()
+            cpu = ct.user + ct.system
         except psutil.NoSuchProcess:
             break
         peak = max(peak, rss)
@@ -132,7 +134,8 @@ def memory(work: Path, runs: int, duration: float) -> dict:
     mid = [r for t, r in samples if elapsed * 0.25 < t < elapsed * 0.75]
     return {"runs": runs, "scenario_s": duration, "driver_peak_rss_mb": peak / 2**20,
             "driver_rss_mid_mb": (float(np.median(mid)) / 2**20) if mid else None,
-            "elapsed_s": elapsed, "limit_mb": 300.0, "last_lines": text.strip().splitlines()[-3:]}
+            "elapsed_s": elapsed, "driver_cpu_s": cpu, "driver_rows_per_cpu_s": runs / max(cpu, 1e-9),
+            "limit_mb": 300.0, "last_lines": text.strip().splitlines()[-3:]}
 
 
 def run(args) -> dict:
@@ -172,5 +175,6 @@ def _lines(name, r) -> str:
                 f"engine overhead {100 * r['engine_overhead']:.1f} %; {r['tasks']} tasks")
     if name == "memory":
         return (f"memory: {r['runs']} runs of {r['scenario_s']:g} s in {r['elapsed_s']:.0f} s; driver peak RSS "
-                f"{r['driver_peak_rss_mb']:.0f} MB (limit {r['limit_mb']:.0f})")
+                f"{r['driver_peak_rss_mb']:.0f} MB (limit {r['limit_mb']:.0f}); driver CPU {r['driver_cpu_s']:.0f} s "
+                f"({r['driver_rows_per_cpu_s']:.0f} rows per driver CPU second, scheduler included)")
     return str(r)
