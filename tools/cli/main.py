@@ -29,6 +29,7 @@ COMMAND_MODULES = [
     "rocketalign.tools.cli.cmd_logdump",
     "rocketalign.tools.cli.cmd_monitor",
     "rocketalign.tools.cli.cmd_dialect",
+    "rocketalign.tools.cli.cmd_campaign",
 ]
 
 
