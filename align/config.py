@@ -35,6 +35,8 @@ def dataclass_to_dict(obj) -> dict:
 COARSE_METHODS = ("wahba_gravity", "wahba_velocity", "wahba_position", "two_epoch", "two_epoch_raw")
 FIR_FRAMES = ("ib0", "body", "off")
 AFTER_ALIGNMENT = ("propagate", "continue")
+KF_VERTICAL = ("zero", "free")
+KF_PRIORS = ("coarse", "fixed")
 
 
 @dataclass
@@ -55,7 +57,7 @@ class AlignConfig:
     fir_atten_db: float = 60.0
     # phases, in sensor seconds since the first sample
     coarse_method: str = "wahba_gravity"
-    coarse_prefilter: bool = False  # FIR before the loci; needed with lever_arm_mode "centrifugal"
+    coarse_prefilter: bool = True  # FIR before the loci: makes the coarse solution robust to a wrong lever arm
     coarse_duration_s: float = 120.0
     alignment_duration_s: float = 900.0
     after_alignment: str = "propagate"
@@ -69,6 +71,17 @@ class AlignConfig:
     kf_gyro_arw_deg_rth: float = 1e-4
     kf_accel_vrw_mps_rth: float = 3e-3
     kf_velocity_meas_sigma_mps: float = 1e-3
+    # the pad does not move vertically: "zero" holds the computed vertical velocity at zero,
+    # "free" integrates it (any vertical specific-force mismatch then grows it without bound
+    # and -2 Omega cos L v_U leaks into the east channel)
+    kf_vertical: str = "zero"
+    # prior of the fine stage: "coarse" from the coarse solution's own uncertainty (Cramér-Rao
+    # of the locus fit plus the sensor errors' floors); "fixed" uses the sigma0 settings above
+    kf_prior: str = "coarse"
+    # added to the coarse prior's tilt: the coarse tilt itself is within its Cramér-Rao bound
+    # (0.3", measured), but so tight a prior keeps the filter from absorbing what its model
+    # leaves out during the fine stage; 1" lets it reach the floors at 900 s
+    kf_prior_tilt_extra_arcsec: float = 1.0
     # input checks
     max_gap_s: float = 0.05  # longer drop-outs restart the alignment
     max_rate_rad_s: float = 35.0  # beyond a sensor's full scale: the sample is garbage
@@ -116,6 +129,10 @@ class AlignConfig:
             raise ValueError(f"fir_frame must be one of {FIR_FRAMES}")
         if self.coarse_method not in COARSE_METHODS:
             raise ValueError(f"coarse_method must be one of {COARSE_METHODS}")
+        if self.kf_vertical not in KF_VERTICAL:
+            raise ValueError(f"kf_vertical must be one of {KF_VERTICAL}")
+        if self.kf_prior not in KF_PRIORS:
+            raise ValueError(f"kf_prior must be one of {KF_PRIORS}")
         if self.after_alignment not in AFTER_ALIGNMENT:
             raise ValueError(f"after_alignment must be one of {AFTER_ALIGNMENT}")
         if not 0.1 <= self.epoch_hz <= 1000.0:

@@ -126,6 +126,11 @@ class FineAlignmentKf:
         self.kf.update(np.asarray(z, dtype=float).reshape(2, 1))
         return self.kf.y[:, 0].copy(), self.kf.S.copy()
 
+    def set_covariance(self, p):
+        """Set the covariance (SI units; the scaling is kept)."""
+        p = np.asarray(p, dtype=float)
+        self.kf.P = p / np.outer(self.scale, self.scale)
+
     def reset_states(self, idx):
         """Feedback: the estimate of these states has been applied; zero them."""
         self.kf.x[list(idx), 0] = 0.0

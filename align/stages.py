@@ -89,6 +89,8 @@ class Ib0Stage:
         self.B_g = np.zeros((3, 3))
         self.B_v = np.zeros((3, 3))
         self.B_p = np.zeros((3, 3))
+        self.M_g = np.zeros((3, 3))  # sum of r r^T of the gravity locus (its Fisher information)
+        self.M1_g = np.zeros((3, 3))  # the same weighted by time (the fit's response to a drift)
         self.hist_j: list = []
         self.hist_V: list = []
         self._hist_every = max(1, int(round(1.0 / dt_epoch)))
@@ -160,6 +162,9 @@ class Ib0Stage:
         p_edges = self.P + np.cumsum(0.5 * (v_prev + v_edges) * self.dt, axis=0)
         pi = coarse.position_locus_interval(t_a, self.edge_time(j_idx + 1), self.lat, self.lon, self.g)
         self.B_g += coarse.wahba_outer(vi_end - vi_start, a)
+        r = vi_end - vi_start
+        self.M_g += coarse.wahba_outer(r, r)
+        self.M1_g += coarse.wahba_outer(r, r, self.edge_time(j_idx + 0.5))
         self.B_v += coarse.wahba_outer(vi_end, v_edges)
         self.B_p += coarse.wahba_outer(pi, p_edges)
         self.V = v_edges[-1].copy()
@@ -207,11 +212,75 @@ class Ib0Stage:
             vi[0], vi[1], np.asarray(self.hist_V[i1]), self.V, orthonormal=(method == "two_epoch")
         )
 
+    def _fisher(self):
+        var = (self.cfg.kf_accel_vrw_mps_rth / 60.0) ** 2 * self.dt
+        return (np.trace(self.M_g) * np.eye(3) - self.M_g) / var, var
+
+    def misalignment_cov_n(self):
+        """Cramér-Rao covariance [rad^2] of the gravity-locus fit's misalignment, resolved in
+        n at the last real edge, for white velocity noise of the configured VRW: the fit
+        a_k = C_i^ib0 r_k + n_k has Fisher information sum([r_k x]^T [r_k x]) / sigma^2 for a
+        small rotation of C_ib0^i. The FIR adds no information (the signal lies far inside its
+        pass band), so the raw-increment sigma holds with the prefilter too. The sensor
+        errors' share is :func:`coarse_prior`'s."""
+        info, _ = self._fisher()
+        c = coarse.c_i_n(float(self.edge_time(self.k)), self.lat, self.lon)
+        return c @ np.linalg.inv(info) @ c.T
+
+    def drift_response_n(self, c_b_n):
+        """3 x 3 matrix: the misalignment (n, at the last real edge) that a constant gyro drift
+        eps (body axes) leaves in the gravity-locus fit, phi = R eps. The drift turns the
+        i_b0 frame by eps t; the linearised fit averages that with the weights of its Fisher
+        information, (sum t_k [r_k x]^T [r_k x]) F^-1, and the attitude now carries the rest
+        up to T. Its heading row is the gyrocompass floor -eps_E / (Omega cos L), its tilt
+        rows the drift since the fit's weighted mean time (measured: both to 1 %)."""
+        info, var = self._fisher()
+        n1 = (np.trace(self.M1_g) * np.eye(3) - self.M1_g) / var
+        t = float(self.edge_time(self.k))
+        c = coarse.c_i_n(t, self.lat, self.lon)
+        return c @ (np.linalg.solve(info, n1) - t * np.eye(3)) @ c.T @ np.asarray(c_b_n, dtype=float)
+
     def attitude(self, c_ib0_i, t_rel=None, q=None):
         """C_b^n at t_rel seconds since t0 (default: the last real edge) from C_ib0^i, eq. (1)."""
         t_rel = float(self.edge_time(self.k)) if t_rel is None else float(t_rel)
         q = self.q if q is None else q
         return coarse.attitude_from_ib0(c_ib0_i, quat_to_dcm(q), t_rel, self.lat, self.lon)
+
+
+def bias_to_misalignment(c_b_n, lat_rad, g):
+    """The 3 x 5 matrix A with phi = A [nabla_x, nabla_y, eps_x, eps_y, eps_z]: the
+    misalignment that unobservable sensor errors leave in a stationary alignment (the
+    floors of :mod:`floors`, linear in the body-axis errors, for any body attitude)."""
+    c = np.asarray(c_b_n, dtype=float)
+    a = np.zeros((3, 5))
+    w_cos = earth.OMEGA_IE * math.cos(lat_rad)
+    a[0, 0:2] = -c[1, 0:2] / g  # phi_E = -nabla_N / g
+    a[1, 0:2] = c[0, 0:2] / g  # phi_N = nabla_E / g
+    a[2, 0:2] = math.tan(lat_rad) * c[0, 0:2] / g  # phi_U = tan L nabla_E / g - eps_E / (Omega cos L)
+    a[2, 2:5] = -c[0, :] / w_cos
+    return a
+
+
+def coarse_prior(cfg: AlignConfig, ib0: "Ib0Stage", c_ib0_i, sigma0):
+    """Prior covariance of the 10 states at the start of the fine stage, from what the coarse
+    solution knows: the locus fit's Cramér-Rao covariance, plus the misalignment the sensor
+    errors (priors sigma0[5:10]) leave in it, correlated with those sensor-error states.
+
+    A fixed prior (the old 1° heading) throws the coarse heading away, so a short alignment
+    came out worse than the coarse solution it started from."""
+    c_b_n = ib0.attitude(c_ib0_i)
+    a = bias_to_misalignment(c_b_n, ib0.lat, ib0.g)
+    if cfg.coarse_method == "wahba_gravity":
+        a[:, 2:5] = ib0.drift_response_n(c_b_n)
+    s_sens = np.diag(np.asarray(sigma0[5:10], dtype=float) ** 2)
+    p = np.zeros((10, 10))
+    p[0:2, 0:2] = np.diag(np.asarray(sigma0[0:2], dtype=float) ** 2)
+    extra = cfg.kf_prior_tilt_extra_arcsec * ARCSEC
+    p[2:5, 2:5] = ib0.misalignment_cov_n() + a @ s_sens @ a.T + np.diag([extra**2, extra**2, 0.0])
+    p[2:5, 5:10] = a @ s_sens
+    p[5:10, 2:5] = (a @ s_sens).T
+    p[5:10, 5:10] = s_sens
+    return p
 
 
 class FineStage:
@@ -236,7 +305,12 @@ class FineStage:
             + [cfg.kf_accel_bias_sigma0_ug * UG] * 2
             + [cfg.kf_gyro_drift_sigma0_dph * DPH] * 3
         )
+        if cfg.kf_prior == "coarse":
+            p0 = coarse_prior(cfg, ib0, c_ib0_i, sigma0)
+            sigma0 = np.sqrt(np.diag(p0))
         self.kf = FineAlignmentKf(sigma0, cfg.kf_velocity_meas_sigma_mps)
+        if cfg.kf_prior == "coarse":
+            self.kf.set_covariance(p0)
         self.q_psd = process_noise_psd(
             math.radians(cfg.kf_gyro_arw_deg_rth) / 60.0, cfg.kf_accel_vrw_mps_rth / 60.0
         )
@@ -285,6 +359,8 @@ class FineStage:
         self.last_innovation, self.last_innovation_cov = self.kf.update(self.v[:2])
         x = self.kf.x
         self.v[:2] -= x[0:2]
+        if self.cfg.kf_vertical == "zero":
+            self.v[2] = 0.0
         j_end = int(jj[-1]) + 1
         c_n_i = coarse.c_i_n(j_end * self.dt, self.lat, self.lon).T
         self.c_ib0_i = dcm_from_rotvec(c_n_i @ x[2:5]) @ self.c_ib0_i

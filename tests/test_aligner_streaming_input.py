@@ -15,6 +15,10 @@ from rocketalign.tools.common import align_config_for
 from rocketalign.tools.report import attitude_errors, scenario_floors
 
 SC = preset("paper")
+#: "the same result": the FIR now feeds the coarse loci too, and its output rounds differently
+#: (1e-16 relative) with the push sizes; the heading's ill-conditioned fit turns that into up
+#: to ~2e-12 rad (0.4 micro-arcsecond)
+SAME_RAD = 1e-11
 
 
 @pytest.fixture(scope="module")
@@ -65,8 +69,8 @@ def test_one_sample_pushes_equal_one_push_equal_random_chunks(run):
     assert sb.phase == so.phase == sr.phase == "aligned"
     assert sb.time_s == so.time_s == sr.time_s
     for s in (so, sr):
-        assert ang(s.c_b_n, sb.c_b_n) < 1e-12
-        assert ang(s.coarse_c_b_n, sb.coarse_c_b_n) < 1e-12
+        assert ang(s.c_b_n, sb.c_b_n) < SAME_RAD
+        assert ang(s.coarse_c_b_n, sb.coarse_c_b_n) < SAME_RAD
         assert np.allclose(s.gyro_drift_dph, sb.gyro_drift_dph, rtol=0, atol=1e-10)
         assert np.allclose(s.gyro_drift_sigma_dph, sb.gyro_drift_sigma_dph, rtol=1e-9)
         assert s.counters == sb.counters
@@ -122,7 +126,7 @@ def test_repeated_duplicated_and_backward_stamps(run):
     c = al.counters
     assert (c["duplicates"], c["time_repeats"], c["time_backwards"]) == (dup, rep, back)
     assert c["samples_accepted"] == n and c["restarts"] == 0
-    assert ang(al.solution().c_b_n, clean.solution().c_b_n) < 1e-12  # nothing of it reached the math
+    assert ang(al.solution().c_b_n, clean.solution().c_b_n) < SAME_RAD  # nothing of it reached the math
 
 
 def test_source_clock_reset_restarts_on_the_new_clock(run):
@@ -237,4 +241,4 @@ def test_pushed_buffers_may_be_reused_by_the_caller(run):
     for i in range(0, n, 3):
         bt[:], bg[:], ba[:] = d.t[i : i + 3], d.gyro[i : i + 3], d.accel[i : i + 3]
         al.push(bt, bg, ba)
-    assert ang(al.solution().c_b_n, ref.solution().c_b_n) < 1e-12
+    assert ang(al.solution().c_b_n, ref.solution().c_b_n) < SAME_RAD
