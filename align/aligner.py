@@ -96,9 +96,7 @@ class Aligner:
         self.fine: Optional[FineStage] = None
         self.k_coarse = int(round(cfg.coarse_duration_s * cfg.epoch_hz))
         # real edge at which the loci first hold MIN_COARSE_DATA_S of data
-        self.k_warm = int(round(MIN_COARSE_DATA_S * cfg.epoch_hz)) + (
-            self.ib0.warmup_epochs if self.ib0.coarse_filtered else 0
-        )
+        self.k_warm = int(round(MIN_COARSE_DATA_S * cfg.epoch_hz))
         self.k_aligned = int(round(cfg.alignment_duration_s * cfg.epoch_hz))
         self.coarse_c_b_n = None
         self.coarse_time = float("nan")

@@ -46,6 +46,80 @@ def _propagate(q0, dq):
     return out
 
 
+class Loci:
+    """The i_b0 loci of eq. (3)-(6) and the sums the coarse solvers need (O(1) memory)."""
+
+    def __init__(self, stage: "Ib0Stage"):
+        self.st = stage
+        self.j_start: Optional[int] = None  # first epoch in the loci
+        self.j = None  # edge the loci have reached
+        self.V = np.zeros(3)
+        self.P = np.zeros(3)
+        self.B_g = np.zeros((3, 3))
+        self.B_v = np.zeros((3, 3))
+        self.B_p = np.zeros((3, 3))
+        self.M_g = np.zeros((3, 3))  # sum of r r^T of the gravity locus (its Fisher information)
+        self.M1_g = np.zeros((3, 3))  # the same weighted by time (the fit's response to a drift)
+        self.hist_j: list = []
+        self.hist_V: list = []
+        self._hist_every = max(1, int(round(1.0 / stage.dt)))
+
+    @property
+    def data_s(self) -> float:
+        """Seconds of data in the loci."""
+        return 0.0 if self.j_start is None else (self.j - self.j_start) * self.st.dt
+
+    def accumulate(self, j_idx, a):
+        """Add epochs j_idx with i_b0 velocity increments a to the loci of eq. (3)-(6)."""
+        st = self.st
+        if self.j_start is None:
+            self.j_start = int(j_idx[0])
+            self.j = self.j_start
+        t_a = float(st.edge_time(self.j_start))
+        vi_end = coarse.velocity_locus_interval(t_a, st.edge_time(j_idx + 1), st.lat, st.lon, st.g)
+        vi_start = coarse.velocity_locus_interval(t_a, st.edge_time(j_idx), st.lat, st.lon, st.g)
+        v_edges = self.V + np.cumsum(a, axis=0)  # V~^ib0 at edges j+1
+        v_prev = np.vstack([self.V[None, :], v_edges[:-1]])
+        p_edges = self.P + np.cumsum(0.5 * (v_prev + v_edges) * st.dt, axis=0)
+        pi = coarse.position_locus_interval(t_a, st.edge_time(j_idx + 1), st.lat, st.lon, st.g)
+        self.B_g += coarse.wahba_outer(vi_end - vi_start, a)
+        r = vi_end - vi_start
+        self.M_g += coarse.wahba_outer(r, r)
+        self.M1_g += coarse.wahba_outer(r, r, st.edge_time(j_idx + 0.5))
+        self.B_v += coarse.wahba_outer(vi_end, v_edges)
+        self.B_p += coarse.wahba_outer(pi, p_edges)
+        self.V = v_edges[-1].copy()
+        self.P = p_edges[-1].copy()
+        self.j = int(j_idx[-1]) + 1
+        sel = ((j_idx + 1 - self.j_start) % self._hist_every) == 0
+        if np.any(sel):
+            self.hist_j.extend((j_idx[sel] + 1).tolist())
+            self.hist_V.extend(v_edges[sel].tolist())
+
+    def solve(self, method):
+        if self.data_s < MIN_COARSE_DATA_S:
+            return None
+        if method == "wahba_gravity":
+            return coarse.solve_wahba(self.B_g)
+        if method == "wahba_velocity":
+            return coarse.solve_wahba(self.B_v)
+        if method == "wahba_position":
+            return coarse.solve_wahba(self.B_p)
+        # paper (7): epochs t_k1 ~ t_k2 / 2 and t_k2 = now
+        if len(self.hist_j) < 2:
+            return None
+        st = self.st
+        t_a = float(st.edge_time(self.j_start))
+        target = self.j_start + (self.j - self.j_start) / 2.0
+        i1 = int(np.argmin(np.abs(np.asarray(self.hist_j) - target)))
+        vi = coarse.velocity_locus_interval(
+            t_a, st.edge_time(np.array([self.hist_j[i1], self.j])), st.lat, st.lon, st.g
+        )
+        return coarse.solve_two_epoch(
+            vi[0], vi[1], np.asarray(self.hist_V[i1]), self.V, orthonormal=(method == "two_epoch")
+        )
+
+
 class Ib0Stage:
     """C_b^ib0 from the gyros, dv projected into i_b0, the FIR prefilter, and the loci.
 
@@ -81,19 +155,12 @@ class Ib0Stage:
         # C_b^ib0 at the most recent real edges (oldest first); enough for the delayed stream
         self._qbuf = self.q[None, :].copy()
         self._qbuf_first = 0
-        # loci (coarse alignment)
-        self.j_start: Optional[int] = None  # first epoch in the loci
-        self.j = None  # edge the loci have reached
-        self.V = np.zeros(3)
-        self.P = np.zeros(3)
-        self.B_g = np.zeros((3, 3))
-        self.B_v = np.zeros((3, 3))
-        self.B_p = np.zeros((3, 3))
-        self.M_g = np.zeros((3, 3))  # sum of r r^T of the gravity locus (its Fisher information)
-        self.M1_g = np.zeros((3, 3))  # the same weighted by time (the fit's response to a drift)
-        self.hist_j: list = []
-        self.hist_V: list = []
-        self._hist_every = max(1, int(round(1.0 / dt_epoch)))
+        # loci (coarse alignment): straight from the projected increments, and (with
+        # coarse_prefilter) through the FIR; the filtered ones are used once they hold
+        # MIN_COARSE_DATA_S of data (the FIR's start-up costs its length), so a short
+        # alignment still has a coarse solution
+        self.loci_raw = Loci(self)
+        self.loci_fir = Loci(self) if self.coarse_filtered else None
         self._solve_cache = None
 
     def edge_time(self, k):
@@ -139,82 +206,41 @@ class Ib0Stage:
         if np.any(valid):
             jv, av = j_f[valid], a_f[valid]
             out = (jv, av, self.q_at_edges(jv), self.q_at_edges(jv + 1))
-            if self.coarse_filtered:
-                self._accumulate(jv, av)
-        if not self.coarse_filtered:
-            self._accumulate(real_idx, a_raw)
+            if self.loci_fir is not None:
+                self.loci_fir.accumulate(jv, av)
+        self.loci_raw.accumulate(real_idx, a_raw)
         keep = self.delay + 2
         if self._qbuf.shape[0] > keep:
             self._qbuf = self._qbuf[-keep:]
         self._qbuf_first = self.k + 1 - self._qbuf.shape[0]
         return out
 
-    def _accumulate(self, j_idx, a):
-        """Add epochs j_idx with i_b0 velocity increments a to the loci of eq. (3)-(6)."""
-        if self.j_start is None:
-            self.j_start = int(j_idx[0])
-            self.j = self.j_start
-        t_a = float(self.edge_time(self.j_start))
-        vi_end = coarse.velocity_locus_interval(t_a, self.edge_time(j_idx + 1), self.lat, self.lon, self.g)
-        vi_start = coarse.velocity_locus_interval(t_a, self.edge_time(j_idx), self.lat, self.lon, self.g)
-        v_edges = self.V + np.cumsum(a, axis=0)  # V~^ib0 at edges j+1
-        v_prev = np.vstack([self.V[None, :], v_edges[:-1]])
-        p_edges = self.P + np.cumsum(0.5 * (v_prev + v_edges) * self.dt, axis=0)
-        pi = coarse.position_locus_interval(t_a, self.edge_time(j_idx + 1), self.lat, self.lon, self.g)
-        self.B_g += coarse.wahba_outer(vi_end - vi_start, a)
-        r = vi_end - vi_start
-        self.M_g += coarse.wahba_outer(r, r)
-        self.M1_g += coarse.wahba_outer(r, r, self.edge_time(j_idx + 0.5))
-        self.B_v += coarse.wahba_outer(vi_end, v_edges)
-        self.B_p += coarse.wahba_outer(pi, p_edges)
-        self.V = v_edges[-1].copy()
-        self.P = p_edges[-1].copy()
-        self.j = int(j_idx[-1]) + 1
-        sel = ((j_idx + 1 - self.j_start) % self._hist_every) == 0
-        if np.any(sel):
-            self.hist_j.extend((j_idx[sel] + 1).tolist())
-            self.hist_V.extend(v_edges[sel].tolist())
+    @property
+    def loci(self) -> "Loci":
+        """The loci the coarse solution comes from now."""
+        f = self.loci_fir
+        return f if f is not None and f.data_s >= MIN_COARSE_DATA_S else self.loci_raw
 
     @property
     def data_s(self) -> float:
         """Seconds of data in the loci."""
-        return 0.0 if self.j_start is None else (self.j - self.j_start) * self.dt
+        return self.loci.data_s
 
     def solve(self, method: Optional[str] = None):
         """C_ib0^i from the loci so far, or None when there is too little data."""
         method = method or self.cfg.coarse_method
-        key = (self.j, method)
+        loci = self.loci
+        key = (loci is self.loci_fir, loci.j, method)
         if self._solve_cache is not None and self._solve_cache[0] == key:
             return self._solve_cache[1]
-        c = self._solve(method)
+        c = loci.solve(method)
         self._solve_cache = (key, c)
         return c
 
-    def _solve(self, method):
-        if self.data_s < MIN_COARSE_DATA_S:
-            return None
-        if method == "wahba_gravity":
-            return coarse.solve_wahba(self.B_g)
-        if method == "wahba_velocity":
-            return coarse.solve_wahba(self.B_v)
-        if method == "wahba_position":
-            return coarse.solve_wahba(self.B_p)
-        # paper (7): epochs t_k1 ~ t_k2 / 2 and t_k2 = now
-        if len(self.hist_j) < 2:
-            return None
-        t_a = float(self.edge_time(self.j_start))
-        target = self.j_start + (self.j - self.j_start) / 2.0
-        i1 = int(np.argmin(np.abs(np.asarray(self.hist_j) - target)))
-        vi = coarse.velocity_locus_interval(
-            t_a, self.edge_time(np.array([self.hist_j[i1], self.j])), self.lat, self.lon, self.g
-        )
-        return coarse.solve_two_epoch(
-            vi[0], vi[1], np.asarray(self.hist_V[i1]), self.V, orthonormal=(method == "two_epoch")
-        )
-
     def _fisher(self):
         var = (self.cfg.kf_accel_vrw_mps_rth / 60.0) ** 2 * self.dt
-        return (np.trace(self.M_g) * np.eye(3) - self.M_g) / var, var
+        m = self.loci.M_g
+        return (np.trace(m) * np.eye(3) - m) / var, var
 
     def misalignment_cov_n(self):
         """Cramér-Rao covariance [rad^2] of the gravity-locus fit's misalignment, resolved in
@@ -235,7 +261,8 @@ class Ib0Stage:
         up to T. Its heading row is the gyrocompass floor -eps_E / (Omega cos L), its tilt
         rows the drift since the fit's weighted mean time (measured: both to 1 %)."""
         info, var = self._fisher()
-        n1 = (np.trace(self.M1_g) * np.eye(3) - self.M1_g) / var
+        m1 = self.loci.M1_g
+        n1 = (np.trace(m1) * np.eye(3) - m1) / var
         t = float(self.edge_time(self.k))
         c = coarse.c_i_n(t, self.lat, self.lon)
         return c @ (np.linalg.solve(info, n1) - t * np.eye(3)) @ c.T @ np.asarray(c_b_n, dtype=float)

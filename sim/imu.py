@@ -17,7 +17,9 @@ import numpy as np
 from scipy.signal import lfilter
 
 from ..align.earth import G0
+from ..align.rotations import euler_from_dcm
 from .motion import kinematics
+from .vibration import PadVibration
 from .scenario import Scenario
 
 DPH = np.pi / 180.0 / 3600.0  # 1 °/h in rad/s
@@ -53,6 +55,7 @@ class SimulatedImu:
         self._gm_a = np.zeros(3)
         self.gyro_drift = np.asarray(scenario.gyro_drift_dph, dtype=float) * DPH
         self.accel_bias = np.asarray(scenario.accel_bias_ug, dtype=float) * UG
+        self.vibration = PadVibration(scenario, self.seed, self.dt)
 
     @property
     def done(self) -> bool:
@@ -60,7 +63,11 @@ class SimulatedImu:
 
     def truth_at(self, t):
         """True attitude at arbitrary times (the same closed form the samples come from)."""
-        kin = kinematics(np.atleast_1d(t), self.scenario, self.phases)
+        t = np.atleast_1d(t)
+        kin = kinematics(t, self.scenario, self.phases)
+        if self.vibration.on_resonance:
+            c = kin.c_b_n @ self.vibration.attitude(t)
+            return c, euler_from_dcm(c)
         return kin.c_b_n, kin.euler
 
     def _gauss_markov(self, rng, state, sigma, tau, n):
@@ -81,6 +88,11 @@ class SimulatedImu:
         self._k += n
         t = sc.t0_s + k * self.dt
         kin = kinematics(t, sc, self.phases)
+        c_b_n, euler, w_ib, f_b = kin.c_b_n, kin.euler, kin.omega_ib_b, kin.f_b
+        if self.vibration.active:
+            c_b_n, w_ib, f_b = self.vibration.apply(t, c_b_n, w_ib, f_b)
+            if self.vibration.on_resonance:
+                euler = euler_from_dcm(c_b_n)
         sq = np.sqrt(self.dt)
         g_noise = self._rng_gw.standard_normal((n, 3)) * sc.gyro_white_sigma_dph * DPH
         a_noise = self._rng_aw.standard_normal((n, 3)) * sc.accel_white_sigma_ug * UG
@@ -98,10 +110,10 @@ class SimulatedImu:
         accel_bias = self.accel_bias + gm_a
         return SimChunk(
             t=t,
-            gyro=kin.omega_ib_b + gyro_bias + g_noise,
-            accel=kin.f_b + accel_bias + a_noise,
-            c_b_n=kin.c_b_n,
-            euler=kin.euler,
+            gyro=w_ib + gyro_bias + g_noise,
+            accel=f_b + accel_bias + a_noise,
+            c_b_n=c_b_n,
+            euler=euler,
             gyro_bias=gyro_bias,
             accel_bias=accel_bias,
         )

@@ -86,6 +86,6 @@ def kinematics(t, sc: Scenario, phases) -> Kinematics:
     w_ib = w_nb + w_ie_b
     w_ib_dot = w_nb_dot - np.cross(w_nb, w_ie_b)
     r = np.asarray(sc.lever_arm_m, dtype=float)
-    g_n = earth.gravity_n(lat, sc.height_m)
+    g_n = earth.gravity_n(lat, sc.height_m) * (1.0 + sc.gravity_anomaly_ug * 1e-6 * earth.G0 / earth.normal_gravity(lat, sc.height_m))
     f_b = -(c_n_b @ g_n) + np.cross(w_ib_dot, r) + np.cross(w_ib, np.cross(w_ib, r))
     return Kinematics(t, e, c_b_n, w_nb, w_ib, w_ib_dot, f_b)

@@ -45,6 +45,17 @@ class Scenario:
     gyro_bias_tau_s: float = 300.0
     accel_bias_instability_ug: float = 0.0
     accel_bias_tau_s: float = 300.0
+    # the world differing from the aligner's model: gravity at the site minus normal gravity
+    # (an anomaly; positive = stronger) [µg]
+    gravity_anomaly_ug: float = 0.0
+    # pad vibration (sim/vibration.py): band-limited random specific force, each axis [mg RMS],
+    # and a structural resonance with coning (angular, about x and y in quadrature) and
+    # sculling (linear, in phase with the angle) content
+    vibration_rms_mg: float = 0.0
+    vibration_band_hz: tuple = (5.0, 50.0)
+    resonance_hz: float = 12.0
+    resonance_coning_urad: float = 0.0  # cone half-angle [µrad]
+    resonance_sculling_mg: float = 0.0  # linear acceleration amplitude [mg]
     # sampling
     rate_hz: float = 100.0
     duration_s: float = 900.0
@@ -71,6 +82,11 @@ class Scenario:
             raise ValueError("rate_hz must be in (0, 100000]")
         if self.duration_s <= 0:
             raise ValueError("duration_s must be positive")
+        lo, hi = self.vibration_band_hz
+        if self.vibration_rms_mg > 0 and not 0 < lo < hi < self.rate_hz / 2:
+            raise ValueError("vibration_band_hz must lie in (0, rate_hz/2)")
+        if (self.resonance_coning_urad or self.resonance_sculling_mg) and not 0 < self.resonance_hz < self.rate_hz / 2:
+            raise ValueError("resonance_hz must lie in (0, rate_hz/2)")
         if not -90.0 <= self.lat_deg <= 90.0:
             raise ValueError("lat_deg must be in [-90, 90]")
 
@@ -92,6 +108,27 @@ PRESETS = {
         gyro_white_sigma_dph=0.0,
         accel_white_sigma_ug=0.0,
     ),
+    # sensor grades beside the paper's navigation grade: constant errors of the stated size on
+    # every axis (signs mixed so no error hides in a symmetric case), white noise as ARW/VRW
+    "tactical": Scenario(
+        gyro_drift_dph=(1.0, -1.0, 1.0),
+        accel_bias_ug=(1000.0, -1000.0, 1000.0),
+        gyro_white_sigma_dph=0.0,
+        accel_white_sigma_ug=0.0,
+        gyro_arw_deg_rth=0.1,
+        accel_vrw_mps_rth=0.03,
+    ),
+    "mems": Scenario(
+        gyro_drift_dph=(10.0, -10.0, 10.0),
+        accel_bias_ug=(5000.0, -5000.0, 5000.0),
+        gyro_white_sigma_dph=0.0,
+        accel_white_sigma_ug=0.0,
+        gyro_arw_deg_rth=0.3,
+        accel_vrw_mps_rth=0.06,
+    ),
+    # the paper's IMU on a vibrating pad: 5 mg RMS from 5 to 50 Hz and a 12 Hz resonance
+    # (sampled at 200 Hz so that the band lies below the Nyquist frequency)
+    "vibration": Scenario(vibration_rms_mg=5.0, resonance_coning_urad=20.0, resonance_sculling_mg=2.0, rate_hz=200.0),
 }
 
 
