@@ -38,7 +38,8 @@ import numpy as np
 
 from . import coarse
 from .config import AlignConfig
-from .rotations import quat_from_rotvec, quat_to_dcm
+from . import stages
+from .rotations import dcm_from_rotvec, quat_from_rotvec, quat_to_dcm, rotvec_from_dcm
 from .solution import Event, ImuBatch, Solution, _FastBatch
 from .stages import DPH, MIN_COARSE_DATA_S, UG, FineStage, Ib0Stage, _propagate, _qmul
 from .strapdown import epoch_increments, rotation_since
@@ -533,6 +534,8 @@ class Aligner:
             return Solution(self._phase, t, t_rel, progress, ib0_att, nan3, nan3, nan3, nan3, nan3,
                             None, float("nan"), ib0_att, counters, self._counters["restarts"], self._motion_recent)
         c, sig_phi = self.fine.attitude(k, t_rel, q)
+        if ib0_att is not None and t_rel < self.config.heading_from_fit_until_s:
+            c, sig_phi = self._fit_heading(c, sig_phi, ib0_att)
         x = self.fine.kf.x
         p = self.fine.kf.P
         sig = np.sqrt(np.diag(p))
@@ -543,6 +546,26 @@ class Aligner:
             self.coarse_c_b_n, self.coarse_time, ib0_att, counters, self._counters["restarts"], self._motion_recent,
             p[7:10, 7:10] / DPH**2,
         )
+
+    def _fit_heading(self, c, sig_phi, ib0_att):
+        """Never output a heading worse than the best one held: on a few minutes of data the
+        i_b0 fit's heading beats the filter's slower gyrocompassing (measured: 1.1' against
+        1.4' RMS at 200 s, 1.4' against 1.7' at 300 s; the filter wins from ~600 s), so until
+        ``heading_from_fit_until_s`` the heading comes from the fit and the tilt from the
+        filter. The heading sigma is then the fit's Cramér-Rao bound plus the floor's share
+        of the sensor-error priors (which both solutions carry alike)."""
+        ib0 = self.ib0
+        cfg = self.config
+        a = stages.bias_to_misalignment(c, ib0.lat, ib0.g)
+        s_sens = np.array([cfg.kf_accel_bias_sigma0_ug * UG] * 2 + [cfg.kf_gyro_drift_sigma0_dph * DPH] * 3) ** 2
+        floor_var = float((a[2] * s_sens) @ a[2])
+        fit_var = float(ib0.misalignment_cov_n()[2, 2])
+        # turn the filter's attitude about the vertical onto the fit's heading
+        d_up = float(rotvec_from_dcm(ib0_att @ c.T)[2])
+        c = dcm_from_rotvec(np.array([0.0, 0.0, d_up])) @ c
+        sig = np.array(sig_phi, dtype=float)
+        sig[2] = math.sqrt(fit_var + floor_var)
+        return c, sig
 
     # ------------------------------------------------------------------ paper's final step
     def recompute_ib0_drift_compensated(self, gyro_drift_rad_s=None, method: Optional[str] = None):

@@ -82,6 +82,9 @@ class AlignConfig:
     # (0.3", measured), but so tight a prior keeps the filter from absorbing what its model
     # leaves out during the fine stage; 1" lets it reach the floors at 900 s
     kf_prior_tilt_extra_arcsec: float = 1.0
+    # output the i_b0 fit's heading up to this time since the start (it beats the filter's
+    # slower gyrocompassing on a few minutes of data; measured crossover 300-600 s)
+    heading_from_fit_until_s: float = 450.0
     # input checks
     max_gap_s: float = 0.05  # longer drop-outs restart the alignment
     max_rate_rad_s: float = 35.0  # beyond a sensor's full scale: the sample is garbage

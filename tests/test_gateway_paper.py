@@ -77,8 +77,8 @@ def test_final_attitude_matches_truth_within_the_core_bounds(paper_run):
     assert abs(e["pitch_arcsec"]) <= 3.0 and abs(e["roll_arcsec"]) <= 3.0
     assert abs(e["heading_arcmin"]) <= floor + 0.5
     # the same numbers as the core alone gives offline (float32 on the wire changes nothing visible)
-    assert e["pitch_arcsec"] == pytest.approx(2.14, abs=0.05) and e["roll_arcsec"] == pytest.approx(-2.06, abs=0.05)
-    assert e["heading_arcmin"] == pytest.approx(-1.025, abs=0.01)
+    assert e["pitch_arcsec"] == pytest.approx(2.03, abs=0.05) and e["roll_arcsec"] == pytest.approx(-2.19, abs=0.05)
+    assert e["heading_arcmin"] == pytest.approx(-0.99, abs=0.01)
 
 
 def test_vehicle_state_at_the_end(paper_run):

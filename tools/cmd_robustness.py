@@ -1,0 +1,58 @@
+"""``rocketalign robustness``: the core against a world that is not its model (issue table)."""
+
+from __future__ import annotations
+
+import json
+import time
+
+from . import robustness as rb
+
+
+def register(sub):
+    p = sub.add_parser("robustness", help="mismatch cases, durations, consistency of sigma (Monte Carlo)")
+    p.add_argument("--seeds", type=int, default=8, help="seeds per yaw (default 8)")
+    p.add_argument("--yaws", default="30,0", help="nominal yaws [deg] (default 30,0)")
+    p.add_argument("--durations", default=",".join(f"{d:g}" for d in rb.DURATIONS), help="alignment durations [s]")
+    p.add_argument("--cases", default="all", help="semicolon-separated case names, or 'all' (see --list)")
+    p.add_argument("--list", action="store_true", help="list the cases and exit")
+    p.add_argument("--json", metavar="OUT.json", help="write the table as JSON")
+    p.set_defaults(func=cmd_robustness)
+
+
+def cmd_robustness(args):
+    if args.list:
+        for k, (base, sc, told) in rb.CASES.items():
+            print(f"{k:32s} preset {base}, world {sc}, told {told}")
+        return 0
+    names = list(rb.CASES) if args.cases == "all" else [c.strip() for c in args.cases.split(";")]
+    for n in names:
+        if n not in rb.CASES:
+            raise ValueError(f"unknown case {n!r}; known: {list(rb.CASES)}")
+    yaws = tuple(float(x) for x in args.yaws.split(","))
+    durs = tuple(float(x) for x in args.durations.split(","))
+    seeds = range(1, args.seeds + 1)
+    t0 = time.perf_counter()
+    out = {}
+    print(f"{len(seeds)} seeds x yaws {yaws}; errors RMS (worst); bound excess > 0 fails; "
+          "2σ: share of attitude errors inside the reported 2σ (≥ 90 % wanted); NEES ≈ 1 is consistent")
+    print(f"{'case':32s} {'T[s]':>5s} {'pitch″':>13s} {'roll″':>13s} {'heading′':>13s} {'excess″/″/′':>17s} "
+          f"{'2σ':>5s} {'NEES':>5s} {'i_b0 / recomp. heading′':>24s}")
+    ok = True
+    for n in names:
+        res = rb.run_case(n, seeds, yaws, durs)
+        out[n] = {f"{d:g}": v for d, v in res.items()}
+        for d, v in res.items():
+            r, w, x = v["rms"], v["worst"], v["excess_worst"]
+            h = v["held_rms"]
+            flag = "" if max(x) <= 0 and v["within_2sigma"] >= 0.9 else "  <-- FAIL"
+            ok &= not flag
+            print(f"{n:32s} {d:5.0f} {r[0]:5.2f} ({w[0]:5.2f}) {r[1]:5.2f} ({w[1]:5.2f}) {r[2]:5.2f} ({w[2]:5.2f}) "
+                  f"{x[0]:+5.2f}/{x[1]:+5.2f}/{x[2]:+5.2f} {100 * v['within_2sigma']:4.0f}% {v['nees']:5.2f} "
+                  f"{h.get('ib0', [0, 0, float('nan')])[2]:10.2f} / {h.get('recomputed', [0, 0, float('nan')])[2]:5.2f}{flag}")
+        c = res[min(res, key=lambda d: abs(d - 120.0))]["coarse_worst"]
+        print(f"{'':32s} coarse worst {c[0]:.2f}″ {c[1]:.2f}″ {c[2]:.2f}′ (bound 5″ / 4′)")
+    print(f"done in {time.perf_counter() - t0:.0f} s; {'all bounds met' if ok else 'some bounds NOT met (marked)'}")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(out, f, indent=1, default=float)
+    return 0
