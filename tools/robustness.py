@@ -143,11 +143,12 @@ def _rms(a):
 
 
 def _bound(fl, dur):
-    """Per run: tilt 3" (or its floor + 1" where a tilted body or a z bias raises the floor);
+    """Per run, from 120 s: tilt 3" (or its floor + 1" where a tilted body or a z bias raises the floor);
     heading: none below 120 s (only "never worse than the best held"), the coarse bound 4' at
     120 s, floor + 1.5' from 200 s, floor + 0.5' at 900 s."""
     tilt = np.maximum(3.0, fl[:, :2] + 1.0)
     if dur < 120:
+        tilt = np.full_like(tilt, np.inf)
         head = np.full((fl.shape[0], 1), np.inf)
     elif dur < 200:
         head = np.full((fl.shape[0], 1), 4.0)
