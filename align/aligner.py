@@ -460,10 +460,18 @@ class Aligner:
                 self.coarse_time = t
                 self.fine = FineStage(self.config, self.ib0, c)
                 self._set_phase("fine", t)
+                self._check_heading(t)
         if self.fine is not None and k >= self.k_aligned and self._phase == "fine":
             self._set_phase("aligned", t)
+            self._check_heading(t)
             if self.config.after_alignment == "propagate":
                 self._enter_nav()
+
+    def _check_heading(self, t):
+        sol = self.solution()
+        if not sol.heading_observable:
+            self._event(t, "fault", f"heading not observable: 1σ {math.degrees(sol.attitude_sigma_rad[2]):.1f}° > "
+                                    f"{self.config.heading_sigma_limit_deg:g}°")
 
     def _enter_nav(self):
         """Freeze the estimates; from now on propagate with the drift removed."""
@@ -524,7 +532,7 @@ class Aligner:
                 self._phase, t, t_rel, 1.0, c, f.attitude_sigma_rad,
                 f.gyro_drift_dph, f.gyro_drift_sigma_dph, f.accel_bias_ug, f.accel_bias_sigma_ug,
                 self.coarse_c_b_n, self.coarse_time, f.ib0_c_b_n, counters, self._counters["restarts"],
-                self._motion_recent, f.gyro_drift_cov_dph2,
+                self._motion_recent, f.gyro_drift_cov_dph2, f.heading_observable,
             )
         q = carried(ib0.q)
         c_ib0 = ib0.solve()
@@ -534,8 +542,13 @@ class Aligner:
             return Solution(self._phase, t, t_rel, progress, ib0_att, nan3, nan3, nan3, nan3, nan3,
                             None, float("nan"), ib0_att, counters, self._counters["restarts"], self._motion_recent)
         c, sig_phi = self.fine.attitude(k, t_rel, q)
-        if ib0_att is not None and t_rel < self.config.heading_from_fit_until_s:
+        sig_phi = np.maximum(sig_phi, self._floor_sigma(c))
+        heading_ok = bool(sig_phi[2] <= math.radians(self.config.heading_sigma_limit_deg))
+        # a heading the filter cannot observe is the fit's (the filter's linear model with a
+        # heading degrees off only adds its own error to the floor)
+        if ib0_att is not None and (t_rel < self.config.heading_from_fit_until_s or not heading_ok):
             c, sig_phi = self._fit_heading(c, sig_phi, ib0_att)
+            sig_phi = np.maximum(sig_phi, self._floor_sigma(c))
         x = self.fine.kf.x
         p = self.fine.kf.P
         sig = np.sqrt(np.diag(p))
@@ -544,8 +557,22 @@ class Aligner:
         return Solution(
             self._phase, t, t_rel, progress, c, sig_phi, x[7:10] / DPH, sig[7:10] / DPH, acc, acc_s,
             self.coarse_c_b_n, self.coarse_time, ib0_att, counters, self._counters["restarts"], self._motion_recent,
-            p[7:10, 7:10] / DPH**2,
+            p[7:10, 7:10] / DPH**2, heading_ok,
         )
+
+    def _prior_floor_cov(self, c):
+        """Covariance of the misalignment the unobservable sensor errors leave (the floors of
+        floors.py with the filter's sensor-error priors), for attitude c."""
+        cfg = self.config
+        a = stages.bias_to_misalignment(c, self.ib0.lat, self.ib0.g)
+        s_sens = np.array([cfg.kf_accel_bias_sigma0_ug * UG] * 2 + [cfg.kf_gyro_drift_sigma0_dph * DPH] * 3) ** 2
+        return (a * s_sens) @ a.T
+
+    def _floor_sigma(self, c):
+        """No reported sigma goes below what the unobservable sensor errors leave: on a fixed
+        base no filter can learn them (a filter that seems to, as one with a degrees-wrong
+        heading does, is fooling itself)."""
+        return np.sqrt(np.diag(self._prior_floor_cov(c)))
 
     def _fit_heading(self, c, sig_phi, ib0_att):
         """Never output a heading worse than the best one held: on a few minutes of data the
@@ -555,10 +582,7 @@ class Aligner:
         filter. The heading sigma is then the fit's Cramér-Rao bound plus the floor's share
         of the sensor-error priors (which both solutions carry alike)."""
         ib0 = self.ib0
-        cfg = self.config
-        a = stages.bias_to_misalignment(c, ib0.lat, ib0.g)
-        s_sens = np.array([cfg.kf_accel_bias_sigma0_ug * UG] * 2 + [cfg.kf_gyro_drift_sigma0_dph * DPH] * 3) ** 2
-        floor_var = float((a[2] * s_sens) @ a[2])
+        floor_var = float(self._prior_floor_cov(c)[2, 2])
         fit_var = float(ib0.misalignment_cov_n()[2, 2])
         # turn the filter's attitude about the vertical onto the fit's heading
         d_up = float(rotvec_from_dcm(ib0_att @ c.T)[2])

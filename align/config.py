@@ -39,6 +39,17 @@ KF_VERTICAL = ("zero", "free")
 KF_PRIORS = ("coarse", "fixed")
 
 
+#: the filter's sensor-error model for each grade of IMU (priors 2x the grade's stated
+#: constant errors, so that a bias of the stated size is inside 1 sigma's reach)
+SENSOR_GRADES = {
+    "navigation": {},  # the paper's IMU: the defaults below
+    "tactical": dict(kf_accel_bias_sigma0_ug=2000.0, kf_gyro_drift_sigma0_dph=2.0,
+                     kf_gyro_arw_deg_rth=0.1, kf_accel_vrw_mps_rth=0.03),
+    "mems": dict(kf_accel_bias_sigma0_ug=10000.0, kf_gyro_drift_sigma0_dph=20.0,
+                 kf_gyro_arw_deg_rth=0.3, kf_accel_vrw_mps_rth=0.06),
+}
+
+
 @dataclass
 class AlignConfig:
     # site (of the IMU)
@@ -85,6 +96,9 @@ class AlignConfig:
     # output the i_b0 fit's heading up to this time since the start (it beats the filter's
     # slower gyrocompassing on a few minutes of data; measured crossover 300-600 s)
     heading_from_fit_until_s: float = 450.0
+    # a heading whose 1-sigma exceeds this is declared not observable (flag, event, sigma):
+    # with a tactical or MEMS gyro the east drift's floor eps_E / (Omega cos L) is degrees
+    heading_sigma_limit_deg: float = 5.0
     # input checks
     max_gap_s: float = 0.05  # longer drop-outs restart the alignment
     max_rate_rad_s: float = 35.0  # beyond a sensor's full scale: the sample is garbage
@@ -94,6 +108,13 @@ class AlignConfig:
     time_reset_samples: int = 50  # this many consecutive backward stamps = the source restarted
     max_abs_lat_deg: float = 80.0  # gyrocompassing degenerates towards the poles
     history_max_s: float = 7200.0  # increments kept for the drift-compensated recomputation
+
+    def for_grade(self, grade: str) -> "AlignConfig":
+        """These settings with the filter's sensor model of an IMU grade (SENSOR_GRADES)."""
+        try:
+            return self.replace(**SENSOR_GRADES[grade])
+        except KeyError:
+            raise ValueError(f"unknown sensor grade {grade!r}; known: {sorted(SENSOR_GRADES)}") from None
 
     def replace(self, **kw) -> "AlignConfig":
         c = dataclasses.replace(self, **kw)

@@ -78,6 +78,9 @@ class Solution:
     restarts: int
     motion: bool
     gyro_drift_cov_dph2: np.ndarray = field(default_factory=lambda: np.full((3, 3), np.nan))
+    #: False when the heading's 1-sigma exceeds the configured limit: the heading is then
+    #: only as good as its sigma says (never a confident wrong heading)
+    heading_observable: bool = True
 
     @property
     def valid(self) -> bool:
@@ -142,4 +145,5 @@ class Solution:
             "counters": dict(self.counters),
             "restarts": self.restarts,
             "motion": self.motion,
+            "heading_observable": self.heading_observable,
         }

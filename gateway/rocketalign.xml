@@ -55,6 +55,9 @@
       <entry value="64" name="ROCKETALIGN_STATUS_SIGNING">
         <description>MAVLink 2 signing is active on outgoing frames.</description>
       </entry>
+      <entry value="128" name="ROCKETALIGN_STATUS_HEADING_UNOBSERVABLE">
+        <description>The heading's 1-sigma (attitude_sigma[2]) exceeds the configured limit: the heading is not observable with this IMU's gyro drift; use it only within that sigma.</description>
+      </entry>
     </enum>
   </enums>
   <messages>

@@ -264,7 +264,8 @@ class Vehicle:
                 | (ml.ROCKETALIGN_STATUS_ACCEL_HEALTHY if h["accel"] else 0)
                 | (ml.ROCKETALIGN_STATUS_MOTION if sol is not None and sol.motion else 0)
                 | (ml.ROCKETALIGN_STATUS_PARAMS_PENDING if gw.params_pending else 0)
-                | (ml.ROCKETALIGN_STATUS_SIGNING if gw.signing is not None else 0))
+                | (ml.ROCKETALIGN_STATUS_SIGNING if gw.signing is not None else 0)
+                | (ml.ROCKETALIGN_STATUS_HEADING_UNOBSERVABLE if sol is not None and not sol.heading_observable else 0))
 
     def align_status(self, sol):
         c = self.gw.aligner.counters

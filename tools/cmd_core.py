@@ -32,6 +32,8 @@ def register(sub):
     p.add_argument("--height", type=float, metavar="M", help="height [m]")
     p.add_argument("--lever-arm", metavar="X,Y,Z", help="sway centre to IMU, body axes [m]")
     p.add_argument("--duration", type=float, metavar="S", help="alignment duration [s] (default: 900 or the file)")
+    p.add_argument("--grade", choices=("navigation", "tactical", "mems"),
+                   help="the IMU's grade: the filter's sensor-error model (default: the config's)")
     p.add_argument("--json", metavar="OUT.json", help="write the result as JSON ('-' for stdout)")
     p.add_argument("--truth", choices=("auto", "off"), default="auto", help="compare with FILE.truth.* if present")
     add_config_arg(p)
@@ -65,6 +67,8 @@ def cmd_sim(args):
 def align_settings(args, n_duration=None):
     """AlignConfig from --config, then the explicit site/lever-arm options."""
     cfg = load_config(args.config).align
+    if getattr(args, "grade", None):
+        cfg = cfg.for_grade(args.grade)
     over = {}
     if args.lat is not None:
         over["lat_deg"] = args.lat

@@ -34,6 +34,8 @@ CASES = {
     "latitude 70°": ("paper", {"lat_deg": 70.0}, {}),
     "tilted 5° (pitch 3° roll 4°)": ("paper", {"pitch0_deg": 3.0, "roll0_deg": 4.0}, {}),
     "pad vibration": ("vibration", {}, {}),
+    "tactical IMU": ("tactical", {}, {"grade": "tactical"}),
+    "MEMS IMU": ("mems", {}, {"grade": "mems"}),
     "all together": (
         "vibration",
         {"accel_bias_ug": (10.0, 10.0, 2000.0), "gravity_anomaly_ug": 200.0, "lat_deg": 60.0,
@@ -53,6 +55,8 @@ def _rot10(r):
 def told_config(sc, told: dict, duration_s: float):
     cfg = align_config_for(sc)
     over = dict(told)
+    if "grade" in over:
+        cfg = cfg.for_grade(over.pop("grade"))
     la = over.get("lever_arm_m")
     if la == "rot10":
         over["lever_arm_m"] = _rot10(sc.lever_arm_m)
@@ -126,7 +130,7 @@ def summarise(rows, durations):
         res[dur] = {
             "rms": _rms(e), "worst": np.abs(e).max(0).tolist(),
             "floor_max": fl.max(0).tolist(),
-            "excess_worst": (np.abs(e) - _bound(fl, dur)).max(0).tolist(),
+            "excess_worst": _excess(e, fl, dur, rows),
             "within_2sigma": float(within.mean()),
             "within_2sigma_axes": within.mean(0).tolist(),
             "nees": float(np.mean(np.sum((phi / sig) ** 2, axis=1)) / 3.0),
@@ -136,6 +140,15 @@ def summarise(rows, durations):
             "n": len(rows),
         }
     return res
+
+
+def _excess(e, fl, dur, rows):
+    """Worst error beyond its bound per axis; a heading declared not observable on every run is
+    held only to its sigma (the 2-sigma share), not to a bound."""
+    x = (np.abs(e) - _bound(fl, dur)).max(0)
+    if all(not r[3][dur]["heading_observable"] for r in rows):
+        x[2] = -np.inf
+    return x.tolist()
 
 
 def _rms(a):
