@@ -72,9 +72,10 @@ def test_final_attitude_meets_bounds_and_sits_on_the_floors(paper_cases, yaw):
         assert abs(e["heading_arcmin"]) <= floor["heading_arcmin"] + 0.5, (seed, e)
         # and against the theory: the signed errors are the floors' prediction
         x = expected_errors(sc)
-        assert e["pitch_arcsec"] == pytest.approx(x["pitch_arcsec"], abs=0.6), (seed, e, x)
-        assert e["roll_arcsec"] == pytest.approx(x["roll_arcsec"], abs=0.6), (seed, e, x)
-        assert e["heading_arcmin"] == pytest.approx(x["heading_arcmin"], abs=0.3), (seed, e, x)
+        # measured: within 0.25" / 0.19" / 0.20' of what the floors predict on these 16 runs
+        assert e["pitch_arcsec"] == pytest.approx(x["pitch_arcsec"], abs=0.35), (seed, e, x)
+        assert e["roll_arcsec"] == pytest.approx(x["roll_arcsec"], abs=0.35), (seed, e, x)
+        assert e["heading_arcmin"] == pytest.approx(x["heading_arcmin"], abs=0.25), (seed, e, x)
 
 
 @pytest.mark.parametrize("yaw", [30.0, 0.0])
@@ -83,7 +84,8 @@ def test_coarse_alignment_at_120s(paper_cases, yaw):
         e = paper_cases[(seed, yaw)]["coarse"]
         assert paper_cases[(seed, yaw)]["sol"].coarse_time_s == pytest.approx(120.0)
         assert abs(e["heading_arcmin"]) <= 4.0, (seed, e)
-        assert abs(e["pitch_arcsec"]) <= 5.0 and abs(e["roll_arcsec"]) <= 5.0, (seed, e)
+        # the issue's bound is 5"; measured worst 2.84" / 1.73"
+        assert abs(e["pitch_arcsec"]) <= 3.2 and abs(e["roll_arcsec"]) <= 3.2, (seed, e)
 
 
 @pytest.mark.parametrize("yaw", [30.0, 0.0])
@@ -95,13 +97,17 @@ def test_drift_estimates(paper_cases, yaw):
         # observable: the north component, within 0.001 °/h of truth by 720 s
         north = c["c720"][1]
         assert abs(north @ (s720.gyro_drift_dph - truth)) < 0.001, seed
-        # every estimate within 3 sigma of truth
-        assert np.all(np.abs(s.gyro_drift_dph - truth) <= 3 * s.gyro_drift_sigma_dph), seed
-        # the unobservable east component is reported as such: its sigma stays near the prior
+        # every body-axis estimate within 2 sigma of truth (measured 1.25 sigma at worst)
+        assert np.all(np.abs(s.gyro_drift_dph - truth) <= 2 * s.gyro_drift_sigma_dph), seed
         enu, enu_sig = s.gyro_drift_enu()
-        assert enu_sig[0] > 0.95 * 0.02, seed  # east: the prior, nothing learned
-        assert enu_sig[1] < 0.1 * 0.02, seed  # north: pinned down
-        assert abs(enu[1] - (c["c900"] @ truth)[1]) < 0.001
+        enu_truth = c["c900"] @ truth
+        # east: unobservable. Nothing is learned: the estimate stays at the prior mean (0, far
+        # from the truth of 0.004-0.014 °/h) and the sigma at the prior, which covers the truth
+        assert abs(enu[0]) < 0.002 and enu_sig[0] > 0.95 * 0.02 and abs(enu_truth[0]) < enu_sig[0], seed
+        # north: pinned down, and the error inside 3 of its own small sigmas (measured 1.2)
+        assert enu_sig[1] < 0.1 * 0.02 and abs(enu[1] - enu_truth[1]) <= 3 * enu_sig[1], seed
+        # up: weakly observable (sigma 0.87 of the prior); error within 2 sigma (measured 1.07)
+        assert enu_sig[2] < 0.95 * 0.02 and abs(enu[2] - enu_truth[2]) <= 2 * enu_sig[2], seed
         # the accelerometer biases are not separable from tilt: sigma stays near the prior
         assert np.all(s.accel_bias_sigma_ug[:2] > 0.9 * 20.0)
 

@@ -52,8 +52,9 @@ def test_align_a_foreign_file(tmp_path):
     assert main(["align", str(p), "--lat", "45", "--lon", "7", "--lever-arm", "0,0,0", "--json", str(js)]) == 0
     r = json.loads(js.read_text())
     assert "errors" not in r
-    assert abs(r["attitude"]["pitch_deg"]) < 2e-3 and abs(r["attitude"]["roll_deg"]) < 2e-3
-    assert min(r["attitude"]["heading_deg"], 360 - r["attitude"]["heading_deg"]) < 0.1
+    # error-free data: measured 7.5e-5" / 2.7e-6" / 2e-7'; allowed 0.01" and 0.001'
+    assert abs(r["attitude"]["pitch_deg"]) * 3600 < 0.01 and abs(r["attitude"]["roll_deg"]) * 3600 < 0.01
+    assert min(r["attitude"]["heading_deg"], 360 - r["attitude"]["heading_deg"]) * 60 < 0.001
 
 
 def test_bad_csv_files_give_clear_errors(tmp_path, capsys):

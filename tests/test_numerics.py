@@ -104,11 +104,16 @@ def test_full_lever_arm_removes_the_whole_of_equation_9():
     w = with_arm.omega_ib_b
     r = np.asarray(sc.lever_arm_m)
     assert np.allclose(lever_arm_centrifugal(w, r), w * (w @ r)[:, None] - r * (w * w).sum(1)[:, None])
-    assert np.allclose(
-        with_arm.f_b - centre.f_b,
-        lever_arm_tangential(with_arm.omega_ib_b_dot, r) + lever_arm_centrifugal(w, r),
-        atol=1e-12,
-    )
+    # ... against the independent generator's lever-arm acceleration (the IMU's inertial
+    # acceleration by differentiation, no cross products): equal to 2e-7 m/s^2, the
+    # Omega x (Omega x r) that eq. (9) with omega_ib counts and the rigid earth cancels;
+    # the terms themselves are ~0.2 m/s^2
+    from rocketalign.sim.independent import IndependentPad
+
+    arm = IndependentPad(sc, 4).specific_force_b(t) - IndependentPad(sc.replace(lever_arm_m=(0.0, 0.0, 0.0)), 4).specific_force_b(t)
+    eq9 = lever_arm_tangential(with_arm.omega_ib_b_dot, r) + lever_arm_centrifugal(w, r)
+    assert np.abs(eq9).max() > 0.1
+    assert np.abs(arm - eq9).max() < 3e-7
 
 
 def test_epoch_edges_between_samples_and_irregular_sampling():
@@ -214,3 +219,26 @@ def test_observability_fixed_base_rank_7_and_what_sway_adds():
     assert np.all(deg_fixed[[0, 1, 4]] > 0.9)  # velocities and heading well observed
     assert np.all(deg_fixed[5:7] < 0.05)  # accelerometer biases: not separable from tilt
     assert np.all(np.abs(deg_sway - deg_fixed) < 0.01)  # sway adds almost nothing
+
+
+def test_system_matrix_with_velocity_against_the_full_error_dynamics():
+    """F at V != 0 against the standard ENU error model (Titterton & Weston 12.3, no position
+    error states): dV' = f x phi - (2 w_ie + w_en) x dV - d(w_en) x V + C nabla,
+    phi' = phi x w_in + d(w_en) - C eps, with w_en = (-Vn/Rm, Ve/Rn, Ve tanL/Rn)."""
+    c = dcm_from_euler(np.radians([0.1, -0.05, 30.0]))
+    f_n = np.array([1e-3, -2e-3, G])
+    v = np.array([3.0, -2.0, 0.5])
+    f = system_matrix(LAT, 100.0, c, f_n, v_n=v)
+    rm, rn = earth.radii_of_curvature(LAT)
+    rm, rn = rm + 100.0, rn + 100.0
+    tl = math.tan(LAT)
+    w_ie = earth.omega_ie_n(LAT)
+    w_en = np.array([-v[1] / rm, v[0] / rn, v[0] * tl / rn])
+    rng = np.random.default_rng(5)
+    for _ in range(5):
+        x = rng.normal(size=10) * np.r_[1e-2, 1e-2, 1e-5, 1e-5, 1e-3, 1e-4, 1e-4, 1e-7, 1e-7, 1e-7]
+        dv3, phi, nab, eps = np.r_[x[:2], 0.0], x[2:5], np.r_[x[5:7], 0.0], x[7:]
+        d_wen = np.array([-dv3[1] / rm, dv3[0] / rn, dv3[0] * tl / rn])
+        dv_dot = np.cross(f_n, phi) - np.cross(2 * w_ie + w_en, dv3) - np.cross(d_wen, v) + c @ nab
+        phi_dot = np.cross(phi, w_ie + w_en) + d_wen - c @ eps
+        assert np.allclose(f @ x, np.r_[dv_dot[:2], phi_dot, np.zeros(5)], rtol=1e-9, atol=1e-18)
