@@ -566,7 +566,10 @@ class Aligner:
         cfg = self.config
         a = stages.bias_to_misalignment(c, self.ib0.lat, self.ib0.g)
         s_sens = np.array([cfg.kf_accel_bias_sigma0_ug * UG] * 2 + [cfg.kf_gyro_drift_sigma0_dph * DPH] * 3) ** 2
-        return (a * s_sens) @ a.T
+        # the z bias, through the third column of C_b^n (phi_E = -nabla_N/g, phi_N = nabla_E/g, ...)
+        lat, g = self.ib0.lat, self.ib0.g
+        a_z = np.array([-c[1, 2], c[0, 2], math.tan(lat) * c[0, 2]]) / g
+        return (a * s_sens) @ a.T + np.outer(a_z, a_z) * (cfg.accel_bias_z_sigma_ug * UG) ** 2
 
     def _floor_sigma(self, c):
         """No reported sigma goes below what the unobservable sensor errors leave: on a fixed

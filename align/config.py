@@ -43,9 +43,9 @@ KF_PRIORS = ("coarse", "fixed")
 #: constant errors, so that a bias of the stated size is inside 1 sigma's reach)
 SENSOR_GRADES = {
     "navigation": {},  # the paper's IMU: the defaults below
-    "tactical": dict(kf_accel_bias_sigma0_ug=2000.0, kf_gyro_drift_sigma0_dph=2.0,
+    "tactical": dict(kf_accel_bias_sigma0_ug=2000.0, accel_bias_z_sigma_ug=2000.0, kf_gyro_drift_sigma0_dph=2.0,
                      kf_gyro_arw_deg_rth=0.1, kf_accel_vrw_mps_rth=0.03),
-    "mems": dict(kf_accel_bias_sigma0_ug=10000.0, kf_gyro_drift_sigma0_dph=20.0,
+    "mems": dict(kf_accel_bias_sigma0_ug=10000.0, accel_bias_z_sigma_ug=10000.0, kf_gyro_drift_sigma0_dph=20.0,
                  kf_gyro_arw_deg_rth=0.3, kf_accel_vrw_mps_rth=0.06),
 }
 
@@ -78,6 +78,11 @@ class AlignConfig:
     kf_tilt_sigma0_arcsec: float = 20.0
     kf_heading_sigma0_deg: float = 1.0
     kf_accel_bias_sigma0_ug: float = 20.0
+    # the z accelerometer bias is not a filter state (it is inseparable from gravity); on a
+    # tilted body it projects into the level axes, and the reported sigma counts it with this
+    # 1-sigma: the top of the range of real IMUs (0.1-2 mg), since nothing on the pad can
+    # tell which one this is (set it to the IMU's data sheet to tighten a tilted body's sigma)
+    accel_bias_z_sigma_ug: float = 2000.0
     kf_gyro_drift_sigma0_dph: float = 0.02
     kf_gyro_arw_deg_rth: float = 1e-4
     kf_accel_vrw_mps_rth: float = 3e-3

@@ -15,6 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import earth
+from .rotations import dcm_from_rotvec, euler_from_dcm, wrap_pi
 
 
 def misalignment_floor(accel_bias_n, gyro_drift_n, lat_rad, g):
@@ -27,6 +28,17 @@ def misalignment_floor(accel_bias_n, gyro_drift_n, lat_rad, g):
 def tilt_floor_body(accel_bias_b, g):
     """Pitch and roll floors |nabla_y|/g and |nabla_x|/g [rad] (body axes, near-level body)."""
     return np.abs(np.array([accel_bias_b[1], accel_bias_b[0]])) / g
+
+
+def attitude_floor(c_b_n, accel_bias_b, gyro_drift_b, lat_rad, g):
+    """Signed floors of the Euler errors [pitch, roll, yaw] [rad] for a body at any attitude:
+    the misalignment of :func:`misalignment_floor` for all three bias axes resolved in n (so
+    a z bias on a tilted body counts: 2 mg at 4° of roll is 29"), turned into Euler
+    differences of C~ = (I - [phi x]) C."""
+    c = np.asarray(c_b_n, dtype=float)
+    phi = misalignment_floor(c @ np.asarray(accel_bias_b, dtype=float), c @ np.asarray(gyro_drift_b, dtype=float), lat_rad, g)
+    c_est = dcm_from_rotvec(-phi) @ c
+    return wrap_pi(euler_from_dcm(c_est) - euler_from_dcm(c))
 
 
 def heading_floor(accel_bias_n, gyro_drift_n, lat_rad, g):

@@ -23,7 +23,8 @@ def scenario_floors(sc: Scenario) -> dict:
     eps_n = c @ (np.asarray(sc.gyro_drift_dph) * DPH)
     nab_b = np.asarray(sc.accel_bias_ug) * UG
     nab_n = c @ nab_b
-    tilt = floors.tilt_floor_body(nab_b, g) / ARCSEC
+    # for the body as it stands (a z bias on a tilted body counts); = |nabla_y|/g, |nabla_x|/g level
+    tilt = np.abs(floors.attitude_floor(c, nab_b, np.asarray(sc.gyro_drift_dph) * DPH, lat, g)[:2]) / ARCSEC
     head = floors.heading_floor(nab_n, eps_n, lat, g) / ARCSEC / 60.0
     return {
         "pitch_arcsec": float(tilt[0]),
