@@ -208,7 +208,9 @@ class Ib0Stage:
             out = (jv, av, self.q_at_edges(jv), self.q_at_edges(jv + 1))
             if self.loci_fir is not None:
                 self.loci_fir.accumulate(jv, av)
-        self.loci_raw.accumulate(real_idx, a_raw)
+        if self.loci_fir is None or self.loci_fir.data_s < MIN_COARSE_DATA_S:
+            # (once the filtered loci are in use the raw ones are never read again)
+            self.loci_raw.accumulate(real_idx, a_raw)
         keep = self.delay + 2
         if self._qbuf.shape[0] > keep:
             self._qbuf = self._qbuf[-keep:]
