@@ -9,6 +9,7 @@ V~^ib0 = C_i^ib0 V^i. Three solvers:
 
 * :func:`solve_two_epoch` is the paper's (7), from two epochs t_k1 < t_k2; the result is not
   orthonormal, and we offer its nearest rotation as well.
+* :func:`solve_two_epoch_triad` makes (7) a rotation by TRIAD anchored on the later epoch.
 * :func:`solve_wahba` is the orthonormal optimum over many epochs (Wahba's problem, solved by
   SVD as scipy's ``Rotation.align_vectors`` does), fed with accumulated outer products so a
   stream needs O(1) memory.
@@ -106,6 +107,23 @@ def solve_two_epoch(v1_i, v2_i, v1_ib0, v2_ib0, orthonormal: bool = False):
     # rows of (6) transposed: V^T C_ib0^i = V~^T, so (7) is C_ib0^i = A^{-1} B
     c = np.linalg.solve(a, b)
     return orthonormalize(c) if orthonormal else c
+
+
+def solve_two_epoch_triad(v1_i, v2_i, v1_ib0, v2_ib0):
+    """C_ib0^i from the paper's two epochs (7) made a rotation by TRIAD anchored on the later
+    epoch: V(t_k2) is matched exactly, V(t_k1) only fixes the rotation about it. The nearest
+    rotation (SVD) of (7) spreads the ill-conditioned third row (the cross product of two
+    nearly parallel vectors) into the tilt; TRIAD keeps the tilt on the better measured
+    vector, the one that carries the most integrated gravity."""
+
+    def triad(a, b):
+        t1 = a / np.linalg.norm(a)
+        t2 = np.cross(a, b)
+        t2 = t2 / np.linalg.norm(t2)
+        return np.stack([t1, t2, np.cross(t1, t2)], -1)
+
+    return triad(np.asarray(v2_i, float), np.asarray(v1_i, float)) @ triad(
+        np.asarray(v2_ib0, float), np.asarray(v1_ib0, float)).T
 
 
 def wahba_outer(ref_i, obs_ib0, weights=None):

@@ -32,7 +32,7 @@ def dataclass_to_dict(obj) -> dict:
     return {k: (list(v) if isinstance(v, tuple) else v) for k, v in d.items() if v is not None}
 
 
-COARSE_METHODS = ("wahba_gravity", "wahba_velocity", "wahba_position", "two_epoch", "two_epoch_raw")
+COARSE_METHODS = ("wahba_gravity", "wahba_velocity", "wahba_position", "two_epoch", "two_epoch_triad", "two_epoch_raw")
 FIR_FRAMES = ("ib0", "body", "off")
 AFTER_ALIGNMENT = ("propagate", "continue")
 KF_VERTICAL = ("zero", "free")

@@ -115,6 +115,8 @@ class Loci:
         vi = coarse.velocity_locus_interval(
             t_a, st.edge_time(np.array([self.hist_j[i1], self.j])), st.lat, st.lon, st.g
         )
+        if method == "two_epoch_triad":
+            return coarse.solve_two_epoch_triad(vi[0], vi[1], np.asarray(self.hist_V[i1]), self.V)
         return coarse.solve_two_epoch(
             vi[0], vi[1], np.asarray(self.hist_V[i1]), self.V, orthonormal=(method == "two_epoch")
         )

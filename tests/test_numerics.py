@@ -140,6 +140,31 @@ def test_two_epoch_solution_is_exact_on_exact_loci():
     got = coarse.solve_two_epoch(vi[0], vi[1], vb[0], vb[1])
     assert np.allclose(got, c, atol=1e-9)
     assert np.allclose(coarse.solve_two_epoch(vi[0], vi[1], vb[0], vb[1], orthonormal=True), c, atol=1e-9)
+    assert np.allclose(coarse.solve_two_epoch_triad(vi[0], vi[1], vb[0], vb[1]), c, atol=1e-9)
+
+
+def test_two_epoch_triad_keeps_the_tilt_the_svd_spreads():
+    """Paper's (7) on the simulated pad at 120 s: TRIAD anchored on V(t_k2) gives the tilt of
+    the Wahba fit (measured 2.4"/1.5" RMS, 3.0" worst over 16 runs), the SVD's nearest
+    rotation 9-33" RMS."""
+    from rocketalign.align.aligner import Aligner
+    from rocketalign.sim.imu import SimulatedImu
+    from rocketalign.tools.common import align_config_for
+    from rocketalign.tools.report import attitude_errors
+
+    for seed, yaw in ((1, 30.0), (2, 0.0)):
+        sc = preset("paper", yaw0_deg=yaw, duration_s=121.0)
+        imu = SimulatedImu(sc, seed)
+        d = imu.next_chunk(imu.n_total)
+        e = {}
+        for m in ("two_epoch_triad", "two_epoch"):
+            al = Aligner(align_config_for(sc).replace(alignment_duration_s=120.0, coarse_method=m))
+            al.push(d.t, d.gyro, d.accel)
+            s = al.solution()
+            e[m] = attitude_errors(s.coarse_c_b_n, imu.truth_at(s.coarse_time_s)[0][0])
+        tri, svd = e["two_epoch_triad"], e["two_epoch"]
+        assert abs(tri["pitch_arcsec"]) < 3.2 and abs(tri["roll_arcsec"]) < 3.2, tri
+        assert max(abs(svd["pitch_arcsec"]), abs(svd["roll_arcsec"])) > 2 * max(abs(tri["pitch_arcsec"]), abs(tri["roll_arcsec"]))
 
 
 def test_wahba_matches_scipy_align_vectors():

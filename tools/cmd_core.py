@@ -100,7 +100,7 @@ def truth_function(t_truth, quat):
 
 
 def run_and_report(aligner, args, truth_at=None, scenario=None, extra=None):
-    sol = aligner.solution()
+    sol = aligner.solution(latest=True)  # carried on to the last sample, as the gateway does
     errors = report.solution_errors(sol, truth_at, scenario) if truth_at is not None else None
     print(report.format_solution(sol, errors))
     out = sol.to_dict()

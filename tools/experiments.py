@@ -224,6 +224,7 @@ DESIGN_VARIANTS = {
     "coarse: Wahba on the velocity locus": dict(coarse_method="wahba_velocity"),
     "coarse: Wahba on the position locus": dict(coarse_method="wahba_position"),
     "coarse: paper eq. (7), orthonormalised": dict(coarse_method="two_epoch"),
+    "coarse: paper eq. (7), TRIAD on V(t_k2)": dict(coarse_method="two_epoch_triad"),
     "coarse: paper eq. (7) as printed": dict(coarse_method="two_epoch_raw"),
 }
 
