@@ -39,9 +39,10 @@ import numpy as np
 from . import coarse
 from .config import AlignConfig
 from . import stages
-from .rotations import dcm_from_rotvec, quat_from_rotvec, quat_to_dcm, rotvec_from_dcm
+from .rotations import dcm_from_rotvec, quat_from_rotvec, quat_mul, quat_propagate, quat_to_dcm, rotvec_from_dcm
+from .input_gate import InputGate
 from .solution import Event, ImuBatch, Solution, _FastBatch
-from .stages import DPH, MIN_COARSE_DATA_S, UG, FineStage, Ib0Stage, _propagate, _qmul
+from .stages import DPH, MIN_COARSE_DATA_S, UG, FineStage, Ib0Stage
 from .strapdown import epoch_increments, rotation_since
 
 __all__ = ["Aligner", "ImuBatch", "Event", "Solution", "align_arrays", "PHASES", "COUNTER_NAMES"]
@@ -85,11 +86,6 @@ class Aligner:
         self.dt_epoch = 1.0 / cfg.epoch_hz
         self._phase = "waiting"
         self.t0: Optional[float] = None
-        self._last_t: Optional[float] = None
-        self._last_row: Optional[np.ndarray] = None
-        self._back_run = 0
-        self._nominal_dt: Optional[float] = None
-        self._dt_window: list = []
         self._pend_t = np.zeros(0)
         self._pend_g = np.zeros((0, 3))
         self._pend_a = np.zeros((0, 3))
@@ -107,7 +103,10 @@ class Aligner:
         self._hist_dtheta: list = []
         self._hist_dv: list = []
         self._hist_n = 0
-        self._motion_recent = False
+        if getattr(self, "gate", None) is None:
+            self.gate = InputGate(cfg, self._counters, self._event, self.restart, self._take, self.ib0.g)
+        else:
+            self.gate.reset(cfg, self.ib0.g)
 
     #: pushes smaller than this wait in an inbox and are processed together (results are the
     #: same as pushing them one by one: every step is order-preserving and chunk-invariant)
@@ -144,7 +143,7 @@ class Aligner:
     def restart(self, reason: str = "command", config: Optional[AlignConfig] = None):
         """Start a new alignment (counters are kept); optionally with a new configuration."""
         self._flush()
-        t = self._last_t if self._last_t is not None else float("nan")
+        t = self.gate.last_t if self.gate.last_t is not None else float("nan")
         if config is not None:
             config.validate()
             self.config = config
@@ -201,187 +200,10 @@ class Aligner:
             self._flush()
 
     def _accept(self, t, g, a):
-        if t.size == 1 and self._accept_one(t, g, a):
-            return
-        cfg = self.config
-        finite = np.isfinite(t) & np.isfinite(g).all(axis=1) & np.isfinite(a).all(axis=1)
-        n_nf = int((~finite).sum())
-        if n_nf:
-            self._counters["nonfinite"] += n_nf
-            self._event(t[finite][0] if finite.any() else (self._last_t or float("nan")), "fault",
-                        f"{n_nf} sample(s) with NaN/inf dropped")
-        with np.errstate(invalid="ignore"):
-            plaus = (np.abs(g).max(axis=1) <= cfg.max_rate_rad_s) & (
-                np.linalg.norm(a, axis=1) <= cfg.max_specific_force_mps2
-            )
-        bad = finite & ~plaus
-        if bad.any():
-            self._counters["implausible"] += int(bad.sum())
-            self._event(t[bad][0], "fault", f"{int(bad.sum())} sample(s) beyond sensor full scale dropped")
-        ok = finite & plaus
-        t, g, a = t[ok], g[ok], a[ok]
-        while t.size:
-            t, g, a = self._accept_ordered(t, g, a)
+        self.gate.accept(t, g, a)
 
-    def _accept_ordered(self, t, g, a):
-        """Time checks on finite rows. Consumes the rows up to a clock reset (if any) and
-        returns the rows that must be replayed on the new clock."""
-        cfg = self.config
-        last = -np.inf if self._last_t is None else self._last_t
-        # accepted stamps increase, so the running max over all rows is the last accepted one
-        prev_max = np.maximum.accumulate(np.concatenate([[last], t[:-1]]))
-        fwd = t > prev_max
-        back = t < prev_max
-        idx = np.arange(t.size)
-        last_other = np.maximum.accumulate(np.where(~back, idx, -1))
-        run = np.where(back, idx - last_other + np.where(last_other < 0, self._back_run, 0), 0)
-        hit = np.flatnonzero(run >= cfg.time_reset_samples)
-        if hit.size:
-            s = max(int(hit[0]) - cfg.time_reset_samples + 1, 0)
-            self._ingest(t[:s], g[:s], a[:s], fwd[:s], prev_max[:s])
-            self._counters["time_resets"] += 1
-            self._back_run = 0
-            self.restart("sensor clock went backwards: the source restarted")
-            return t[s:], g[s:], a[s:]
-        self._ingest(t, g, a, fwd, prev_max)
-        self._back_run = int(run[-1])
-        return t[:0], g[:0], a[:0]
-
-    def _ingest(self, t, g, a, fwd, prev_max):
-        if t.size == 0:
-            return
-        cfg = self.config
-        rep = t == prev_max
-        back = t < prev_max
-        if rep.any():
-            prev_rows = np.vstack([self._last_row[None, :] if self._last_row is not None else np.full((1, 6), np.nan),
-                                   np.hstack([g, a])[:-1]])
-            same = np.all(np.hstack([g, a]) == prev_rows, axis=1) & rep
-            self._counters["duplicates"] += int(same.sum())
-            self._counters["time_repeats"] += int((rep & ~same).sum())
-            self._event(t[rep][0], "fault", f"{int(rep.sum())} sample(s) with a repeated time stamp dropped")
-        if back.any():
-            self._counters["time_backwards"] += int(back.sum())
-            self._event(t[back][0], "fault", f"{int(back.sum())} sample(s) with a backward time stamp dropped")
-        t, g, a = t[fwd], g[fwd], a[fwd]
-        if t.size == 0:
-            return
-        # gaps: split at drop-outs longer than max_gap_s
-        prev = np.concatenate([[self._last_t if self._last_t is not None else t[0]], t[:-1]])
-        dts = t - prev
-        if self._last_t is None:
-            dts[0] = 0.0
-        big = np.flatnonzero(dts > cfg.max_gap_s)
-        start = 0
-        for i in list(big) + [t.size]:
-            if i > start:
-                self._feed(t[start:i], g[start:i], a[start:i], dts[start:i])
-            if i < t.size:
-                self._counters["gap_restarts"] += 1
-                self.restart(f"input gap of {dts[i]:.3f} s (> max_gap_s {cfg.max_gap_s} s)")
-                dts[i] = 0.0
-            start = i
-
-    RATE_WINDOW = 200
-
-    def _count_bridged(self, piece, nom, sign=1):
-        b = piece > 1.5 * nom
-        nb = int(b.sum())
-        miss = int(np.sum(np.round(piece[b] / nom) - 1)) if nb else 0
-        self._counters["gaps_bridged"] += sign * nb
-        self._counters["samples_missing"] += sign * miss
-        return nb, miss
-
-    def _account_intervals(self, pos, t):
-        i = 0
-        while i < pos.size:
-            if self._nominal_dt is None:
-                piece = pos[i : i + 10 - len(self._dt_window)]
-                i += piece.size
-                self._dt_window.extend(piece.tolist())
-                if len(self._dt_window) >= 10:
-                    first = np.asarray(self._dt_window)
-                    self._nominal_dt = float(np.median(first))
-                    self._dt_window = []
-                    self._count_bridged(first, self._nominal_dt)
-                continue
-            nom = self._nominal_dt
-            piece = pos[i : i + self.RATE_WINDOW - len(self._dt_window)]
-            i += piece.size
-            self._count_bridged(piece, nom)
-            self._dt_window.extend(piece.tolist())
-            if len(self._dt_window) >= self.RATE_WINDOW:
-                self._close_rate_window(float(t[-1]))
-
-    def _close_rate_window(self, t_last):
-        nom = self._nominal_dt
-        win = np.asarray(self._dt_window)
-        self._dt_window = []
-        med = float(np.median(win))
-        if abs(med - nom) > 0.2 * nom:
-            # the window was judged against the old rate: judge it again
-            self._count_bridged(win, nom, sign=-1)
-            self._count_bridged(win, med)
-            self._counters["rate_changes"] += 1
-            self._event(t_last, "info", f"IMU rate changed from {1 / nom:.1f} Hz to {1 / med:.1f} Hz")
-            self._nominal_dt = med
-
-    def _accept_one(self, t, g, a) -> bool:
-        """The common case of one good sample after good ones, with plain floats (the arrays
-        path costs ~0.3 ms per call). Returns False, touching nothing, for anything unusual;
-        the general path then handles it with the same rules."""
-        if self._last_t is None or self._nominal_dt is None or self._back_run:
-            return False
-        cfg = self.config
-        tt = float(t[0])
-        gx, gy, gz = g[0].tolist()
-        ax, ay, az = a[0].tolist()
-        dt = tt - self._last_t
-        if not (0.0 < dt <= 1.5 * self._nominal_dt and dt <= cfg.max_gap_s):
-            return False  # also False for NaN stamps
-        mg = max(abs(gx), abs(gy), abs(gz))
-        fa = math.sqrt(ax * ax + ay * ay + az * az)
-        if not (mg <= cfg.max_rate_rad_s and fa <= cfg.max_specific_force_mps2):
-            return False  # also False for NaN values
-        self._counters["samples_accepted"] += 1
-        self._dt_window.append(dt)
-        if len(self._dt_window) >= self.RATE_WINDOW:
-            self._close_rate_window(tt)
-        motion = mg > cfg.motion_rate_rad_s or abs(fa - self.ib0.g) > cfg.motion_accel_dev_mps2
-        if motion:
-            self._counters["motion_samples"] += 1
-            if not self._motion_recent:
-                self._event(tt, "fault", "motion beyond a swaying pad: alignment accuracy at risk")
-        self._motion_recent = motion
-        self._last_t = tt
-        self._last_row = np.array([gx, gy, gz, ax, ay, az])
-        self._pend_t = np.concatenate([self._pend_t, t])
-        self._pend_g = np.concatenate([self._pend_g, g])
-        self._pend_a = np.concatenate([self._pend_a, a])
-        self._integrate()
-        return True
-
-    def _feed(self, t, g, a, dts):
-        """Accept ordered, gap-checked samples into the alignment."""
-        cfg = self.config
-        n = t.size
-        self._counters["samples_accepted"] += n
-        # nominal interval, bridged drop-outs, rate changes (window by window, so the counts
-        # do not depend on how the stream was cut into pushes)
-        pos = dts[dts > 0]
-        if pos.size:
-            self._account_intervals(pos, t)
-        with np.errstate(invalid="ignore"):
-            motion = (np.abs(g).max(axis=1) > cfg.motion_rate_rad_s) | (
-                np.abs(np.linalg.norm(a, axis=1) - self.ib0.g) > cfg.motion_accel_dev_mps2
-            )
-        if motion.any():
-            self._counters["motion_samples"] += int(motion.sum())
-            if not self._motion_recent:
-                self._event(t[motion][0], "fault", "motion beyond a swaying pad: alignment accuracy at risk")
-        self._motion_recent = bool(motion[-1]) if n else self._motion_recent
-        self._last_t = float(t[-1])
-        self._last_row = np.concatenate([g[-1], a[-1]])
+    def _take(self, t, g, a):
+        """Samples the gate accepted, in order: into the epoch integration."""
         if self.t0 is None:
             self.t0 = float(t[0])
             self._set_phase("warmup", self.t0)
@@ -490,7 +312,7 @@ class Aligner:
     def _nav_propagate(self, dtheta):
         c_ib0_i, q = self._nav
         dq = quat_from_rotvec(dtheta - self._nav_drift * self.dt_epoch)
-        q_edges = _propagate(q, dq)
+        q_edges = quat_propagate(q, dq)
         self._nav = (c_ib0_i, q_edges[-1])
         self._nav_k += dtheta.shape[0]
 
@@ -511,8 +333,12 @@ class Aligner:
         ib0 = self.ib0
         counters = dict(self._counters)
         if self.t0 is None:
-            return Solution("waiting", float("nan"), 0.0, 0.0, None, nan3, nan3, nan3, nan3, nan3,
-                            None, float("nan"), None, counters, self._counters["restarts"], False)
+            return Solution(
+                phase="waiting", time_s=float("nan"), elapsed_s=0.0, progress=0.0, c_b_n=None,
+                attitude_sigma_rad=nan3, gyro_drift_dph=nan3, gyro_drift_sigma_dph=nan3, accel_bias_ug=nan3,
+                accel_bias_sigma_ug=nan3, coarse_c_b_n=None, coarse_time_s=float("nan"), ib0_c_b_n=None,
+                counters=counters, restarts=self._counters["restarts"], motion=False,
+            )
         k = self._nav_k if self._nav is not None else ib0.k
         dth, dt_extra = self._since_last_edge(k) if latest else (np.zeros(3), 0.0)
         t_rel = k * self.dt_epoch + dt_extra
@@ -522,25 +348,35 @@ class Aligner:
             if dt_extra == 0.0:
                 return q
             d = dth if drift is None else dth - drift * dt_extra
-            return np.asarray(_qmul(q, quat_from_rotvec(d)))
+            return quat_mul(q, quat_from_rotvec(d))
 
         if self._nav is not None:
             c_ib0_i, q = self._nav
             c = coarse.attitude_from_ib0(c_ib0_i, quat_to_dcm(carried(q, self._nav_drift)), t_rel, ib0.lat, ib0.lon)
             f = self._final
             return Solution(
-                self._phase, t, t_rel, 1.0, c, f.attitude_sigma_rad,
-                f.gyro_drift_dph, f.gyro_drift_sigma_dph, f.accel_bias_ug, f.accel_bias_sigma_ug,
-                self.coarse_c_b_n, self.coarse_time, f.ib0_c_b_n, counters, self._counters["restarts"],
-                self._motion_recent, f.gyro_drift_cov_dph2, f.heading_observable,
+                phase=self._phase, time_s=t, elapsed_s=t_rel, progress=1.0, c_b_n=c,
+                attitude_sigma_rad=f.attitude_sigma_rad, gyro_drift_dph=f.gyro_drift_dph,
+                gyro_drift_sigma_dph=f.gyro_drift_sigma_dph, accel_bias_ug=f.accel_bias_ug,
+                accel_bias_sigma_ug=f.accel_bias_sigma_ug, coarse_c_b_n=self.coarse_c_b_n,
+                coarse_time_s=self.coarse_time, ib0_c_b_n=f.ib0_c_b_n, counters=counters,
+                restarts=self._counters["restarts"], motion=self.gate.motion_recent,
+                gyro_drift_cov_dph2=f.gyro_drift_cov_dph2, heading_observable=f.heading_observable,
             )
         q = carried(ib0.q)
         c_ib0 = ib0.solve()
         ib0_att = None if c_ib0 is None else ib0.attitude(c_ib0, t_rel, q)
         progress = min(1.0, k / max(self.k_aligned, 1))
         if self.fine is None:
-            return Solution(self._phase, t, t_rel, progress, ib0_att, nan3, nan3, nan3, nan3, nan3,
-                            None, float("nan"), ib0_att, counters, self._counters["restarts"], self._motion_recent)
+            # the coarse solution's own sigma: its Cramér-Rao bound and the sensor errors' floors
+            sig_c = nan3 if ib0_att is None else np.sqrt(np.diag(ib0.misalignment_cov_n() + self._prior_floor_cov(ib0_att)))
+            return Solution(
+                phase=self._phase, time_s=t, elapsed_s=t_rel, progress=progress, c_b_n=ib0_att,
+                attitude_sigma_rad=sig_c, gyro_drift_dph=nan3, gyro_drift_sigma_dph=nan3, accel_bias_ug=nan3,
+                accel_bias_sigma_ug=nan3, coarse_c_b_n=None, coarse_time_s=float("nan"), ib0_c_b_n=ib0_att,
+                counters=counters, restarts=self._counters["restarts"], motion=self.gate.motion_recent,
+                heading_observable=bool(not sig_c[2] > math.radians(self.config.heading_sigma_limit_deg)),
+            )
         c, sig_phi = self.fine.attitude(k, t_rel, q)
         sig_phi = np.maximum(sig_phi, self._floor_sigma(c))
         heading_ok = bool(sig_phi[2] <= math.radians(self.config.heading_sigma_limit_deg))
@@ -555,9 +391,11 @@ class Aligner:
         acc = np.array([x[5], x[6], np.nan]) / UG
         acc_s = np.array([sig[5], sig[6], np.nan]) / UG
         return Solution(
-            self._phase, t, t_rel, progress, c, sig_phi, x[7:10] / DPH, sig[7:10] / DPH, acc, acc_s,
-            self.coarse_c_b_n, self.coarse_time, ib0_att, counters, self._counters["restarts"], self._motion_recent,
-            p[7:10, 7:10] / DPH**2, heading_ok,
+            phase=self._phase, time_s=t, elapsed_s=t_rel, progress=progress, c_b_n=c, attitude_sigma_rad=sig_phi,
+            gyro_drift_dph=x[7:10] / DPH, gyro_drift_sigma_dph=sig[7:10] / DPH, accel_bias_ug=acc,
+            accel_bias_sigma_ug=acc_s, coarse_c_b_n=self.coarse_c_b_n, coarse_time_s=self.coarse_time,
+            ib0_c_b_n=ib0_att, counters=counters, restarts=self._counters["restarts"],
+            motion=self.gate.motion_recent, gyro_drift_cov_dph2=p[7:10, 7:10] / DPH**2, heading_observable=heading_ok,
         )
 
     def _prior_floor_cov(self, c):

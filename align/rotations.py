@@ -32,21 +32,37 @@ def skew(v):
     )
 
 
+def _hamilton(p, q):
+    """The Hamilton product of two quaternions given as 4 components (floats or arrays)."""
+    pw, px, py, pz = p
+    qw, qx, qy, qz = q
+    return (
+        pw * qw - px * qx - py * qy - pz * qz,
+        pw * qx + px * qw + py * qz - pz * qy,
+        pw * qy - px * qz + py * qw + pz * qx,
+        pw * qz + px * qy - py * qx + pz * qw,
+    )
+
+
 def quat_mul(p, q):
     """Hamilton product p * q for quaternions [..., 4] (w first)."""
     p = np.asarray(p, dtype=float)
     q = np.asarray(q, dtype=float)
-    pw, px, py, pz = p[..., 0], p[..., 1], p[..., 2], p[..., 3]
-    qw, qx, qy, qz = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    return np.stack(
-        [
-            pw * qw - px * qx - py * qy - pz * qz,
-            pw * qx + px * qw + py * qz - pz * qy,
-            pw * qy - px * qz + py * qw + pz * qx,
-            pw * qz + px * qy - py * qx + pz * qw,
-        ],
-        -1,
-    )
+    return np.stack(_hamilton(np.moveaxis(p, -1, 0), np.moveaxis(q, -1, 0)), -1)
+
+
+def quat_propagate(q0, dq):
+    """Sequential q_k+1 = q_k * dq_k, normalised, from q0 (4,) and increments dq (K, 4);
+    returns the K+1 edges. A scalar loop (sequential by nature; floats beat numpy here)."""
+    out = np.empty((dq.shape[0] + 1, 4))
+    q = tuple(float(x) for x in q0)
+    out[0] = q
+    for i, d in enumerate(dq.tolist()):
+        w, x, y, z = _hamilton(q, d)
+        n = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
+        q = (w * n, x * n, y * n, z * n)
+        out[i + 1] = q
+    return out
 
 
 def quat_conj(q):

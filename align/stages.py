@@ -13,37 +13,13 @@ from .config import AlignConfig
 from .fir import StreamingFir, design_kaiser_lowpass
 from .kalman import FineAlignmentKf, discretize, process_noise_psd
 from .kalman import system_matrix
-from .rotations import dcm_from_rotvec, quat_from_rotvec, quat_to_dcm
+from .rotations import dcm_from_rotvec, quat_from_rotvec, quat_propagate, quat_to_dcm
 
 DPH = math.pi / 180.0 / 3600.0
 UG = 1e-6 * earth.G0
 ARCSEC = math.pi / 180.0 / 3600.0
 #: the loci must hold this much data before a coarse solution is given
 MIN_COARSE_DATA_S = 10.0
-
-
-def _qmul(p, q):
-    pw, px, py, pz = p
-    qw, qx, qy, qz = q
-    return (
-        pw * qw - px * qx - py * qy - pz * qz,
-        pw * qx + px * qw + py * qz - pz * qy,
-        pw * qy - px * qz + py * qw + pz * qx,
-        pw * qz + px * qy - py * qx + pz * qw,
-    )
-
-
-def _propagate(q0, dq):
-    """Sequential q_k+1 = q_k * dq_k; returns (edges (K+1, 4))."""
-    out = np.empty((dq.shape[0] + 1, 4))
-    q = tuple(float(x) for x in q0)
-    out[0] = q
-    for i, d in enumerate(dq.tolist()):
-        w, x, y, z = _qmul(q, d)
-        n = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
-        q = (w * n, x * n, y * n, z * n)
-        out[i + 1] = q
-    return out
 
 
 class Loci:
@@ -180,7 +156,7 @@ class Ib0Stage:
         if kn == 0:
             return None
         dq = quat_from_rotvec(dtheta - self.gyro_comp * self.dt)
-        q_edges = _propagate(self.q, dq)  # real edges k .. k+kn
+        q_edges = quat_propagate(self.q, dq)  # real edges k .. k+kn
         q_start = q_edges[:-1]
         self.q = q_edges[-1]
         k0 = self.k

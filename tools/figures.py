@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..align.aligner import Ib0Stage
+from ..align.stages import Ib0Stage
 from ..align.config import AlignConfig
 from ..align.strapdown import epoch_increments
 from ..sim.imu import SimulatedImu
@@ -78,10 +78,9 @@ def fig_fir(sc: Scenario, seed: int, cfg: AlignConfig, path: Path, span_s=(60.0,
     edges = d.t[0] + np.arange(0.0, d.t[-1] - d.t[0], 1.0 / cfg.epoch_hz)
     dth, dv = epoch_increments(d.t, d.gyro, d.accel, edges, cfg.lever_arm_m, "centrifugal")
     st = Ib0Stage(cfg, 1.0 / cfg.epoch_hz)
-    from ..align.aligner import _propagate
-    from ..align.rotations import quat_from_rotvec, quat_to_dcm
+    from ..align.rotations import quat_from_rotvec, quat_propagate, quat_to_dcm
 
-    q = _propagate(np.array([1.0, 0, 0, 0]), quat_from_rotvec(dth))[:-1]
+    q = quat_propagate(np.array([1.0, 0, 0, 0]), quat_from_rotvec(dth))[:-1]
     raw = np.einsum("kij,kj->ki", quat_to_dcm(q), dv) * cfg.epoch_hz
     filt = st.fir(raw)
     dly = st.delay
