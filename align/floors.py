@@ -31,14 +31,15 @@ def tilt_floor_body(accel_bias_b, g):
 
 
 def attitude_floor(c_b_n, accel_bias_b, gyro_drift_b, lat_rad, g):
-    """Signed floors of the Euler errors [pitch, roll, yaw] [rad] for a body at any attitude:
+    """Signed floors of the Euler tilt errors [pitch, roll] [rad] for a body at any attitude:
     the misalignment of :func:`misalignment_floor` for all three bias axes resolved in n (so
     a z bias on a tilted body counts: 2 mg at 4° of roll is 29"), turned into Euler
     differences of C~ = (I - [phi x]) C."""
     c = np.asarray(c_b_n, dtype=float)
     phi = misalignment_floor(c @ np.asarray(accel_bias_b, dtype=float), c @ np.asarray(gyro_drift_b, dtype=float), lat_rad, g)
+    phi[2] = 0.0  # the heading's floor is heading_floor(); degrees of it would mix into the Euler tilt
     c_est = dcm_from_rotvec(-phi) @ c
-    return wrap_pi(euler_from_dcm(c_est) - euler_from_dcm(c))
+    return wrap_pi(euler_from_dcm(c_est) - euler_from_dcm(c))[:2]
 
 
 def heading_floor(accel_bias_n, gyro_drift_n, lat_rad, g):

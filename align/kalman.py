@@ -15,8 +15,9 @@ printed F matrix, all typographical:
 
 * row 2 reads "F21 F21"; the second entry is F22 = -V_U/R_M, as its definition below it says;
 * W_k and H_k are printed with 9 columns; the state has 10, so both have 10 here;
-* the paper writes R_n for both radii; the meridian radius R_M appears where a north velocity
-  is divided (rows 3-5), the prime-vertical radius R_N where an east velocity is.
+* the paper writes the two radii apart, R_e (prime vertical) and R_n (meridian), and uses them
+  right everywhere but F11 = (V_n tan L - V_u)/R_n, where the east channel's radius is R_e
+  (ours R_N); here the meridian radius R_M divides a north velocity, R_N an east one.
 
 Discretisation (17): Phi = expm(F dt). The filter is filterpy's ``KalmanFilter``, whose
 ``update`` is the Joseph form of (24). States are scaled by their prior sigmas inside so that

@@ -16,6 +16,7 @@ def register(sub):
     p.add_argument("--cases", default="all", help="semicolon-separated case names, or 'all' (see --list)")
     p.add_argument("--list", action="store_true", help="list the cases and exit")
     p.add_argument("--json", metavar="OUT.json", help="write the table as JSON")
+    p.add_argument("--markdown", metavar="OUT.md", help="write the summary table (200 s, 900 s, coarse) as markdown")
     p.set_defaults(func=cmd_robustness)
 
 
@@ -55,4 +56,36 @@ def cmd_robustness(args):
     if args.json:
         with open(args.json, "w") as f:
             json.dump(out, f, indent=1, default=float)
+    if args.markdown:
+        with open(args.markdown, "w") as f:
+            f.write(markdown(out, len(seeds) * len(yaws)) + "\n")
     return 0
+
+
+def markdown(out: dict, n_runs: int) -> str:
+    """The summary: per case, tilt and heading RMS (worst) at 200 s and 900 s, the bound
+    excess, the share inside 2 sigma over every duration, the coarse solution at 120 s."""
+    lines = [
+        f"| case ({n_runs} runs) | 200 s pitch / roll [″] | 200 s heading [′] | 900 s pitch / roll [″] | 900 s heading [′] "
+        "| worst excess over bound 200 / 900 s [″, ″, ′] | inside 2σ (all T) | NEES | coarse 120 s worst [″, ″, ′] |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+
+    def cell(v, i, fmt):
+        return f"{v['rms'][i]:{fmt}} ({v['worst'][i]:{fmt}})"
+
+    for name, res in out.items():
+        a, b = res.get("200"), res.get("900")
+        if a is None or b is None:
+            continue
+        within = min(v["within_2sigma"] for v in res.values())
+        nees = max(v["nees"] for v in res.values())
+        c = res.get("120", a)["coarse_worst"]
+        ex = [max(a["excess_worst"][i], b["excess_worst"][i]) for i in range(3)]
+        ex_s = " / ".join("—" if x == float("-inf") else f"{x:+.2f}" for x in ex)
+        lines.append(
+            f"| {name} | {cell(a, 0, '.2f')} / {cell(a, 1, '.2f')} | {cell(a, 2, '.2f')} | {cell(b, 0, '.2f')} / "
+            f"{cell(b, 1, '.2f')} | {cell(b, 2, '.2f')} | {ex_s} | {100 * within:.0f} % | {nees:.2f} | "
+            f"{c[0]:.2f}, {c[1]:.2f}, {c[2]:.2f} |"
+        )
+    return "\n".join(lines)
