@@ -210,20 +210,24 @@ def observability_for(sc: Scenario, seed: int = 1, cfg: AlignConfig = None, dura
 
 
 # ------------------------------------------------------------------ design measurements
+# every row says what it changes from the default; the default prefilters the coarse loci
 DESIGN_VARIANTS = {
-    "default (exact lever arm, FIR in i_b0 at 10 Hz, KF 1 Hz)": {},
-    "lever arm: paper's centrifugal + FIR, FIR in i_b0": dict(lever_arm_mode="centrifugal", coarse_prefilter=True),
-    "lever arm: paper's centrifugal + FIR, FIR in body axes": dict(
-        lever_arm_mode="centrifugal", coarse_prefilter=True, fir_frame="body"
+    "default (exact lever arm, FIR in i_b0 at 10 Hz, coarse loci prefiltered, KF 1 Hz)": {},
+    "coarse loci unfiltered (the default before the robustness work)": dict(coarse_prefilter=False),
+    "lever arm: paper's centrifugal + FIR, FIR in i_b0 (loci prefiltered)": dict(lever_arm_mode="centrifugal"),
+    "lever arm: paper's centrifugal + FIR, FIR in body axes (loci prefiltered)": dict(
+        lever_arm_mode="centrifugal", fir_frame="body"
     ),
-    "lever arm: none (FIR in i_b0)": dict(lever_arm_mode="none", coarse_prefilter=True),
+    "lever arm: none, coarse loci prefiltered": dict(lever_arm_mode="none"),
+    "lever arm: none, coarse loci unfiltered": dict(lever_arm_mode="none", coarse_prefilter=False),
     "no FIR (exact lever arm)": dict(fir_frame="off"),
-    "FIR before the coarse loci too": dict(coarse_prefilter=True),
     "FIR at 100 Hz (no decimation)": dict(epoch_hz=100.0),
     "KF at 10 Hz": dict(kf_rate_hz=10.0),
+    "vertical velocity integrated freely": dict(kf_vertical="free"),
+    "fixed filter prior (1° heading, 20\" tilt)": dict(kf_prior="fixed", heading_from_fit_until_s=0.0),
     "coarse: Wahba on the velocity locus": dict(coarse_method="wahba_velocity"),
     "coarse: Wahba on the position locus": dict(coarse_method="wahba_position"),
-    "coarse: paper eq. (7), orthonormalised": dict(coarse_method="two_epoch"),
+    "coarse: paper eq. (7), orthonormalised (SVD)": dict(coarse_method="two_epoch"),
     "coarse: paper eq. (7), TRIAD on V(t_k2)": dict(coarse_method="two_epoch_triad"),
     "coarse: paper eq. (7) as printed": dict(coarse_method="two_epoch_raw"),
 }
