@@ -34,8 +34,11 @@ def cmd_robustness(args):
     seeds = range(1, args.seeds + 1)
     t0 = time.perf_counter()
     out = {}
-    print(f"{len(seeds)} seeds x yaws {yaws}; errors RMS (worst); bound excess > 0 fails; "
-          "2σ: share of attitude errors inside the reported 2σ (≥ 90 % wanted); NEES ≈ 1 is consistent")
+    print(f"{len(seeds)} seeds x yaws {yaws}; errors RMS (worst); bound excess > 0 fails. Bounds per run: from "
+          "120 s tilt 3\" (or its floor + 1\" where a tilted body's z bias raises it), heading 4' at 120 s, "
+          "floor + 1.5' from 200 s, floor + 0.5' at 900 s (a heading declared not observable: its sigma only); "
+          "below 120 s only 'never worse than the i_b0 fit'. 2σ: share of attitude errors inside the reported "
+          "2σ (≥ 90 % wanted); NEES = mean (φ/σ)² per axis, 1 if σ is exact, < 1 conservative")
     print(f"{'case':32s} {'T[s]':>5s} {'pitch″':>13s} {'roll″':>13s} {'heading′':>13s} {'excess″/″/′':>17s} "
           f"{'2σ':>5s} {'NEES':>5s} {'i_b0 / recomp. heading′':>24s}")
     ok = True
