@@ -96,6 +96,19 @@ class Scenario:
         return np.random.default_rng([seed, 7]).uniform(0.0, 2.0 * np.pi, 3)
 
 
+def _grade(drift_dph, bias_ug, arw_deg_rth, vrw_mps_rth) -> Scenario:
+    """An IMU grade on the paper's pad: constant errors of the stated size on every axis (signs
+    mixed so that no error hides in a symmetric case), white noise as ARW/VRW."""
+    return Scenario(
+        gyro_drift_dph=(drift_dph, -drift_dph, drift_dph),
+        accel_bias_ug=(bias_ug, -bias_ug, bias_ug),
+        gyro_white_sigma_dph=0.0,
+        accel_white_sigma_ug=0.0,
+        gyro_arw_deg_rth=arw_deg_rth,
+        accel_vrw_mps_rth=vrw_mps_rth,
+    )
+
+
 PRESETS = {
     # Zhu & Cheng 2013, section 5, with DESIGN.md's assumptions (yaw 30°, 100 Hz, 900 s)
     "paper": Scenario(),
@@ -108,24 +121,9 @@ PRESETS = {
         gyro_white_sigma_dph=0.0,
         accel_white_sigma_ug=0.0,
     ),
-    # sensor grades beside the paper's navigation grade: constant errors of the stated size on
-    # every axis (signs mixed so no error hides in a symmetric case), white noise as ARW/VRW
-    "tactical": Scenario(
-        gyro_drift_dph=(1.0, -1.0, 1.0),
-        accel_bias_ug=(1000.0, -1000.0, 1000.0),
-        gyro_white_sigma_dph=0.0,
-        accel_white_sigma_ug=0.0,
-        gyro_arw_deg_rth=0.1,
-        accel_vrw_mps_rth=0.03,
-    ),
-    "mems": Scenario(
-        gyro_drift_dph=(10.0, -10.0, 10.0),
-        accel_bias_ug=(5000.0, -5000.0, 5000.0),
-        gyro_white_sigma_dph=0.0,
-        accel_white_sigma_ug=0.0,
-        gyro_arw_deg_rth=0.3,
-        accel_vrw_mps_rth=0.06,
-    ),
+    # sensor grades beside the paper's navigation grade (see _grade)
+    "tactical": _grade(drift_dph=1.0, bias_ug=1000.0, arw_deg_rth=0.1, vrw_mps_rth=0.03),
+    "mems": _grade(drift_dph=10.0, bias_ug=5000.0, arw_deg_rth=0.3, vrw_mps_rth=0.06),
     # the paper's IMU on a vibrating pad: 5 mg RMS from 5 to 50 Hz and a 12 Hz resonance
     # (sampled at 200 Hz so that the band lies below the Nyquist frequency)
     "vibration": Scenario(vibration_rms_mg=5.0, resonance_coning_urad=20.0, resonance_sculling_mg=2.0, rate_hz=200.0),
