@@ -43,8 +43,9 @@ def test_low_grade_heading_declared_not_observable_and_covered(grade, seed, yaw)
 
 
 def test_tactical_tilt_near_its_floor():
-    """Tilt within its floor (1 mg / g = 206") plus the measured excess: up to 1.8x the floor
-    on these seeds (the filter's linear model with a 5-10° heading error; see README)."""
+    """Tilt within 1.8x its floor (1 mg / g = 206") on these seeds: the bound the issue asks
+    for (the floor itself) is NOT met. Over the robustness sweep's 16 runs the RMS is 1.2-1.3x
+    the floor and the worst 2.3x: the filter's linear model with a 5-15° heading error (README)."""
     for seed, yaw in ((1, 30.0), (2, 0.0)):
         sc, _, s, phi = run("tactical", seed, yaw, duration=300.0)
         fl = scenario_floors(sc)
