@@ -53,9 +53,22 @@ class SettingsMixin:
         pass
 
 
-COARSE_METHODS = ("wahba_gravity", "wahba_velocity", "wahba_position", "two_epoch", "two_epoch_raw")
+COARSE_METHODS = ("wahba_gravity", "wahba_velocity", "wahba_position", "two_epoch", "two_epoch_triad", "two_epoch_raw")
 FIR_FRAMES = ("ib0", "body", "off")
 AFTER_ALIGNMENT = ("propagate", "continue")
+KF_VERTICAL = ("zero", "free")
+KF_PRIORS = ("coarse", "fixed")
+
+
+#: the filter's sensor-error model for each grade of IMU (priors 2x the grade's stated
+#: constant errors, so that a bias of the stated size is inside 1 sigma's reach)
+SENSOR_GRADES = {
+    "navigation": {},  # the paper's IMU: the defaults below
+    "tactical": dict(kf_accel_bias_sigma0_ug=2000.0, accel_bias_z_sigma_ug=2000.0, kf_gyro_drift_sigma0_dph=2.0,
+                     kf_gyro_arw_deg_rth=0.1, kf_accel_vrw_mps_rth=0.03),
+    "mems": dict(kf_accel_bias_sigma0_ug=10000.0, accel_bias_z_sigma_ug=10000.0, kf_gyro_drift_sigma0_dph=20.0,
+                 kf_gyro_arw_deg_rth=0.3, kf_accel_vrw_mps_rth=0.06),
+}
 
 
 @dataclass
@@ -76,7 +89,7 @@ class AlignConfig(SettingsMixin):
     fir_atten_db: float = 60.0
     # phases, in sensor seconds since the first sample
     coarse_method: str = "wahba_gravity"
-    coarse_prefilter: bool = False  # FIR before the loci; needed with lever_arm_mode "centrifugal"
+    coarse_prefilter: bool = True  # FIR before the loci: makes the coarse solution robust to a wrong lever arm
     coarse_duration_s: float = 120.0
     alignment_duration_s: float = 900.0
     after_alignment: str = "propagate"
@@ -86,10 +99,32 @@ class AlignConfig(SettingsMixin):
     kf_tilt_sigma0_arcsec: float = 20.0
     kf_heading_sigma0_deg: float = 1.0
     kf_accel_bias_sigma0_ug: float = 20.0
+    # the z accelerometer bias is not a filter state (it is inseparable from gravity); on a
+    # tilted body it projects into the level axes, and the reported sigma counts it with this
+    # 1-sigma: the top of the range of real IMUs (0.1-2 mg), since nothing on the pad can
+    # tell which one this is (set it to the IMU's data sheet to tighten a tilted body's sigma)
+    accel_bias_z_sigma_ug: float = 2000.0
     kf_gyro_drift_sigma0_dph: float = 0.02
     kf_gyro_arw_deg_rth: float = 1e-4
     kf_accel_vrw_mps_rth: float = 3e-3
     kf_velocity_meas_sigma_mps: float = 1e-3
+    # the pad does not move vertically: "zero" holds the computed vertical velocity at zero,
+    # "free" integrates it (any vertical specific-force mismatch then grows it without bound
+    # and -2 Omega cos L v_U leaks into the east channel)
+    kf_vertical: str = "zero"
+    # prior of the fine stage: "coarse" from the coarse solution's own uncertainty (Cramér-Rao
+    # of the locus fit plus the sensor errors' floors); "fixed" uses the sigma0 settings above
+    kf_prior: str = "coarse"
+    # added to the coarse prior's tilt: the coarse tilt itself is within its Cramér-Rao bound
+    # (0.3", measured), but so tight a prior keeps the filter from absorbing what its model
+    # leaves out during the fine stage; 1" lets it reach the floors at 900 s
+    kf_prior_tilt_extra_arcsec: float = 1.0
+    # output the i_b0 fit's heading up to this time since the start (it beats the filter's
+    # slower gyrocompassing on a few minutes of data; measured crossover 300-600 s)
+    heading_from_fit_until_s: float = 450.0
+    # a heading whose 1-sigma exceeds this is declared not observable (flag, event, sigma):
+    # with a tactical or MEMS gyro the east drift's floor eps_E / (Omega cos L) is degrees
+    heading_sigma_limit_deg: float = 5.0
     # input checks
     max_gap_s: float = 0.05  # longer drop-outs restart the alignment
     max_rate_rad_s: float = 35.0  # beyond a sensor's full scale: the sample is garbage
@@ -99,6 +134,13 @@ class AlignConfig(SettingsMixin):
     time_reset_samples: int = 50  # this many consecutive backward stamps = the source restarted
     max_abs_lat_deg: float = 80.0  # gyrocompassing degenerates towards the poles
     history_max_s: float = 7200.0  # increments kept for the drift-compensated recomputation
+
+    def for_grade(self, grade: str) -> "AlignConfig":
+        """These settings with the filter's sensor model of an IMU grade (SENSOR_GRADES)."""
+        try:
+            return self.replace(**SENSOR_GRADES[grade])
+        except KeyError:
+            raise ValueError(f"unknown sensor grade {grade!r}; known: {sorted(SENSOR_GRADES)}") from None
 
     def validate(self) -> None:
         def fin(name):
@@ -125,6 +167,10 @@ class AlignConfig(SettingsMixin):
             raise ValueError(f"fir_frame must be one of {FIR_FRAMES}")
         if self.coarse_method not in COARSE_METHODS:
             raise ValueError(f"coarse_method must be one of {COARSE_METHODS}")
+        if self.kf_vertical not in KF_VERTICAL:
+            raise ValueError(f"kf_vertical must be one of {KF_VERTICAL}")
+        if self.kf_prior not in KF_PRIORS:
+            raise ValueError(f"kf_prior must be one of {KF_PRIORS}")
         if self.after_alignment not in AFTER_ALIGNMENT:
             raise ValueError(f"after_alignment must be one of {AFTER_ALIGNMENT}")
         if not 0.1 <= self.epoch_hz <= 1000.0:

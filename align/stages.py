@@ -13,35 +13,87 @@ from .config import AlignConfig
 from .fir import StreamingFir, design_kaiser_lowpass
 from .kalman import FineAlignmentKf, discretize, process_noise_psd
 from .kalman import system_matrix
-from .rotations import dcm_from_rotvec, quat_from_rotvec, quat_to_dcm
+from .rotations import dcm_from_rotvec, quat_from_rotvec, quat_propagate, quat_to_dcm
 from .units import ARCSEC, DPH, UG  # noqa: F401  (the aligner imports them from here)
 
 #: the loci must hold this much data before a coarse solution is given
 MIN_COARSE_DATA_S = 10.0
 
 
-def _qmul(p, q):
-    pw, px, py, pz = p
-    qw, qx, qy, qz = q
-    return (
-        pw * qw - px * qx - py * qy - pz * qz,
-        pw * qx + px * qw + py * qz - pz * qy,
-        pw * qy - px * qz + py * qw + pz * qx,
-        pw * qz + px * qy - py * qx + pz * qw,
-    )
+class Loci:
+    """The i_b0 loci of eq. (3)-(6) and the sums the coarse solvers need (O(1) memory)."""
 
+    def __init__(self, stage: "Ib0Stage"):
+        self.st = stage
+        self.j_start: Optional[int] = None  # first epoch in the loci
+        self.j = None  # edge the loci have reached
+        self.V = np.zeros(3)
+        self.P = np.zeros(3)
+        self.B_g = np.zeros((3, 3))
+        self.B_v = np.zeros((3, 3))
+        self.B_p = np.zeros((3, 3))
+        self.M_g = np.zeros((3, 3))  # sum of r r^T of the gravity locus (its Fisher information)
+        self.M1_g = np.zeros((3, 3))  # the same weighted by time (the fit's response to a drift)
+        self.hist_j: list = []
+        self.hist_V: list = []
+        self._hist_every = max(1, int(round(1.0 / stage.dt)))
 
-def _propagate(q0, dq):
-    """Sequential q_k+1 = q_k * dq_k; returns (edges (K+1, 4))."""
-    out = np.empty((dq.shape[0] + 1, 4))
-    q = tuple(float(x) for x in q0)
-    out[0] = q
-    for i, d in enumerate(dq.tolist()):
-        w, x, y, z = _qmul(q, d)
-        n = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
-        q = (w * n, x * n, y * n, z * n)
-        out[i + 1] = q
-    return out
+    @property
+    def data_s(self) -> float:
+        """Seconds of data in the loci."""
+        return 0.0 if self.j_start is None else (self.j - self.j_start) * self.st.dt
+
+    def accumulate(self, j_idx, a):
+        """Add epochs j_idx with i_b0 velocity increments a to the loci of eq. (3)-(6)."""
+        st = self.st
+        if self.j_start is None:
+            self.j_start = int(j_idx[0])
+            self.j = self.j_start
+        t_a = float(st.edge_time(self.j_start))
+        vi_end = coarse.velocity_locus_interval(t_a, st.edge_time(j_idx + 1), st.lat, st.lon, st.g)
+        vi_start = coarse.velocity_locus_interval(t_a, st.edge_time(j_idx), st.lat, st.lon, st.g)
+        v_edges = self.V + np.cumsum(a, axis=0)  # V~^ib0 at edges j+1
+        v_prev = np.vstack([self.V[None, :], v_edges[:-1]])
+        p_edges = self.P + np.cumsum(0.5 * (v_prev + v_edges) * st.dt, axis=0)
+        pi = coarse.position_locus_interval(t_a, st.edge_time(j_idx + 1), st.lat, st.lon, st.g)
+        self.B_g += coarse.wahba_outer(vi_end - vi_start, a)
+        r = vi_end - vi_start
+        self.M_g += coarse.wahba_outer(r, r)
+        self.M1_g += coarse.wahba_outer(r, r, st.edge_time(j_idx + 0.5))
+        self.B_v += coarse.wahba_outer(vi_end, v_edges)
+        self.B_p += coarse.wahba_outer(pi, p_edges)
+        self.V = v_edges[-1].copy()
+        self.P = p_edges[-1].copy()
+        self.j = int(j_idx[-1]) + 1
+        sel = ((j_idx + 1 - self.j_start) % self._hist_every) == 0
+        if np.any(sel):
+            self.hist_j.extend((j_idx[sel] + 1).tolist())
+            self.hist_V.extend(v_edges[sel].tolist())
+
+    def solve(self, method):
+        if self.data_s < MIN_COARSE_DATA_S:
+            return None
+        if method == "wahba_gravity":
+            return coarse.solve_wahba(self.B_g)
+        if method == "wahba_velocity":
+            return coarse.solve_wahba(self.B_v)
+        if method == "wahba_position":
+            return coarse.solve_wahba(self.B_p)
+        # paper (7): epochs t_k1 ~ t_k2 / 2 and t_k2 = now
+        if len(self.hist_j) < 2:
+            return None
+        st = self.st
+        t_a = float(st.edge_time(self.j_start))
+        target = self.j_start + (self.j - self.j_start) / 2.0
+        i1 = int(np.argmin(np.abs(np.asarray(self.hist_j) - target)))
+        vi = coarse.velocity_locus_interval(
+            t_a, st.edge_time(np.array([self.hist_j[i1], self.j])), st.lat, st.lon, st.g
+        )
+        if method == "two_epoch_triad":
+            return coarse.solve_two_epoch_triad(vi[0], vi[1], np.asarray(self.hist_V[i1]), self.V)
+        return coarse.solve_two_epoch(
+            vi[0], vi[1], np.asarray(self.hist_V[i1]), self.V, orthonormal=(method == "two_epoch")
+        )
 
 
 class Ib0Stage:
@@ -79,17 +131,12 @@ class Ib0Stage:
         # C_b^ib0 at the most recent real edges (oldest first); enough for the delayed stream
         self._qbuf = self.q[None, :].copy()
         self._qbuf_first = 0
-        # loci (coarse alignment)
-        self.j_start: Optional[int] = None  # first epoch in the loci
-        self.j = None  # edge the loci have reached
-        self.V = np.zeros(3)
-        self.P = np.zeros(3)
-        self.B_g = np.zeros((3, 3))
-        self.B_v = np.zeros((3, 3))
-        self.B_p = np.zeros((3, 3))
-        self.hist_j: list = []
-        self.hist_V: list = []
-        self._hist_every = max(1, int(round(1.0 / dt_epoch)))
+        # loci (coarse alignment): straight from the projected increments, and (with
+        # coarse_prefilter) through the FIR; the filtered ones are used once they hold
+        # MIN_COARSE_DATA_S of data (the FIR's start-up costs its length), so a short
+        # alignment still has a coarse solution
+        self.loci_raw = Loci(self)
+        self.loci_fir = Loci(self) if self.coarse_filtered else None
         self._solve_cache = None
 
     def edge_time(self, k):
@@ -107,7 +154,7 @@ class Ib0Stage:
         if kn == 0:
             return None
         dq = quat_from_rotvec(dtheta - self.gyro_comp * self.dt)
-        q_edges = _propagate(self.q, dq)  # real edges k .. k+kn
+        q_edges = quat_propagate(self.q, dq)  # real edges k .. k+kn
         q_start = q_edges[:-1]
         self.q = q_edges[-1]
         k0 = self.k
@@ -135,81 +182,110 @@ class Ib0Stage:
         if np.any(valid):
             jv, av = j_f[valid], a_f[valid]
             out = (jv, av, self.q_at_edges(jv), self.q_at_edges(jv + 1))
-            if self.coarse_filtered:
-                self._accumulate(jv, av)
-        if not self.coarse_filtered:
-            self._accumulate(real_idx, a_raw)
+            if self.loci_fir is not None:
+                self.loci_fir.accumulate(jv, av)
+        if self.loci_fir is None or self.loci_fir.data_s < MIN_COARSE_DATA_S:
+            # (once the filtered loci are in use the raw ones are never read again)
+            self.loci_raw.accumulate(real_idx, a_raw)
         keep = self.delay + 2
         if self._qbuf.shape[0] > keep:
             self._qbuf = self._qbuf[-keep:]
         self._qbuf_first = self.k + 1 - self._qbuf.shape[0]
         return out
 
-    def _accumulate(self, j_idx, a):
-        """Add epochs j_idx with i_b0 velocity increments a to the loci of eq. (3)-(6)."""
-        if self.j_start is None:
-            self.j_start = int(j_idx[0])
-            self.j = self.j_start
-        t_a = float(self.edge_time(self.j_start))
-        vi_end = coarse.velocity_locus_interval(t_a, self.edge_time(j_idx + 1), self.lat, self.lon, self.g)
-        vi_start = coarse.velocity_locus_interval(t_a, self.edge_time(j_idx), self.lat, self.lon, self.g)
-        v_edges = self.V + np.cumsum(a, axis=0)  # V~^ib0 at edges j+1
-        v_prev = np.vstack([self.V[None, :], v_edges[:-1]])
-        p_edges = self.P + np.cumsum(0.5 * (v_prev + v_edges) * self.dt, axis=0)
-        pi = coarse.position_locus_interval(t_a, self.edge_time(j_idx + 1), self.lat, self.lon, self.g)
-        self.B_g += coarse.wahba_outer(vi_end - vi_start, a)
-        self.B_v += coarse.wahba_outer(vi_end, v_edges)
-        self.B_p += coarse.wahba_outer(pi, p_edges)
-        self.V = v_edges[-1].copy()
-        self.P = p_edges[-1].copy()
-        self.j = int(j_idx[-1]) + 1
-        sel = ((j_idx + 1 - self.j_start) % self._hist_every) == 0
-        if np.any(sel):
-            self.hist_j.extend((j_idx[sel] + 1).tolist())
-            self.hist_V.extend(v_edges[sel].tolist())
+    @property
+    def loci(self) -> "Loci":
+        """The loci the coarse solution comes from now."""
+        f = self.loci_fir
+        return f if f is not None and f.data_s >= MIN_COARSE_DATA_S else self.loci_raw
 
     @property
     def data_s(self) -> float:
         """Seconds of data in the loci."""
-        return 0.0 if self.j_start is None else (self.j - self.j_start) * self.dt
+        return self.loci.data_s
 
     def solve(self, method: Optional[str] = None):
         """C_ib0^i from the loci so far, or None when there is too little data."""
         method = method or self.cfg.coarse_method
-        key = (self.j, method)
+        loci = self.loci
+        key = (loci is self.loci_fir, loci.j, method)
         if self._solve_cache is not None and self._solve_cache[0] == key:
             return self._solve_cache[1]
-        c = self._solve(method)
+        c = loci.solve(method)
         self._solve_cache = (key, c)
         return c
 
-    def _solve(self, method):
-        if self.data_s < MIN_COARSE_DATA_S:
-            return None
-        if method == "wahba_gravity":
-            return coarse.solve_wahba(self.B_g)
-        if method == "wahba_velocity":
-            return coarse.solve_wahba(self.B_v)
-        if method == "wahba_position":
-            return coarse.solve_wahba(self.B_p)
-        # paper (7): epochs t_k1 ~ t_k2 / 2 and t_k2 = now
-        if len(self.hist_j) < 2:
-            return None
-        t_a = float(self.edge_time(self.j_start))
-        target = self.j_start + (self.j - self.j_start) / 2.0
-        i1 = int(np.argmin(np.abs(np.asarray(self.hist_j) - target)))
-        vi = coarse.velocity_locus_interval(
-            t_a, self.edge_time(np.array([self.hist_j[i1], self.j])), self.lat, self.lon, self.g
-        )
-        return coarse.solve_two_epoch(
-            vi[0], vi[1], np.asarray(self.hist_V[i1]), self.V, orthonormal=(method == "two_epoch")
-        )
+    def _fisher(self):
+        var = (self.cfg.kf_accel_vrw_mps_rth / 60.0) ** 2 * self.dt
+        m = self.loci.M_g
+        return (np.trace(m) * np.eye(3) - m) / var, var
+
+    def misalignment_cov_n(self):
+        """Cramér-Rao covariance [rad^2] of the gravity-locus fit's misalignment, resolved in
+        n at the last real edge, for white velocity noise of the configured VRW: the fit
+        a_k = C_i^ib0 r_k + n_k has Fisher information sum([r_k x]^T [r_k x]) / sigma^2 for a
+        small rotation of C_ib0^i. The FIR adds no information (the signal lies far inside its
+        pass band), so the raw-increment sigma holds with the prefilter too. The sensor
+        errors' share is :func:`coarse_prior`'s."""
+        info, _ = self._fisher()
+        c = coarse.c_i_n(float(self.edge_time(self.k)), self.lat, self.lon)
+        return c @ np.linalg.inv(info) @ c.T
+
+    def drift_response_n(self, c_b_n):
+        """3 x 3 matrix: the misalignment (n, at the last real edge) that a constant gyro drift
+        eps (body axes) leaves in the gravity-locus fit, phi = R eps. The drift turns the
+        i_b0 frame by eps t; the linearised fit averages that with the weights of its Fisher
+        information, (sum t_k [r_k x]^T [r_k x]) F^-1, and the attitude now carries the rest
+        up to T. Its heading row is the gyrocompass floor -eps_E / (Omega cos L), its tilt
+        rows the drift since the fit's weighted mean time (measured: both to 1 %)."""
+        info, var = self._fisher()
+        m1 = self.loci.M1_g
+        n1 = (np.trace(m1) * np.eye(3) - m1) / var
+        t = float(self.edge_time(self.k))
+        c = coarse.c_i_n(t, self.lat, self.lon)
+        return c @ (np.linalg.solve(info, n1) - t * np.eye(3)) @ c.T @ np.asarray(c_b_n, dtype=float)
 
     def attitude(self, c_ib0_i, t_rel=None, q=None):
         """C_b^n at t_rel seconds since t0 (default: the last real edge) from C_ib0^i, eq. (1)."""
         t_rel = float(self.edge_time(self.k)) if t_rel is None else float(t_rel)
         q = self.q if q is None else q
         return coarse.attitude_from_ib0(c_ib0_i, quat_to_dcm(q), t_rel, self.lat, self.lon)
+
+
+def bias_to_misalignment(c_b_n, lat_rad, g):
+    """The 3 x 5 matrix A with phi = A [nabla_x, nabla_y, eps_x, eps_y, eps_z]: the
+    misalignment that unobservable sensor errors leave in a stationary alignment (the
+    floors of :mod:`floors`, linear in the body-axis errors, for any body attitude)."""
+    c = np.asarray(c_b_n, dtype=float)
+    a = np.zeros((3, 5))
+    w_cos = earth.OMEGA_IE * math.cos(lat_rad)
+    a[0, 0:2] = -c[1, 0:2] / g  # phi_E = -nabla_N / g
+    a[1, 0:2] = c[0, 0:2] / g  # phi_N = nabla_E / g
+    a[2, 0:2] = math.tan(lat_rad) * c[0, 0:2] / g  # phi_U = tan L nabla_E / g - eps_E / (Omega cos L)
+    a[2, 2:5] = -c[0, :] / w_cos
+    return a
+
+
+def coarse_prior(cfg: AlignConfig, ib0: "Ib0Stage", c_ib0_i, sigma0):
+    """Prior covariance of the 10 states at the start of the fine stage, from what the coarse
+    solution knows: the locus fit's Cramér-Rao covariance, plus the misalignment the sensor
+    errors (priors sigma0[5:10]) leave in it, correlated with those sensor-error states.
+
+    A fixed prior (the old 1° heading) throws the coarse heading away, so a short alignment
+    came out worse than the coarse solution it started from."""
+    c_b_n = ib0.attitude(c_ib0_i)
+    a = bias_to_misalignment(c_b_n, ib0.lat, ib0.g)
+    if cfg.coarse_method == "wahba_gravity":
+        a[:, 2:5] = ib0.drift_response_n(c_b_n)
+    s_sens = np.diag(np.asarray(sigma0[5:10], dtype=float) ** 2)
+    p = np.zeros((10, 10))
+    p[0:2, 0:2] = np.diag(np.asarray(sigma0[0:2], dtype=float) ** 2)
+    extra = cfg.kf_prior_tilt_extra_arcsec * ARCSEC
+    p[2:5, 2:5] = ib0.misalignment_cov_n() + a @ s_sens @ a.T + np.diag([extra**2, extra**2, 0.0])
+    p[2:5, 5:10] = a @ s_sens
+    p[5:10, 2:5] = (a @ s_sens).T
+    p[5:10, 5:10] = s_sens
+    return p
 
 
 class FineStage:
@@ -234,7 +310,12 @@ class FineStage:
             + [cfg.kf_accel_bias_sigma0_ug * UG] * 2
             + [cfg.kf_gyro_drift_sigma0_dph * DPH] * 3
         )
+        if cfg.kf_prior == "coarse":
+            p0 = coarse_prior(cfg, ib0, c_ib0_i, sigma0)
+            sigma0 = np.sqrt(np.diag(p0))
         self.kf = FineAlignmentKf(sigma0, cfg.kf_velocity_meas_sigma_mps)
+        if cfg.kf_prior == "coarse":
+            self.kf.set_covariance(p0)
         self.q_psd = process_noise_psd(
             math.radians(cfg.kf_gyro_arw_deg_rth) / 60.0, cfg.kf_accel_vrw_mps_rth / 60.0
         )
@@ -283,6 +364,8 @@ class FineStage:
         self.last_innovation, self.last_innovation_cov = self.kf.update(self.v[:2])
         x = self.kf.x
         self.v[:2] -= x[0:2]
+        if self.cfg.kf_vertical == "zero":
+            self.v[2] = 0.0
         j_end = int(jj[-1]) + 1
         c_n_i = coarse.c_i_n(j_end * self.dt, self.lat, self.lon).T
         self.c_ib0_i = dcm_from_rotvec(c_n_i @ x[2:5]) @ self.c_ib0_i

@@ -24,6 +24,8 @@ def register(sub):
     p.add_argument("--height", type=float, metavar="M", help="height [m]")
     p.add_argument("--lever-arm", metavar="X,Y,Z", help="sway centre to IMU, body axes [m]")
     p.add_argument("--duration", type=float, metavar="S", help="alignment duration [s] (default: 900 or the file)")
+    p.add_argument("--grade", choices=("navigation", "tactical", "mems"),
+                   help="the IMU's grade: the filter's sensor-error model (default: the config's)")
     p.add_argument("--json", metavar="OUT.json", help="write the result as JSON ('-' for stdout)")
     p.add_argument("--truth", choices=("auto", "off"), default="auto", help="compare with FILE.truth.* if present")
     add_config_arg(p)
@@ -33,6 +35,8 @@ def register(sub):
 def align_settings(args, n_duration=None):
     """AlignConfig from --config, then the explicit site/lever-arm options."""
     cfg = load_config(args.config).align
+    if getattr(args, "grade", None):
+        cfg = cfg.for_grade(args.grade)
     over = options_given(args, SITE_OPTIONS)
     if args.lever_arm:
         over["lever_arm_m"] = parse_vec3(args.lever_arm)
@@ -58,7 +62,7 @@ def truth_function(t_truth, quat):
 
 
 def run_and_report(aligner, args, truth_at=None, scenario=None, extra=None):
-    sol = aligner.solution()
+    sol = aligner.solution(latest=True)  # carried on to the last sample, as the gateway does
     errors = report.solution_errors(sol, truth_at, scenario) if truth_at is not None else None
     print(report.format_solution(sol, errors))
     out = sol.to_dict()

@@ -30,6 +30,7 @@ COMMAND_MODULES = [
     "rocketalign.tools.cli.cmd_monitor",
     "rocketalign.tools.cli.cmd_dialect",
     "rocketalign.tools.cli.cmd_campaign",
+    "rocketalign.tools.cli.cmd_robustness",
 ]
 
 

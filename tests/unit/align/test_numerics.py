@@ -103,11 +103,16 @@ def test_full_lever_arm_removes_the_whole_of_equation_9():
     w = with_arm.omega_ib_b
     r = np.asarray(sc.lever_arm_m)
     assert np.allclose(lever_arm_centrifugal(w, r), w * (w @ r)[:, None] - r * (w * w).sum(1)[:, None])
-    assert np.allclose(
-        with_arm.f_b - centre.f_b,
-        lever_arm_tangential(with_arm.omega_ib_b_dot, r) + lever_arm_centrifugal(w, r),
-        atol=1e-12,
-    )
+    # ... against the independent generator's lever-arm acceleration (the IMU's inertial
+    # acceleration by differentiation, no cross products): equal to 2e-7 m/s^2, the
+    # Omega x (Omega x r) that eq. (9) with omega_ib counts and the rigid earth cancels;
+    # the terms themselves are ~0.2 m/s^2
+    from rocketalign.sim.independent import IndependentPad
+
+    arm = IndependentPad(sc, 4).specific_force_b(t) - IndependentPad(sc.replace(lever_arm_m=(0.0, 0.0, 0.0)), 4).specific_force_b(t)
+    eq9 = lever_arm_tangential(with_arm.omega_ib_b_dot, r) + lever_arm_centrifugal(w, r)
+    assert np.abs(eq9).max() > 0.1
+    assert np.abs(arm - eq9).max() < 3e-7
 
 
 def test_epoch_edges_between_samples_and_irregular_sampling():
@@ -134,6 +139,31 @@ def test_two_epoch_solution_is_exact_on_exact_loci():
     got = coarse.solve_two_epoch(vi[0], vi[1], vb[0], vb[1])
     assert np.allclose(got, c, atol=1e-9)
     assert np.allclose(coarse.solve_two_epoch(vi[0], vi[1], vb[0], vb[1], orthonormal=True), c, atol=1e-9)
+    assert np.allclose(coarse.solve_two_epoch_triad(vi[0], vi[1], vb[0], vb[1]), c, atol=1e-9)
+
+
+def test_two_epoch_triad_keeps_the_tilt_the_svd_spreads():
+    """Paper's (7) on the simulated pad at 120 s: TRIAD anchored on V(t_k2) gives the tilt of
+    the Wahba fit (measured 2.4"/1.5" RMS, 3.0" worst over 16 runs), the SVD's nearest
+    rotation 9-33" RMS."""
+    from rocketalign.align.aligner import Aligner
+    from rocketalign.sim.imu import SimulatedImu
+    from rocketalign.tools.common import align_config_for
+    from rocketalign.tools.report import attitude_errors
+
+    for seed, yaw in ((1, 30.0), (2, 0.0)):
+        sc = preset("paper", yaw0_deg=yaw, duration_s=121.0)
+        imu = SimulatedImu(sc, seed)
+        d = imu.next_chunk(imu.n_total)
+        e = {}
+        for m in ("two_epoch_triad", "two_epoch"):
+            al = Aligner(align_config_for(sc).replace(alignment_duration_s=120.0, coarse_method=m))
+            al.push(d.t, d.gyro, d.accel)
+            s = al.solution()
+            e[m] = attitude_errors(s.coarse_c_b_n, imu.truth_at(s.coarse_time_s)[0][0])
+        tri, svd = e["two_epoch_triad"], e["two_epoch"]
+        assert abs(tri["pitch_arcsec"]) < 3.2 and abs(tri["roll_arcsec"]) < 3.2, tri
+        assert max(abs(svd["pitch_arcsec"]), abs(svd["roll_arcsec"])) > 2 * max(abs(tri["pitch_arcsec"]), abs(tri["roll_arcsec"]))
 
 
 def test_wahba_matches_scipy_align_vectors():
@@ -213,3 +243,26 @@ def test_observability_fixed_base_rank_7_and_what_sway_adds():
     assert np.all(deg_fixed[[0, 1, 4]] > 0.9)  # velocities and heading well observed
     assert np.all(deg_fixed[5:7] < 0.05)  # accelerometer biases: not separable from tilt
     assert np.all(np.abs(deg_sway - deg_fixed) < 0.01)  # sway adds almost nothing
+
+
+def test_system_matrix_with_velocity_against_the_full_error_dynamics():
+    """F at V != 0 against the standard ENU error model (Titterton & Weston 12.3, no position
+    error states): dV' = f x phi - (2 w_ie + w_en) x dV - d(w_en) x V + C nabla,
+    phi' = phi x w_in + d(w_en) - C eps, with w_en = (-Vn/Rm, Ve/Rn, Ve tanL/Rn)."""
+    c = dcm_from_euler(np.radians([0.1, -0.05, 30.0]))
+    f_n = np.array([1e-3, -2e-3, G])
+    v = np.array([3.0, -2.0, 0.5])
+    f = system_matrix(LAT, 100.0, c, f_n, v_n=v)
+    rm, rn = earth.radii_of_curvature(LAT)
+    rm, rn = rm + 100.0, rn + 100.0
+    tl = math.tan(LAT)
+    w_ie = earth.omega_ie_n(LAT)
+    w_en = np.array([-v[1] / rm, v[0] / rn, v[0] * tl / rn])
+    rng = np.random.default_rng(5)
+    for _ in range(5):
+        x = rng.normal(size=10) * np.r_[1e-2, 1e-2, 1e-5, 1e-5, 1e-3, 1e-4, 1e-4, 1e-7, 1e-7, 1e-7]
+        dv3, phi, nab, eps = np.r_[x[:2], 0.0], x[2:5], np.r_[x[5:7], 0.0], x[7:]
+        d_wen = np.array([-dv3[1] / rm, dv3[0] / rn, dv3[0] * tl / rn])
+        dv_dot = np.cross(f_n, phi) - np.cross(2 * w_ie + w_en, dv3) - np.cross(d_wen, v) + c @ nab
+        phi_dot = np.cross(phi, w_ie + w_en) + d_wen - c @ eps
+        assert np.allclose(f @ x, np.r_[dv_dot[:2], phi_dot, np.zeros(5)], rtol=1e-9, atol=1e-18)
