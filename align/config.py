@@ -92,7 +92,8 @@ class AlignConfig:
     # and -2 Omega cos L v_U leaks into the east channel)
     kf_vertical: str = "zero"
     # prior of the fine stage: "coarse" from the coarse solution's own uncertainty (Cramér-Rao
-    # of the locus fit plus the sensor errors' floors); "fixed" uses the sigma0 settings above
+    # of the locus fit plus the sensor errors' floors, from the sensor sigma0 settings above);
+    # "fixed" uses kf_tilt_sigma0_arcsec and kf_heading_sigma0_deg instead (unused otherwise)
     kf_prior: str = "coarse"
     # added to the coarse prior's tilt: the coarse tilt itself is within its Cramér-Rao bound
     # (0.3", measured), but so tight a prior keeps the filter from absorbing what its model
