@@ -67,7 +67,8 @@ def cmd_campaign(args):
         print(f"interrupted: {c.get('rows', 0)} runs written, {c.get('in_flight_lost', 0)} in flight dropped; "
               f"continue with: rocketalign campaign {args.file} --out {args.out} --resume", file=sys.stderr)
         return 130
-    return 1 if st.get("failed_rows", st.get("failed")) else 0  # exit 1: the results hold failed runs
+    # exit 1: the results hold failed runs, or runs were lost with an external cluster
+    return 1 if st.get("failed_rows", st.get("failed")) or st.get("lost") else 0
 
 
 def cmd_replay_many(args):
@@ -85,7 +86,7 @@ def cmd_replay_many(args):
         print(f"interrupted: {c.get('rows', 0)} logs written, {c.get('in_flight_lost', 0)} in flight dropped; "
               f"continue with --resume", file=sys.stderr)
         return 130
-    return 1 if st.get("failed_rows") else 0  # exit 1: some logs could not be replayed
+    return 1 if st.get("failed_rows") or st.get("lost") else 0  # exit 1: some logs could not be replayed
 
 
 def cmd_summary(args):

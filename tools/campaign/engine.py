@@ -189,14 +189,13 @@ def execute(client, task_fn, static, items, n_items: int, n_runs_index: int, wri
             _, batch = inflight.pop(fut.key)
             if fut.status == "finished":
                 rows = fut.result()
-            else:
-                try:
-                    exc = fut.exception()
-                    reason = f"task failed: {type(exc).__name__}: {exc}"
-                except Exception as e:  # cancelled or lost
-                    reason = f"task failed: {type(e).__name__}: {e}"
+            elif fut.status == "error":  # the task itself failed (e.g. KilledWorker): its runs are rows
+                exc = fut.exception()
                 counts["task_failures"] += 1
-                rows = [failure_row(item, reason) for item in batch]
+                rows = [failure_row(item, f"task failed: {type(exc).__name__}: {exc}") for item in batch]
+            else:  # cancelled or lost with the scheduler: no rows, --resume runs them
+                counts["lost"] = counts.get("lost", 0) + len(batch)
+                rows = []
             fut.release()
             fresh = []
             for r in rows:
@@ -217,17 +216,18 @@ def execute(client, task_fn, static, items, n_items: int, n_runs_index: int, wri
                 bar.set_postfix(failed=counts["failed"], refresh=False)
             submit_next()
     except KeyboardInterrupt:
-        bar.close()
         futs = [f for f, _ in inflight.values()]
         with contextlib.suppress(Exception):
             client.cancel(futs, force=True)
-        writer.close()
         counts["in_flight_lost"] = sum(len(b) for _, b in inflight.values())
         stats.update(counts)
         raise Interrupted(counts) from None
-    bar.close()
-    writer.close()
-    static_f.release()
+    finally:
+        # whatever stops the loop, the rows in hand are written
+        bar.close()
+        writer.close()
+    with contextlib.suppress(Exception):
+        static_f.release()
     counts["elapsed_s"] = time.perf_counter() - t_start
     counts["busy_s"] = busy_s
     counts["tasks"] = len(sizes)

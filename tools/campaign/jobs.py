@@ -103,6 +103,7 @@ def run_campaign(path, out, workers=None, scheduler=None, resume=False, batch_si
             finally:
                 _end_session(out, stats)
             stats.update(workers=threads)
+    _release_memory()
     log(_done_line(stats, out))
     if summary:
         from . import summary as summ
@@ -110,6 +111,19 @@ def run_campaign(path, out, workers=None, scheduler=None, resume=False, batch_si
         stats["summary"] = summ.write_campaign_summary(out, log=log)
         stats["failed_rows"] = stats["summary"]["failed"]
     return stats
+
+
+def _release_memory():
+    """Give the memory the closed cluster's scheduler used back to the system before the
+    summary reads the results (glibc keeps freed small blocks otherwise)."""
+    import ctypes
+    import gc
+
+    gc.collect()
+    try:
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):
+        pass
 
 
 def _end_session(out, stats):
@@ -124,8 +138,9 @@ def _done_line(stats, out):
     if "rows" not in stats:
         return f"nothing to run: every run already has its row in {out}"
     el = stats.get("elapsed_s", float("nan"))
+    lost = f", {stats['lost']} lost with the cluster (run again with --resume)" if stats.get("lost") else ""
     return (f"{stats['rows']} runs in {el:.1f} s ({stats['rows'] / max(el, 1e-9):.2f} runs/s), "
-            f"{stats['failed']} failed, {stats.get('duplicates', 0)} duplicate results dropped; results in {out}")
+            f"{stats['failed']} failed, {stats.get('duplicates', 0)} duplicate results dropped{lost}; results in {out}")
 
 
 # ------------------------------------------------------------------ fleet replay

@@ -71,19 +71,27 @@ def _f(v, nd=2):
 
 
 def read_columns(out, cols) -> dict:
-    """Numeric columns as numpy arrays, the others as Python lists (10^5 rows of ~25 float
-    columns stay ~20 MB instead of millions of Python floats)."""
+    """Numeric columns as numpy arrays, the others as Python lists, read file by file and
+    column by column (10^5 rows of ~25 float columns cost ~20 MB, not a table plus copies)."""
     import pyarrow as pa
+    import pyarrow.parquet as pq
 
-    t = results.read_table(out, columns=cols)
-    res = {}
-    for c in cols:
-        col = t.column(c)
-        if pa.types.is_floating(col.type) or pa.types.is_integer(col.type):
-            res[c] = col.to_numpy(zero_copy_only=False).astype(float if pa.types.is_floating(col.type) else np.int64)
-        else:
-            res[c] = col.to_pylist()
-    return res
+    files = results.part_files(out)
+    if not files:
+        raise ValueError(f"{out}: no results")
+    parts = {c: [] for c in cols}
+    for f in files:
+        pf = pq.ParquetFile(f)
+        for c in cols:
+            col = pf.read(columns=[c], use_threads=False).column(0)
+            if pa.types.is_floating(col.type):
+                parts[c].append(col.to_numpy(zero_copy_only=False).astype(float))
+            elif pa.types.is_integer(col.type):
+                parts[c].append(col.to_numpy(zero_copy_only=False).astype(np.int64))
+            else:
+                parts[c].append(col.to_pylist())
+    return {c: (np.concatenate(v) if v and isinstance(v[0], np.ndarray) else [x for part in v for x in part])
+            for c, v in parts.items()}
 
 
 def _campaign_of(m):
@@ -243,7 +251,11 @@ def campaign_plots(out, s: dict) -> list:
             v = v[np.isfinite(v)]
             if v.size:
                 lab = ", ".join(f"{k.split('.')[-1]}={fmt_value(p['params'][k])}" for k in s["sweep_keys"]) or "all"
-                ax.step(v, np.arange(1, v.size + 1) / v.size, where="post", label=lab, color=f"C{j % 10}")
+                q = np.arange(1, v.size + 1) / v.size
+                if v.size > 2000:  # 2000 quantiles draw the same curve
+                    i = np.linspace(0, v.size - 1, 2000).astype(int)
+                    v, q = v[i], q[i]
+                ax.step(v, q, where="post", label=lab, color=f"C{j % 10}")
         fl = {"final_pitch_err_arcsec": "pitch", "final_roll_err_arcsec": "roll", "final_heading_err_arcmin": "heading"}
         floors = [p["floors"][fl[col]] for p in pts if p["floors"][fl[col]] is not None]
         if floors:
