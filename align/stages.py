@@ -195,9 +195,14 @@ class Ib0Stage:
 
     @property
     def loci(self) -> "Loci":
-        """The loci the coarse solution comes from now."""
+        """The loci the coarse solution comes from now: the raw ones (frozen once the filtered
+        ones hold MIN_COARSE_DATA_S) until the filtered ones hold as much data, so that the
+        switch never throws information away (switching at MIN_COARSE_DATA_S made the heading
+        sigma jump from 6.6' to 29' at 41 s of the paper run)."""
         f = self.loci_fir
-        return f if f is not None and f.data_s >= MIN_COARSE_DATA_S else self.loci_raw
+        if f is not None and f.data_s >= MIN_COARSE_DATA_S and f.data_s >= self.loci_raw.data_s:
+            return f
+        return self.loci_raw
 
     @property
     def data_s(self) -> float:

@@ -148,8 +148,8 @@ def test_two_epoch_triad_keeps_the_tilt_the_svd_spreads():
     rotation 9-33" RMS."""
     from rocketalign.align.aligner import Aligner
     from rocketalign.sim.imu import SimulatedImu
-    from rocketalign.tools.common import align_config_for
-    from rocketalign.tools.report import attitude_errors
+    from rocketalign.tools.cli.common import align_config_for
+    from rocketalign.tools.paper.report import attitude_errors
 
     for seed, yaw in ((1, 30.0), (2, 0.0)):
         sc = preset("paper", yaw0_deg=yaw, duration_s=121.0)

@@ -59,7 +59,7 @@ def test_paper_grade_heading_observable():
 
 
 def test_status_flag_in_the_dialect():
-    from rocketalign.gateway import dialect
+    from rocketalign.gateway.mavlink import dialect
 
     ml = dialect.load()
     assert ml.ROCKETALIGN_STATUS_HEADING_UNOBSERVABLE == 128
