@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import tomllib
+
 import pytest
 
 from rocketalign.tools.campaign.spec import Campaign
@@ -120,6 +122,8 @@ def test_the_shipped_campaign_files_load():
     for n in names:
         c = Campaign.load(campaign_path(n))
         assert c.n_runs >= 1
+    quick = Campaign.load(campaign_path("quick"))  # the issue's example, as it stands
+    assert {**quick.to_dict(), "name": ""} == {**Campaign.from_dict(tomllib.loads(ISSUE_EXAMPLE)).to_dict(), "name": ""}
     paper = Campaign.load(campaign_path("paper"))
     assert paper.seeds == tuple(range(1, 9)) and paper.sweep["scenario.yaw0_deg"] == [30.0, 0.0, 90.0]
 
