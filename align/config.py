@@ -104,7 +104,7 @@ class AlignConfig:
             raise ValueError("lever_arm_m must have three components")
         if abs(self.lat_deg) > self.max_abs_lat_deg:
             raise ValueError(
-                f"latitude {self.lat_deg}° is beyond ±{self.max_abs_lat_deg}°: the horizontal earth "
+                f"lat_deg {self.lat_deg}° is beyond ±{self.max_abs_lat_deg}° (max_abs_lat_deg): the horizontal earth "
                 "rate Omega cos L that gyrocompassing measures heading from vanishes towards the "
                 "poles, so the heading would be meaningless"
             )

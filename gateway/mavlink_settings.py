@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 SIGNING_POLICIES = ("required", "permissive")
 FAILOVER_MODES = ("restart", "seamless")
+INT32_MAX = 0x7FFFFFFF  # socket buffer sizes are C ints
 
 
 @dataclass
@@ -74,13 +75,16 @@ class GatewaySettings:
                 raise ValueError(f"gateway.{name} must be in [0, 1000] Hz, got {v!r}")
         if len(self.mounting_deg) != 3 or not all(math.isfinite(float(x)) for x in self.mounting_deg):
             raise ValueError("gateway.mounting_deg must be three finite angles [pitch, roll, yaw]")
-        if not 0.01 <= self.imu_timeout_s <= 60:
-            raise ValueError("gateway.imu_timeout_s must be in [0.01, 60] s")
+        v = self.imu_timeout_s
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.01 <= v <= 60:
+            raise ValueError(f"gateway.imu_timeout_s must be in [0.01, 60] s, got {v!r}")
         if self.imu_failover not in FAILOVER_MODES:
             raise ValueError(f"gateway.imu_failover must be one of {FAILOVER_MODES}")
         for name in ("signing_policy", "signing_imu_policy"):
             if getattr(self, name) not in SIGNING_POLICIES:
                 raise ValueError(f"gateway.{name} must be one of {SIGNING_POLICIES}")
+        if not isinstance(self.signing_link_policy, dict):
+            raise ValueError(f"gateway.signing_link_policy must be a table of endpoint = policy, got {self.signing_link_policy!r}")
         for k, v in self.signing_link_policy.items():
             if v not in SIGNING_POLICIES:
                 raise ValueError(f"gateway.signing_link_policy[{k!r}] must be one of {SIGNING_POLICIES}")
@@ -89,14 +93,21 @@ class GatewaySettings:
         if not 0 < self.tcp_reconnect_min_s <= self.tcp_reconnect_max_s:
             raise ValueError("need 0 < tcp_reconnect_min_s <= tcp_reconnect_max_s")
         for name in ("rcvbuf_bytes", "sndbuf_bytes", "udp_max_peers", "tcp_max_clients", "tcp_max_queue_bytes"):
-            if getattr(self, name) <= 0:
-                raise ValueError(f"gateway.{name} must be positive")
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or not 0 < v <= INT32_MAX:
+                raise ValueError(f"gateway.{name} must be an integer 1..{INT32_MAX}, got {v!r}")
         for name in ("imu", "gcs"):
             from .mavlink_link import parse_endpoint
 
-            for spec in getattr(self, name):
-                if not str(spec).lower().startswith("can:"):
-                    parse_endpoint(spec)
+            specs = getattr(self, name)
+            if isinstance(specs, str) or not all(isinstance(x, str) for x in specs):
+                raise ValueError(f"gateway.{name} must be a list of endpoint strings, got {specs!r}")
+            for spec in specs:
+                if not spec.lower().startswith("can:"):
+                    try:
+                        parse_endpoint(spec)
+                    except ValueError as e:
+                        raise ValueError(f"gateway.{name}: {e}") from None
         if self.statustext_min_interval_s < 0:
             raise ValueError("gateway.statustext_min_interval_s must be >= 0")
 
