@@ -381,30 +381,36 @@ class Vehicle:
             self.gw.broadcast([self.param_value(p)])  # always answered: with the unchanged value
             return
         changed = get_value(cfg, p) != get_value(self.gw.pending, p)
+        if not self._persist(cfg, p):
+            self.gw.broadcast([self.param_value(p)])  # not saved: answered with the value in force
+            return
         self.gw.pending = cfg
         if p.immediate:
             setattr(self.gw.config.gateway, p.field, getattr(cfg.gateway, p.field))
             self.gw.rates_changed()
         elif changed:
             self.gw.params_pending = True
-        self._persist()
         self.gw.broadcast([self.param_value(p)])
         if changed:
             when = "now" if p.immediate else "at next alignment"
             self.gw.report("INFO", f"{p.name}={as_float32(get_value(cfg, p)):g} {when}")
 
-    def _persist(self):
+    def _persist(self, cfg, p) -> bool:
+        """Write the parameter's setting (only it) into the user's config file; False if that
+        failed, and then the parameter keeps its value."""
         path = self.gw.config_path
         if path is None:
-            return
+            return True
         try:
-            self.gw.pending.save(path)
+            cfg.save(path, keys=[(p.section, p.field)])
             self.counters["param_saves"] += 1
         except OSError as e:
             self.counters["param_save_errors"] += 1
-            self.gw.report("ERROR", f"config not saved: {e.strerror or e}")
+            self.gw.report("ERROR", f"{p.name} not set: {path} not saved: {e.strerror or e}", limit=False)
+            return False
         if self.gw.signing is not None:
             self.gw.signing.save(force=True)  # the write was accepted: its timestamp must stick
+        return True
 
     # ------------------------------------------------------------------ commands
     def _command_long(self, m):

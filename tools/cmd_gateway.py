@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import signal
+import sys
 import time
 from pathlib import Path
 
@@ -43,9 +44,29 @@ def register(sub):
 
 
 def load_or_new_config(path):
-    if path is None or not Path(path).exists():
+    if path is None:
+        return Config()
+    folder = Path(path).parent
+    if not folder.is_dir():
+        # else the gateway would start and only fail at the first PARAM_SET it tries to save
+        raise ValueError(f"--config {path}: folder {folder} does not exist")
+    if not Path(path).exists():
         return Config()
     return Config.load(path)
+
+
+def weaker_signing(cfg, signing, gcs_specs, args) -> str:
+    """A warning if a ground-station link accepts unsigned frames although signing is on (the
+    default is to require signatures there); "" if not."""
+    if signing is None:
+        return ""
+    s = cfg.gateway
+    weak = [spec for spec in (gcs_specs if gcs_specs is not None else s.gcs)
+            if s.policy_for(spec, imu=False) != "required"]
+    if not weak:
+        return ""
+    origin = "--signing-policy" if args.signing_policy else ("config [gateway]" + (f" in {args.config}" if args.config else ""))
+    return (f"signing policy permissive ({origin}): unsigned commands and parameter writes accepted on {', '.join(weak)}")
 
 
 def status_line(gw) -> str:
@@ -65,6 +86,8 @@ def cmd_gateway(args):
     from ..gateway.signing import signing_from_settings
 
     cfg = load_or_new_config(args.config)
+    # one-run overrides: they change what runs, never the config file (a parameter write saves
+    # only its own key)
     if args.signing_policy:
         cfg.gateway.signing_policy = args.signing_policy
     if args.can_format:
@@ -72,6 +95,11 @@ def cmd_gateway(args):
     signing = signing_from_settings(cfg.gateway, args.signing_passphrase_file, args.signing_key_file)
     log = None if args.quiet else (lambda text: print(text, flush=True))
     gw = Gateway(cfg, args.imu, args.gcs, config_path=args.config, tlog_path=args.tlog, signing=signing, log=log)
+    weak = weaker_signing(cfg, signing, args.gcs, args)
+    if weak:
+        print(f"rocketalign gateway: warning: {weak}", file=sys.stderr, flush=True)
+        gw.report("WARNING", weak, limit=False)
+    gcs_heard = 0
 
     def stop(signum, frame):
         gw.stop_requested = True
@@ -81,7 +109,8 @@ def cmd_gateway(args):
     addr = gw.addresses()
     if log:
         log(f"gateway: IMU {', '.join(addr['imu'])} -> GCS {', '.join(addr['gcs'])}"
-            f" (system {cfg.gateway.system_id}, signing {'on' if signing else 'off'})")
+            f" (system {cfg.gateway.system_id}, signing "
+            f"{'off' if signing is None else ('on, NOT required from ground stations' if weak else 'on, required from ground stations')})")
     if args.ready_file:
         gw.write_ready(args.ready_file)
     t_end = None if args.duration is None else time.monotonic() + args.duration
@@ -95,6 +124,9 @@ def cmd_gateway(args):
                 next_status = now + args.status_every
                 log(status_line(gw))
             gw.step()
+            if weak and len(gw.vehicle.gcs_seen) > gcs_heard:
+                gcs_heard = len(gw.vehicle.gcs_seen)  # a ground station that came later hears it too
+                gw.report("WARNING", weak, limit=False)
     finally:
         summary = gw.summary()
         gw.close()
