@@ -196,7 +196,12 @@ class FrameDecoder:
 
 
 class StreamDecoders:
-    """A FrameDecoder per stream of a link (peer, connection), all counting into one dict."""
+    """A FrameDecoder per stream of a link (peer, connection), all counting into one dict.
+
+    On datagram links every datagram stands alone (no parser state is carried from one to the
+    next), so all of them share one decoder: a flood from many source addresses costs no memory
+    per address. A stream whose bytes held an accepted frame is admitted by the link
+    (:meth:`Link.admit`: a udpin link then sends to it)."""
 
     def __init__(self, counters: Optional[dict] = None, policy: Optional[LinkPolicy] = None,
                  tap: Optional[Callable] = None, rejected_types: Optional[dict] = None):
@@ -212,19 +217,24 @@ class StreamDecoders:
             d.tap = tap
 
     def feed(self, sid, data: bytes, datagram: bool) -> list:
-        dec = self._decoders.get(sid)
+        key = None if datagram else sid
+        dec = self._decoders.get(key)
         if dec is None:
-            dec = self._decoders[sid] = FrameDecoder(self.counters, self.policy, self.tap, self.rejected_types)
+            dec = self._decoders[key] = FrameDecoder(self.counters, self.policy, self.tap, self.rejected_types)
         return dec.feed(data, datagram)
 
     def read(self, link) -> list:
         """Everything the link has now, decoded; streams that ended are forgotten."""
         chunks = link.recv()
         for sid in link.drain_closed():
-            self._decoders.pop(sid, None)
+            if sid is not None:
+                self._decoders.pop(sid, None)
         out = []
         for sid, data in chunks:
-            out.extend(self.feed(sid, data, link.datagram))
+            msgs = self.feed(sid, data, link.datagram)
+            if msgs:
+                link.admit(sid)
+                out.extend(msgs)
         return out
 
 

@@ -134,6 +134,10 @@ class Link(Closing, ABC):
     def send(self, data: bytes) -> None:
         """Send to every connected peer; never blocks (drops and counts what cannot go)."""
 
+    def admit(self, stream_id) -> None:
+        """The stream sent a frame the link's policy accepts. Links that learn their peers
+        (udpin) add it to the peers they send to; the others ignore it."""
+
     def service(self, now: float) -> None:
         """Periodic housekeeping (reconnects); called by the owner at least every 0.1 s."""
 

@@ -77,7 +77,15 @@ class _UdpLink(Link):
 
 
 class UdpInLink(_UdpLink):
-    """Bind HOST:PORT; send to every peer heard from (the most recent ``udp_max_peers``)."""
+    """Bind HOST:PORT; send to the peers that sent a valid frame (the ``udp_max_peers`` heard
+    from most recently).
+
+    A peer is admitted by :meth:`admit`, which the decoder above calls for an address once a
+    datagram from it held a frame the link's policy accepts (with signing required: a good
+    signature). Junk, bad CRCs, unsigned or wrongly signed frames never take a slot, so they can
+    neither push a ground station out nor make the gateway send telemetry to their senders
+    (which could be anyone's address: UDP source addresses are not checked by anybody). When the
+    table is full the peer whose last valid frame is the oldest is dropped."""
 
     def __init__(self, endpoint: Endpoint, settings=None):
         super().__init__(endpoint, settings)
@@ -85,7 +93,7 @@ class UdpInLink(_UdpLink):
         host, port = self.sock.getsockname()[:2]
         self.endpoint = Endpoint("udpin", host=host, port=port, spec=endpoint.spec)
         self.max_peers = int(setting(settings, "udp_max_peers", 8))
-        self.peers: collections.OrderedDict = collections.OrderedDict()
+        self.peers: collections.OrderedDict = collections.OrderedDict()  # oldest valid frame first
         self.counters.update({"peers_seen": 0, "peers_evicted": 0})
 
     @property
@@ -93,18 +101,18 @@ class UdpInLink(_UdpLink):
         return str(self.endpoint)
 
     def recv(self) -> list:
-        out = self._recv_all()
-        for addr, _ in out:
-            if addr in self.peers:
-                self.peers.move_to_end(addr)
-            else:
-                self.peers[addr] = True
-                self.counters["peers_seen"] += 1
-                while len(self.peers) > self.max_peers:
-                    old, _ = self.peers.popitem(last=False)
-                    self.counters["peers_evicted"] += 1
-                    self._closed_streams.append(old)
-        return out
+        return self._recv_all()
+
+    def admit(self, addr) -> None:
+        if addr in self.peers:
+            self.peers.move_to_end(addr)
+            return
+        self.peers[addr] = True
+        self.counters["peers_seen"] += 1
+        while len(self.peers) > self.max_peers:
+            old, _ = self.peers.popitem(last=False)
+            self.counters["peers_evicted"] += 1
+            self._closed_streams.append(old)
 
     def send(self, data: bytes) -> None:
         for addr in self.peers:

@@ -221,8 +221,9 @@ def test_udp_in_out_both_ways():
             assert srv.status()["rcvbuf_bytes"] >= 1 << 20  # enlarged for kHz streams
             cli.send(b"hello")
             got = poll_until(srv, lambda g: g)
-            assert got[0][1] == b"hello" and srv.connected()
-            srv.send(b"reply")  # to the peer it heard from
+            assert got[0][1] == b"hello" and not srv.connected()  # bytes alone admit no peer
+            srv.admit(got[0][0])  # (the decoder above admits a peer on its first valid frame)
+            srv.send(b"reply")  # to the peer it admitted
             assert poll_until(cli, lambda g: g)[0][1] == b"reply"
 
 

@@ -40,11 +40,11 @@ def test_signing_end_to_end(tmp_path):
     gw, sim = start(tmp_path)
     plain = signed = wrong = None
     try:
-        plain = client(gw)
+        # unsigned and wrongly signed senders are never admitted as peers: nothing is sent to them
+        plain = client(gw, hears=False)
         signed = client(gw, key, tmp_path / "gcs-state.json")
-        # with the wrong key even our telemetry does not verify
         wrong = client(gw, sg.passphrase_key("a guess"), tmp_path / "wrong-state.json", hears=False)
-        assert wrong.counters["bad_signature"] > 0
+        assert wrong.counters["frames"] == 0 and plain.counters["frames"] == 0
         # every frame the vehicle sends is signed, and verifies with the shared key
         hb = signed.wait_for("HEARTBEAT", 3)
         assert hb._signed and hb._header.incompat_flags & 1
@@ -54,8 +54,8 @@ def test_signing_end_to_end(tmp_path):
             c.send(c.mav.param_set_encode(1, 1, b"ALN_LAT_DEG", 30.0, ml.MAV_PARAM_TYPE_REAL32))
             c.send(c.mav.command_long_encode(1, 1, ml.MAV_CMD_PREFLIGHT_CALIBRATION, 0, 1, 0, 0, 0, 0, 0, 0))
         assert plain.wait_for(lambda m: m.get_type() in ("PARAM_VALUE", "COMMAND_ACK"), 1.5) is None
-        assert any("rejected" in t for _, t in plain.statustexts + signed.statustexts) or \
-            plain.wait_for(lambda m: m.get_type() == "STATUSTEXT" and "rejected" in m.text, 3) is not None
+        assert any("rejected" in t for _, t in signed.statustexts) or \
+            signed.wait_for(lambda m: m.get_type() == "STATUSTEXT" and "rejected" in m.text, 3) is not None
         # an unknown message id (pymavlink would let it through unverified)
         f = bytearray(plain.packer.pack(plain.mav.heartbeat_encode(6, 8, 0, 0, 4)))
         f[7:10] = b"\x55\x55\x00"
@@ -92,7 +92,7 @@ def test_signing_end_to_end(tmp_path):
         for c in (plain, signed, wrong):
             c.close()
         gw, sim = start(tmp_path)
-        plain = client(gw)
+        plain = client(gw, hears=False)
         for raw in captured:
             plain.send_raw(raw)
         plain.run_for(1.0)
