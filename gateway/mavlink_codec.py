@@ -35,7 +35,7 @@ _MAGIC_RE = re.compile(rb"[\xfd\xfe]")
 
 DECODER_COUNTERS = (
     "frames", "accepted", "bad_bytes", "crc_errors", "truncated", "unknown_ids", "mavlink1",
-    "signing_rejected", "unsigned", "bad_signature", "replayed", "signed_unverified",
+    "signing_rejected", "unsigned", "bad_signature", "replayed", "unsaved", "signed_unverified",
 )
 
 

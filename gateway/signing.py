@@ -10,8 +10,11 @@
   Per link the policy is ``required`` (unsigned and wrongly signed frames are rejected) or
   ``permissive`` (unsigned frames accepted, signed ones must verify).
 * The last timestamp of every incoming stream (link id, system, component) and our own outgoing
-  timestamp are persisted (atomically, at once after an accepted command or parameter write,
-  otherwise every few seconds), so a frame recorded before a restart cannot be replayed after it.
+  timestamp are persisted atomically (fsync, rename), so a frame recorded before a restart cannot
+  be replayed after it. A signed command (:data:`COMMAND_MESSAGES`: parameter protocol,
+  COMMAND_LONG/INT, TIMESYNC) is persisted *before* it is delivered, so even a kill -9 right after
+  it was acted on cannot make it acceptable again; if that save fails the command is rejected
+  ("unsaved"), never acted on unprotected. Everything else is saved every few seconds.
 """
 
 from __future__ import annotations
@@ -31,6 +34,17 @@ NEW_STREAM_WINDOW = 60 * TS_PER_S  # a new stream may lag our clock by at most a
 SAVE_INTERVAL_S = 2.0
 POLICIES = ("required", "permissive")
 _TS = struct.Struct("<IH")
+#: messages a ground station commands with: their stream timestamp is on disk before they are
+#: acted on (state-changing or not: a replayed request still makes us answer)
+COMMAND_MESSAGES = ("PARAM_REQUEST_READ", "PARAM_REQUEST_LIST", "PARAM_SET", "COMMAND_INT", "COMMAND_LONG",
+                    "TIMESYNC", "SET_MODE", "PARAM_EXT_SET", "PARAM_EXT_REQUEST_READ", "PARAM_EXT_REQUEST_LIST")
+
+
+def command_message_ids() -> frozenset:
+    from . import dialect
+
+    ml = dialect.load()
+    return frozenset(getattr(ml, f"MAVLINK_MSG_ID_{n}") for n in COMMAND_MESSAGES if hasattr(ml, f"MAVLINK_MSG_ID_{n}"))
 
 
 def passphrase_key(passphrase: str) -> bytes:
@@ -89,7 +103,8 @@ class Signing:
         self._dirty = False
         self._saved_at = 0.0
         self.counters = {"signed_out": 0, "verified": 0, "bad_signature": 0, "replayed": 0, "stale_stream": 0,
-                         "state_saves": 0, "state_save_errors": 0}
+                         "state_saves": 0, "state_save_errors": 0, "unsaved": 0}
+        self.command_ids = command_message_ids()
         self._load()
 
     # ------------------------------------------------------------------ persistence
@@ -111,10 +126,11 @@ class Signing:
             except ValueError:
                 continue
 
-    def save(self, force: bool = False) -> None:
+    def save(self, force: bool = False) -> bool:
+        """Write the state (at most every SAVE_INTERVAL_S unless forced); False if that failed."""
         now = time.monotonic()
         if not force and (not self._dirty or now - self._saved_at < SAVE_INTERVAL_S):
-            return
+            return True
         d = {"key_id": key_id(self.key), "timestamp": self.timestamp,
              "streams": {f"{a}/{b}/{c}": v for (a, b, c), v in self.streams.items()}}
         try:
@@ -126,10 +142,13 @@ class Signing:
                 os.fsync(f.fileno())
             os.replace(tmp, self.state_path)
             self.counters["state_saves"] += 1
+            ok = True
         except OSError:
             self.counters["state_save_errors"] += 1
-        self._dirty = False
+            ok = False
+        self._dirty = not ok
         self._saved_at = now
+        return ok
 
     # ------------------------------------------------------------------ outgoing
     def setup_outgoing(self, mav) -> None:
@@ -175,6 +194,11 @@ class Signing:
         self.timestamp = max(self.timestamp, ts)
         self.counters["verified"] += 1
         self._dirty = True
+        if buf[0] == 0xFD and (buf[7] | (buf[8] << 8) | (buf[9] << 16)) in self.command_ids:
+            # a command: its timestamp must be on disk before anyone acts on it
+            if not self.save(force=True):
+                self.counters["unsaved"] += 1
+                return "unsaved"
         return None
 
     def status(self) -> dict:
@@ -191,4 +215,7 @@ def signing_from_settings(settings, passphrase_file=None, key_file=None) -> Opti
     if not pf and not kf:
         return None
     key = read_passphrase_file(pf) if pf else read_key_file(kf)
-    return Signing(key, getattr(settings, "signing_state_file", "") or None, getattr(settings, "signing_link_id", 0))
+    s = Signing(key, getattr(settings, "signing_state_file", "") or None, getattr(settings, "signing_link_id", 0))
+    if not s.save(force=True):  # replay protection that cannot be persisted is no protection
+        raise ValueError(f"signing state {s.state_path} cannot be written (gateway signing_state_file)")
+    return s

@@ -408,8 +408,6 @@ class Vehicle:
             self.counters["param_save_errors"] += 1
             self.gw.report("ERROR", f"{p.name} not set: {path} not saved: {e.strerror or e}", limit=False)
             return False
-        if self.gw.signing is not None:
-            self.gw.signing.save(force=True)  # the write was accepted: its timestamp must stick
         return True
 
     # ------------------------------------------------------------------ commands
@@ -449,8 +447,6 @@ class Vehicle:
 
     def _cmd_restart(self, params, src):
         self.gw.restart_alignment(f"MAV_CMD_PREFLIGHT_CALIBRATION from {src[0]}/{src[1]}")
-        if self.gw.signing is not None:
-            self.gw.signing.save(force=True)
         return self.ml.MAV_RESULT_ACCEPTED, []
 
     def _stream_id(self, value) -> Optional[int]:

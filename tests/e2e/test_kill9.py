@@ -1,0 +1,89 @@
+"""kill -9 of the gateway (loopback only, bounded in count and time):
+
+* a signed command captured while it was accepted is rejected after the restart, even when the
+  kill came right after its ACK (its signing timestamp is on disk before it is acted on);
+* the tlog loses at most 100 ms of a 1 kHz IMU stream.
+"""
+
+import signal
+import time
+
+from rocketalign.config import Config
+from rocketalign.gateway import dialect, signing as sg
+from rocketalign.gateway.mavlink_client import MavlinkClient
+from rocketalign.gateway.process import GatewayProcess, stop_process
+from rocketalign.gateway.tlog import iter_frames
+from rocketalign.sim.mavlink_imu import spawn_sim_imu
+
+ml = dialect.load()
+PASSPHRASE = "launch pad 39A"
+
+
+def signed_gateway(tmp_path):
+    cfg_path = tmp_path / "gw.toml"
+    if not cfg_path.exists():
+        cfg = Config()
+        cfg.gateway.signing_state_file = str(tmp_path / "signing-state.json")
+        cfg.save(cfg_path, keys=[("gateway", "signing_state_file")])
+        (tmp_path / "pass.txt").write_text(PASSPHRASE + "\n")
+    return GatewayProcess(["--imu", "udpin:127.0.0.1:0", "--gcs", "udpin:127.0.0.1:0", "--config", cfg_path,
+                           "--signing-passphrase-file", tmp_path / "pass.txt", "--quiet"], tmp_path)
+
+
+def signed_client(gw, tmp_path):
+    c = MavlinkClient(f"udpout:127.0.0.1:{gw.port('gcs')}",
+                      signing=sg.Signing(sg.passphrase_key(PASSPHRASE), tmp_path / "gcs-state.json"))
+    c.heartbeat()
+    assert c.wait_for("HEARTBEAT", 10) is not None
+    return c
+
+
+def test_signed_command_replayed_after_kill9_is_rejected(tmp_path):
+    gw = signed_gateway(tmp_path)
+    cl = signed_client(gw, tmp_path)
+    try:
+        # SET_MESSAGE_INTERVAL(HEARTBEAT, -1): stops the heartbeat, a command worth replaying
+        raw = cl.packer.pack(cl.mav.command_long_encode(1, 1, ml.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                                        ml.MAVLINK_MSG_ID_HEARTBEAT, -1, 0, 0, 0, 0, 0))
+        cl.send_raw(raw)
+        ack = cl.wait_for(lambda m: m.get_type() == "COMMAND_ACK", 3)
+        gw.proc.send_signal(signal.SIGKILL)  # at once after the ACK: no time for a periodic save
+        assert ack is not None and ack.result == ml.MAV_RESULT_ACCEPTED
+        gw.proc.wait(5)
+    finally:
+        gw.stop()
+        cl.close()
+    gw = signed_gateway(tmp_path)
+    cl = signed_client(gw, tmp_path)
+    try:
+        cl.send_raw(raw)  # the captured frame, byte for byte
+        assert cl.wait_for(lambda m: m.get_type() == "COMMAND_ACK", 1.5) is None
+        n0 = cl.counts["HEARTBEAT"]
+        cl.run_for(2.2)
+        assert cl.counts["HEARTBEAT"] - n0 >= 2  # still beating
+    finally:
+        gw.stop()
+        cl.close()
+    s = gw.summary()
+    assert s["gcs"][0]["replayed"] == 1 and s["vehicle"]["commands"] == 0
+
+
+def test_tlog_loses_at_most_100_ms_at_kill9(tmp_path):
+    tlog = tmp_path / "run.tlog"
+    gw = GatewayProcess(["--imu", "udpin:127.0.0.1:0", "--gcs", "udpin:127.0.0.1:0", "--tlog", tlog, "--quiet"], tmp_path)
+    sim = spawn_sim_imu(f"udpout:127.0.0.1:{gw.port()}", "--speed", 10, "--duration", 60)  # 1 kHz
+    try:
+        end = time.monotonic() + 20
+        while time.monotonic() < end and (not tlog.exists() or tlog.stat().st_size < 200_000):
+            time.sleep(0.1)
+        time.sleep(0.7)
+        t_kill = time.time()
+        gw.proc.send_signal(signal.SIGKILL)
+        gw.proc.wait(5)
+    finally:
+        stop_process(sim)
+        gw.stop()
+    stamps = [t for t, frame in iter_frames(tlog) if frame[7] == ml.MAVLINK_MSG_ID_HIGHRES_IMU]
+    assert len(stamps) > 1000
+    lost_s = t_kill - stamps[-1]
+    assert lost_s <= 0.1, f"the last IMU record was {lost_s * 1e3:.0f} ms before the kill"
