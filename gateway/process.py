@@ -353,6 +353,8 @@ class Gateway:
     def _handle_core_events(self) -> None:
         restarted = False
         for ev in self.aligner.drain_events():
+            if ev.kind == "phase" and self.tlog is not None:
+                self.tlog.sync()  # the log up to a phase change survives a power cut
             text = f"align phase: {ev.message.split()[-1]}" if ev.kind == "phase" else ev.message
             self.report(EVENT_SEVERITY.get(ev.kind, "INFO"), text, limit=ev.kind in ("fault", "info"))
             restarted |= ev.kind == "restart"

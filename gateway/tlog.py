@@ -9,7 +9,9 @@ gateway uses, so a replay sees the samples the gateway saw.
 
 from __future__ import annotations
 
+import os
 import struct
+import threading
 import time
 from pathlib import Path
 from typing import Iterator, Optional
@@ -22,49 +24,124 @@ MAGIC_V1, MAGIC_V2 = 0xFE, 0xFD
 BATCH_SAMPLES = 20000
 
 
-class TlogWriter:
-    """Append frames with their wall-clock time; buffered, flushed at least every second."""
+FLUSH_S = 0.05  # at most this much of the log is lost when the process is killed (kill -9)
 
-    def __init__(self, path, flush_s: float = 1.0):
+
+class TlogWriter:
+    """Append frames with their wall-clock time.
+
+    Durability: records are buffered in the process and handed to the kernel every ``flush_s``
+    (50 ms; the gateway's service pass calls :meth:`service`), so a kill -9 loses at most that
+    much plus one loop pass; what the kernel has survives the process. :meth:`sync` (at every
+    phase change of the alignment) and :meth:`close` also fsync, so the log up to those
+    moments survives a power cut; the sync of a phase change runs on a helper thread so the
+    loop does not wait for the disk.
+
+    The file (and its folder) is created at the first record, so a gateway that fails to start
+    leaves nothing behind; that it can be created is checked at once.
+    """
+
+    def __init__(self, path, flush_s: float = FLUSH_S):
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._f = open(self.path, "ab", buffering=1 << 16)
+        self._check_writable()
+        self._f = None
+        self._closed = False
         self.flush_s = flush_s
         self._last_flush = time.monotonic()
+        self._sync_thread: Optional[threading.Thread] = None
         self.frames = 0
         self.bytes = 0
         self.errors = 0
+        self.flushes = 0
+        self.syncs = 0
+
+    def _check_writable(self) -> None:
+        p = self.path
+        if p.is_dir():
+            raise IsADirectoryError(f"--tlog {p}: is a folder")
+        parent = p.parent
+        while not parent.exists():
+            parent = parent.parent
+        if not parent.is_dir() or not os.access(parent if not p.exists() else p, os.W_OK):
+            raise PermissionError(f"--tlog {p}: cannot write there")
+
+    def _open(self):
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._f = open(self.path, "ab", buffering=1 << 16)
+        return self._f
 
     def write(self, frame: bytes, t_s: Optional[float] = None) -> None:
-        if self._f is None:
-            return
+        f = self._f
+        if f is None:
+            if self._closed:
+                return
+            try:
+                f = self._open()
+            except OSError:
+                self.errors += 1
+                self._closed = True  # cannot be created: count once, keep aligning
+                return
         t = time.time() if t_s is None else t_s
         try:
-            self._f.write(_TS.pack(int(t * 1e6)) + bytes(frame))
+            f.write(_TS.pack(int(t * 1e6)) + bytes(frame))
         except (OSError, ValueError):
             self.errors += 1  # a full disk must not stop the alignment
             return
         self.frames += 1
         self.bytes += 8 + len(frame)
 
-    def service(self, now: float) -> None:
-        if self._f is not None and now - self._last_flush >= self.flush_s:
-            self._last_flush = now
+    def flush(self) -> None:
+        if self._f is not None:
             try:
                 self._f.flush()
+                self.flushes += 1
             except OSError:
                 self.errors += 1
 
+    def service(self, now: float) -> None:
+        if self._f is not None and now - self._last_flush >= self.flush_s:
+            self._last_flush = now
+            self.flush()
+
+    def sync(self, wait: bool = False) -> None:
+        """Flush and fsync (a phase change, the stop). Without ``wait`` the fsync runs on a
+        helper thread; one at a time."""
+        if self._f is None:
+            return
+        self.flush()
+        t = self._sync_thread
+        if t is not None and t.is_alive():
+            if not wait:
+                return  # one is running; it covers what was flushed before it started
+            t.join()
+        fd = self._f.fileno()
+
+        def run():
+            try:
+                os.fsync(fd)
+                self.syncs += 1
+            except OSError:
+                self.errors += 1
+
+        if wait:
+            run()
+        else:
+            self._sync_thread = threading.Thread(target=run, name="tlog-fsync", daemon=True)
+            self._sync_thread.start()
+
     def close(self) -> None:
         if self._f is not None:
+            self.sync(wait=True)
             try:
                 self._f.close()
             except OSError:
                 self.errors += 1
             self._f = None
+        self._closed = True
 
     def status(self) -> dict:
-        return {"path": str(self.path), "frames": self.frames, "bytes": self.bytes, "errors": self.errors}
+        return {"path": str(self.path), "frames": self.frames, "bytes": self.bytes, "errors": self.errors,
+                "flushes": self.flushes, "syncs": self.syncs}
 
 
 def _frame_len(data: bytes, i: int) -> int:

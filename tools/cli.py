@@ -21,6 +21,7 @@ COMMAND_MODULES = [
     "rocketalign.tools.cmd_replay",
     "rocketalign.tools.cmd_gateway",
     "rocketalign.tools.cmd_can",
+    "rocketalign.tools.bench_tlog",
 ]
 
 

@@ -74,7 +74,7 @@ def test_tlog_loses_at_most_100_ms_at_kill9(tmp_path):
     sim = spawn_sim_imu(f"udpout:127.0.0.1:{gw.port()}", "--speed", 10, "--duration", 60)  # 1 kHz
     try:
         end = time.monotonic() + 20
-        while time.monotonic() < end and (not tlog.exists() or tlog.stat().st_size < 200_000):
+        while time.monotonic() < end and (not tlog.exists() or tlog.stat().st_size < 100_000):
             time.sleep(0.1)
         time.sleep(0.7)
         t_kill = time.time()

@@ -1,0 +1,89 @@
+"""``rocketalign bench-tlog``: what the tlog's durability costs at a kHz IMU rate.
+
+Writes what a 1 kHz gateway logs (HIGHRES_IMU in, ATTITUDE_QUATERNION + ATTITUDE out at 50 Hz
+each, a few others) in real time for a while, with the gateway's 50 ms service pass flushing
+it, and reports the CPU time of the log as a share of one core, with and without the periodic
+flush, and the time an fsync (phase change, stop) takes. Real files, real clock.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import time
+
+from ..gateway import dialect
+from ..gateway.mavlink_codec import Packer
+from ..gateway.process import SERVICE_S
+from ..gateway.tlog import TlogWriter, iter_frames
+
+
+def _frames():
+    p = Packer(1, 1)
+    m = p.mav
+    imu = p.pack(m.highres_imu_encode(123456789, 0.1, 0.2, 9.8, 1e-4, 2e-4, 3e-4, 0, 0, 0, 0, 0, 0, 0, 0x3F))
+    att_q = p.pack(m.attitude_quaternion_encode(123456, 1, 0, 0, 0, 0, 0, 0, [1, 0, 0, 0]))
+    att = p.pack(m.attitude_encode(123456, 0, 0, 0, 0, 0, 0))
+    return imu, att_q, att
+
+
+def run_one(path, rate_hz: float, seconds: float, flush_s: float) -> dict:
+    imu, att_q, att = _frames()
+    w = TlogWriter(path, flush_s=flush_s)
+    n = int(rate_hz * seconds)
+    out_every = max(1, int(rate_hz / 50))
+    cpu = 0.0
+    t0 = time.monotonic()
+    next_service = t0 + SERVICE_S
+    for k in range(n):
+        due = t0 + k / rate_hz
+        while True:
+            now = time.monotonic()
+            if now >= due:
+                break
+            time.sleep(min(due - now, 0.001))
+        c0 = time.thread_time()
+        w.write(imu)
+        if k % out_every == 0:
+            w.write(att_q)
+            w.write(att)
+        if now >= next_service:
+            next_service = now + SERVICE_S
+            w.service(now)
+        cpu += time.thread_time() - c0
+    wall = time.monotonic() - t0
+    s0 = time.perf_counter()
+    w.sync(wait=True)
+    fsync_ms = (time.perf_counter() - s0) * 1e3
+    w.close()
+    records = sum(1 for _ in iter_frames(path))
+    return {"flush_s": flush_s, "records": records, "flushes": w.flushes, "cpu_core_percent": 100.0 * cpu / wall,
+            "fsync_ms": fsync_ms}
+
+
+def run_bench(rate_hz: float = 1000.0, seconds: float = 10.0) -> dict:
+    dialect.load()
+    with tempfile.TemporaryDirectory(prefix="rocketalign-tlog-") as d:
+        # 1e9: never flushed by the timer (Python's 64 KiB buffer decides): the cost of logging alone
+        rows = [run_one(os.path.join(d, f"{i}.tlog"), rate_hz, seconds, f) for i, f in enumerate((1e9, 1.0, 0.05))]
+    base = rows[0]["cpu_core_percent"]
+    for r in rows:
+        r["flush_cost_core_percent"] = r["cpu_core_percent"] - base
+    return {"rate_hz": rate_hz, "seconds": seconds, "runs": rows}
+
+
+def register(sub):
+    p = sub.add_parser("bench-tlog", help="CPU cost of the tlog's flushing at a kHz IMU rate, and of an fsync")
+    p.add_argument("--rate", type=float, default=1000.0, metavar="HZ")
+    p.add_argument("--duration", type=float, default=10.0, metavar="S", help="per run (three runs)")
+    p.set_defaults(func=cmd_bench_tlog)
+
+
+def cmd_bench_tlog(args):
+    r = run_bench(args.rate, args.duration)
+    print(f"tlog at {r['rate_hz']:.0f} Hz IMU, {r['seconds']:.0f} s per run (CPU share of one core):")
+    for row in r["runs"]:
+        label = "no timed flush" if row["flush_s"] > 1e6 else f"flush every {row['flush_s'] * 1e3:.0f} ms"
+        print(f"  {label:22s} {row['cpu_core_percent']:6.3f} %  (flushing {row['flush_cost_core_percent']:+.3f} %)"
+              f"  {row['flushes']} flushes, {row['records']} records, fsync {row['fsync_ms']:.1f} ms")
+    return 0
