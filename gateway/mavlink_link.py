@@ -234,4 +234,7 @@ def open_link(spec, settings=None) -> Link:
     if ep.scheme in ("udpin", "tcpin") and not ep.host:
         # servers written without a host (udpin::14550) bind the configured host, loopback by default
         ep = Endpoint(ep.scheme, host=setting(settings, "bind_host", "127.0.0.1"), port=ep.port, spec=ep.spec)
-    return link_class(ep.scheme)(ep, settings)
+    try:
+        return link_class(ep.scheme)(ep, settings)
+    except OSError as e:  # "Address already in use" must say which endpoint
+        raise OSError(e.errno, f"{ep.spec or ep}: {e.strerror or e}") from None
