@@ -21,6 +21,7 @@ unpacked with one precompiled struct, checked against dronecan's own decoder in 
 
 from __future__ import annotations
 
+import math
 import struct
 import time
 from functools import lru_cache
@@ -107,6 +108,11 @@ class DroneCanImuDecoder(FrameDecoderBase):
         self._last_t = None
         self._last_tid = None
         self._last_interval = None
+        self._frame_time_s = None  # receive time of the frame being decoded (bus or log clock)
+
+    def feed_message(self, msg) -> None:
+        self._frame_time_s = msg.timestamp
+        super().feed_message(msg)
 
     def _note(self, node, key):
         d = self.nodes.setdefault(node, {"raw_imu": 0, "node_status": 0})
@@ -222,7 +228,13 @@ class DroneCanImuDecoder(FrameDecoderBase):
             c["timestamp_unknown"] += 1
             step = interval if interval > 0 else (self._last_interval or 0.0)
             gap = (tid - self._last_tid) % 32 if self._last_tid is not None else 1
-            t_us = (self._last_t + round(step * 1e6) * max(gap, 1)) if self._last_t is not None else round(time.time() * 1e6)
+            if self._last_t is not None:
+                t_us = self._last_t + round(step * 1e6) * max(gap, 1)
+            else:
+                # the first one: the frame's own receive time (a log's time stamp, the bus's on
+                # a live bus), never this computer's clock - the same log gives the same result
+                ft = self._frame_time_s
+                t_us = round(ft * 1e6) if ft is not None and math.isfinite(ft) and ft > 0 else 0
         # missing samples: from the time stamps when they and the interval are known
         if self._last_t is not None:
             if interval > 0 and t_us > self._last_t:
