@@ -23,10 +23,11 @@ import hashlib
 import json
 import os
 import struct
-import tempfile
 import time
 from pathlib import Path
 from typing import Optional
+
+from ..durable import atomic_write
 
 EPOCH_2015 = 1420070400  # 2015-01-01T00:00:00Z
 TS_PER_S = 100_000  # signing timestamp unit: 10 µs
@@ -135,12 +136,7 @@ class Signing:
              "streams": {f"{a}/{b}/{c}": v for (a, b, c), v in self.streams.items()}}
         try:
             self.state_path.parent.mkdir(parents=True, exist_ok=True)
-            fd, tmp = tempfile.mkstemp(dir=self.state_path.parent, prefix=self.state_path.name, suffix=".tmp")
-            with os.fdopen(fd, "w") as f:
-                json.dump(d, f)
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, self.state_path)
+            atomic_write(self.state_path, json.dumps(d).encode(), 0o600)  # private: who talks to us
             self.counters["state_saves"] += 1
             ok = True
         except OSError:

@@ -19,10 +19,8 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import os
 import re
 import stat
-import tempfile
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,6 +29,7 @@ from typing import Iterable, Optional
 import tomlkit
 
 from .align.config import AlignConfig, dataclass_to_dict
+from .durable import atomic_write
 from .gateway.can_settings import CanSettings
 from .gateway.mavlink_settings import GatewaySettings
 from .sim.scenario import Scenario
@@ -195,36 +194,6 @@ class Config:
             else:
                 table[key] = value
         atomic_write(path, tomlkit.dumps(doc).encode("utf-8"), mode)
-
-
-def atomic_write(path, data: bytes, mode: Optional[int] = None) -> None:
-    """Replace ``path`` with ``data`` atomically (temporary file in the same folder, fsync,
-    rename). ``mode``: the file's permissions (default: as a new file, 0666 less the umask)."""
-    path = Path(path)
-    if mode is None:
-        umask = os.umask(0)
-        os.umask(umask)
-        mode = 0o666 & ~umask
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fchmod(f.fileno(), mode)
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    try:  # the rename itself must survive a power cut, not only the data
-        dfd = os.open(path.parent, os.O_RDONLY)
-        try:
-            os.fsync(dfd)
-        finally:
-            os.close(dfd)
-    except OSError:
-        pass
 
 
 def load_config(path=None) -> Config:
