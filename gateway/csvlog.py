@@ -9,9 +9,12 @@ for the aligner to count and drop.
 from __future__ import annotations
 
 import json
+import warnings
 from pathlib import Path
 
 import numpy as np
+
+from ..durable import atomic_open, atomic_write
 
 HEADER = "t,gx,gy,gz,ax,ay,az"
 COLUMNS = HEADER.split(",")
@@ -21,9 +24,14 @@ class CsvFormatError(ValueError):
     pass
 
 
+def _savetxt_atomic(path, data, header):
+    """np.savetxt into the file in one step: a kill -9 mid-write leaves no half row."""
+    with atomic_open(path) as f:
+        np.savetxt(f, data, delimiter=",", header=header, comments="", fmt="%.17g")
+
+
 def write_imu_csv(path, t, gyro, accel):
-    data = np.column_stack([t, gyro, accel])
-    np.savetxt(path, data, delimiter=",", header=HEADER, comments="", fmt="%.17g")
+    _savetxt_atomic(path, np.column_stack([t, gyro, accel]), HEADER)
 
 
 def read_imu_csv(path):
@@ -37,11 +45,15 @@ def read_imu_csv(path):
     if cols[:7] != COLUMNS:
         raise CsvFormatError(f"{path}:1: header must start with {HEADER!r}, got {first.strip()!r}")
     try:
-        data = np.loadtxt(path, delimiter=",", skiprows=1, usecols=range(7), ndmin=2)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)  # "input contained no data": said below
+            data = np.loadtxt(path, delimiter=",", skiprows=1, usecols=range(7), ndmin=2)
     except ValueError as e:
         raise CsvFormatError(f"{path}: {e}") from None
     if data.shape[0] == 0:
-        raise CsvFormatError(f"{path}: no samples")
+        raise CsvFormatError(f"{path}: no samples (only a header)")
+    if not np.isfinite(data).all(axis=1).any():
+        raise CsvFormatError(f"{path}: no valid samples: every one of the {data.shape[0]} rows holds NaN or inf")
     return data[:, 0], data[:, 1:4], data[:, 4:7]
 
 
@@ -54,8 +66,8 @@ def truth_paths(csv_path):
 def write_truth(csv_path, t, euler_rad, quat_wxyz, meta: dict):
     tcsv, tjson = truth_paths(csv_path)
     data = np.column_stack([t, np.degrees(euler_rad), quat_wxyz])
-    np.savetxt(tcsv, data, delimiter=",", header="t,pitch_deg,roll_deg,yaw_deg,qw,qx,qy,qz", comments="", fmt="%.17g")
-    tjson.write_text(json.dumps(meta, indent=2))
+    _savetxt_atomic(tcsv, data, "t,pitch_deg,roll_deg,yaw_deg,qw,qx,qy,qz")
+    atomic_write(tjson, json.dumps(meta, indent=2).encode())
     return tcsv, tjson
 
 

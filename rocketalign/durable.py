@@ -9,6 +9,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import tempfile
@@ -16,9 +17,12 @@ from pathlib import Path
 from typing import Optional
 
 
-def atomic_write(path, data: bytes, mode: Optional[int] = None) -> None:
-    """Replace ``path`` with ``data`` atomically. ``mode``: the file's permissions (default: as
-    a new file gets them, 0666 less the umask; mkstemp alone would give 0600)."""
+@contextlib.contextmanager
+def atomic_open(path, mode: Optional[int] = None):
+    """``with atomic_open(path) as f: f.write(...)``: a binary file that replaces ``path`` in one
+    step when the block ends without an exception (and is discarded otherwise). ``mode``: the
+    file's permissions (default: as a new file gets them, 0666 less the umask; mkstemp alone
+    would give 0600)."""
     path = Path(path)
     if mode is None:
         umask = os.umask(0)
@@ -27,7 +31,7 @@ def atomic_write(path, data: bytes, mode: Optional[int] = None) -> None:
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as f:
-            f.write(data)
+            yield f
             f.flush()
             os.fchmod(f.fileno(), mode)
             os.fsync(f.fileno())
@@ -44,6 +48,12 @@ def atomic_write(path, data: bytes, mode: Optional[int] = None) -> None:
             os.close(dfd)
     except OSError:
         pass
+
+
+def atomic_write(path, data: bytes, mode: Optional[int] = None) -> None:
+    """Replace ``path`` with ``data`` atomically (see :func:`atomic_open`)."""
+    with atomic_open(path, mode) as f:
+        f.write(data)
 
 
 def json_safe(d):

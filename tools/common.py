@@ -6,6 +6,7 @@ import json
 import sys
 
 from ..config import load_config
+from ..durable import atomic_write, json_safe
 from ..sim.scenario import PRESETS, preset
 
 
@@ -69,11 +70,12 @@ def parse_vec3(text: str):
 
 
 def write_json(obj, path):
+    """Write a result as JSON; what is unknown (NaN, inf) is written as null, so a result is
+    always written. Atomically: a reader never sees half a file."""
     if path in (None, ""):
         return
-    text = json.dumps(obj, indent=2, allow_nan=False, default=float)
+    text = json.dumps(json_safe(obj), indent=2, allow_nan=False, default=float)
     if path == "-":
         sys.stdout.write(text + "\n")
     else:
-        with open(path, "w") as f:
-            f.write(text + "\n")
+        atomic_write(path, (text + "\n").encode())
