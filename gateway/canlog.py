@@ -18,6 +18,7 @@
 from __future__ import annotations
 
 import gc
+import logging
 import math
 import os
 import sys
@@ -119,6 +120,7 @@ class LogMessages:
     def _text(self):
         lines = self._lines = _Lines(self.path)
         reader = _reader_class(self.suffix)(lines)
+        fold = _FoldLibraryWarnings(self, lambda: lines.no)
         try:
             while True:
                 try:
@@ -128,14 +130,13 @@ class LogMessages:
                         yield msg
                     break
                 except Exception as e:  # python-can could not parse this line: skip it, go on
-                    self.skipped += 1
-                    if len(self.skipped_listed) < MAX_LISTED:
-                        self.skipped_listed.append((lines.no, _reason(e), lines.line.strip()[:120]))
+                    self.skip(lines.no, _reason(e), lines.line.strip()[:120])
                     # resume on the next line with the header state already read
                     reader._extract_header = lambda: None
             if not lines.last_had_newline and lines.no:
                 self.problems.append(f"line {lines.no}: the file ends without a newline (truncated?)")
         finally:
+            fold.close()
             lines.close()
 
     def _blf_messages(self):
@@ -148,6 +149,7 @@ class LogMessages:
             return
         if reader.file_size and self.size < reader.file_size:
             self.problems.append(f"the file has {self.size} bytes, its header says {reader.file_size}: truncated")
+        fold = _FoldLibraryWarnings(self, lambda: self.messages)
         try:
             for msg in reader:
                 self.messages += 1
@@ -157,10 +159,16 @@ class LogMessages:
             self.problems.append(f"after object {self.messages}, at byte {self.position()}: {_reason(e)}; "
                                  "the rest of the file is not read")
         finally:
+            fold.close()
             try:
                 reader.file.close()
             except Exception:
                 pass
+
+    def skip(self, where: int, reason: str, text: str = "") -> None:
+        self.skipped += 1
+        if len(self.skipped_listed) < MAX_LISTED:
+            self.skipped_listed.append((where, reason, text))
 
     def report(self) -> dict:
         out = {"file": str(self.path), "bytes": self.size, "messages": self.messages, "skipped_lines": self.skipped}
@@ -169,6 +177,32 @@ class LogMessages:
         if self.problems:
             out["problems"] = list(self.problems)
         return out
+
+
+class _FoldLibraryWarnings(logging.Handler):
+    """While a log is read, python-can's own warnings ("Failed to parse message ...", one per
+    bad line: 313 KB of them for a random .trc) are not printed: each becomes a skipped line of
+    ours, counted and listed with its line number like the lines we skip ourselves."""
+
+    def __init__(self, messages: "LogMessages", where):
+        super().__init__(logging.WARNING)
+        self.messages, self.where = messages, where
+        self.logger = logging.getLogger("can")
+        self._propagate = self.logger.propagate
+        self.logger.addHandler(self)
+        self.logger.propagate = False
+
+    def emit(self, record):
+        try:
+            text = record.getMessage()
+        except Exception:
+            text = str(record.msg)
+        self.messages.skip(self.where(), f"python-can: {text.split(chr(39))[0].strip()}", text[:120])
+
+    def close(self):
+        self.logger.removeHandler(self)
+        self.logger.propagate = self._propagate
+        super().close()
 
 
 def _reason(e: BaseException) -> str:
@@ -191,6 +225,7 @@ class CanLogImuBatches:
         self.rejected: list = []  # (line, reason, arbitration id)
         self.elapsed_s = 0.0
         self.samples = 0
+        self.detected = False
 
     def __iter__(self):
         t0 = time.perf_counter()
@@ -241,13 +276,37 @@ class CanLogImuBatches:
 
     def report(self) -> dict:
         out = self.messages.report()
-        out["format"] = self.can_format
+        dec = self.decoder.report()
+        out["format"] = dec.get("format", self.can_format)  # what the log holds ("dbc-fd" for FD frames)
         out["samples"] = self.samples
         out["read_s"] = round(self.elapsed_s, 3)
-        out["decoder"] = self.decoder.report()
+        out["decoder"] = dec
         if self.rejected:
             out["rejected_frames"] = [{"line": n, "reason": r, "id": i} for n, r, i in self.rejected]
+        if self.detected:
+            out["format_detected"] = True
         return out
+
+    def damage(self) -> str:
+        """What was skipped and why, in one line ("" if the log was read whole and clean)."""
+        m = self.messages
+        parts = []
+        if m.skipped:
+            why = list(dict.fromkeys("".join(ch if ch.isprintable() else "?" for ch in r[:60])
+                                     for _, r, _ in m.skipped_listed))[:2]
+            first = m.skipped_listed[0][0] if m.skipped_listed else "?"
+            unit = "lines" if m.suffix in TEXT_SUFFIXES else "objects"
+            parts.append(f"{m.skipped} unreadable {unit} skipped (first: {first}; {'; '.join(why)})")
+        parts += m.problems
+        c = self.decoder.counters
+        bad = {k: c[k] for k in self.REJECTS if c.get(k)}
+        if bad:
+            parts.append("frames not used: " + ", ".join(f"{v} {k.replace('_', ' ')}" for k, v in bad.items()))
+        if m.messages and not self.samples:
+            parts.append(f"no IMU samples in {m.messages} frames (format {self.can_format})")
+        elif not m.messages:
+            parts.append("no CAN frames read")
+        return "; ".join(parts)
 
 
 def _progress(total, enabled, desc):
@@ -261,9 +320,40 @@ def _progress(total, enabled, desc):
                 disable=None if enabled is None else not enabled, file=sys.stderr)
 
 
-def read_imu_batches(path, can_format: str = "dbc", node_id: int = 0, progress: Optional[bool] = None):
-    """ImuBatch iterable from a CAN log (see :class:`CanLogImuBatches`); has ``.report()``."""
-    return CanLogImuBatches(path, can_format, node_id, progress)
+DETECT_FRAMES = 2000
+
+
+def detect_format(path, node_id: int = 0) -> Optional[str]:
+    """The frame set of a CAN log ("dbc", "dbc-fd" or "dronecan"): each decoder is tried on the
+    first DETECT_FRAMES frames and the one that uses most of them wins; None if none uses any."""
+    import itertools
+
+    best, best_used = None, 0
+    for fmt in ("dbc", "dronecan"):
+        msgs = LogMessages(path)
+        fold = _FoldLibraryWarnings(msgs, lambda: 0)  # what is wrong is said by the real read
+        try:
+            dec = make_decoder(fmt, node_id if fmt == "dronecan" or node_id <= 15 else 0)
+            for msg in itertools.islice(msgs, DETECT_FRAMES):
+                dec.feed_message(msg)
+        finally:
+            fold.close()
+        used = dec.counters.get("frames_used", 0)
+        if used > best_used:
+            best, best_used = dec.report().get("format", fmt), used
+    return best
+
+
+def read_imu_batches(path, can_format: Optional[str] = "dbc", node_id: int = 0, progress: Optional[bool] = None,
+                     reorder_window_frames: int = 1):
+    """ImuBatch iterable from a CAN log (see :class:`CanLogImuBatches`); has ``.report()`` and
+    ``.damage()``. ``can_format`` None: detected from the log (:func:`detect_format`)."""
+    detected = can_format is None
+    if detected:
+        can_format = detect_format(path, node_id) or "dbc"
+    r = CanLogImuBatches(path, can_format, node_id, progress, reorder_window_frames)
+    r.detected = detected
+    return r
 
 
 # ---------------------------------------------------------------------------------- replay

@@ -162,6 +162,7 @@ def iter_frames(path, counters: Optional[dict] = None) -> Iterator[tuple]:
     c = counters if counters is not None else {}
     c.setdefault("records", 0)
     c.setdefault("resyncs", 0)
+    c.setdefault("skipped_bytes", 0)
     c.setdefault("truncated_end", 0)
     i, n = 0, len(data)
     while i + 8 < n:
@@ -175,12 +176,14 @@ def iter_frames(path, counters: Optional[dict] = None) -> Iterator[tuple]:
             continue
         if flen and j + flen > n:
             c["truncated_end"] += 1
+            c["skipped_bytes"] += n - i
             break
         # not a record here: find the next position where a timestamp is followed by a frame start
         c["resyncs"] += 1
         k = i + 1
         while k + 8 < n and data[k + 8] not in (MAGIC_V1, MAGIC_V2):
             k += 1
+        c["skipped_bytes"] += (k - i) if k + 8 < n else (n - i)
         i = k
 
 
@@ -218,6 +221,26 @@ class TlogImuReader:
         b = self.imu.take_batch()
         if b is not None:
             yield b
+
+    def damage(self) -> str:
+        """What was skipped and why, in one line ("" if the log was read whole and clean)."""
+        r, d, parts = self.log_counters, self.decoder_counters, []
+        if r.get("resyncs"):
+            parts.append(f"{r['skipped_bytes']} bytes between records skipped in {r['resyncs']} places")
+        elif r.get("truncated_end"):
+            parts.append(f"the last record is cut off ({r['skipped_bytes']} bytes): truncated")
+        bad = {k: d[k] for k in ("crc_errors", "truncated", "unknown_ids", "mavlink1", "signing_rejected") if d.get(k)}
+        if bad:
+            parts.append("frames not used: " + ", ".join(f"{v} {k.replace('_', ' ')}" for k, v in bad.items()))
+        imu_bad = {k: v for k, v in self.imu.counters.items() if v and k not in ("samples",) and
+                   any(w in k for w in ("foreign", "incomplete", "nonfinite", "lost"))}
+        if imu_bad:
+            parts.append("HIGHRES_IMU: " + ", ".join(f"{v} {k.replace('_', ' ')}" for k, v in imu_bad.items()))
+        if not r.get("records"):
+            parts.append("no tlog records")
+        elif not self.types.get("HIGHRES_IMU"):
+            parts.append(f"no HIGHRES_IMU in {r['records']} records")
+        return "; ".join(parts)
 
     def report(self) -> dict:
         return {

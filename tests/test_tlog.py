@@ -106,4 +106,4 @@ def test_replay_command_aligns_from_a_tlog(tmp_path, capsys):
     write_sim_tlog(p, seconds=150.0)
     assert main(["replay", str(p), "--json", str(tmp_path / "r.json"), "--no-progress"]) == 0
     out = capsys.readouterr().out
-    assert "phase fine" in out and "15001/15001 samples accepted" in out
+    assert "phase aligned" in out and "15001/15001 samples accepted" in out  # as `align` ends
