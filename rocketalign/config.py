@@ -147,6 +147,8 @@ class Config:
     scenario: Scenario = field(default_factory=Scenario)
     gateway: GatewaySettings = field(default_factory=GatewaySettings)
     can: CanSettings = field(default_factory=CanSettings)
+    #: (table, key) pairs the file set explicitly (a default can then be told from a choice)
+    explicit: frozenset = field(default=frozenset(), compare=False, repr=False)
 
     @classmethod
     def from_dict(cls, d: dict, source: str = "") -> "Config":
@@ -154,7 +156,9 @@ class Config:
         if unknown:
             k = sorted(unknown)[0]
             raise ConfigError(f"{source + ': ' if source else ''}[{k}]: unknown table; known: {', '.join(sorted(SECTIONS))}")
-        return cls(**{k: section_from_dict(SECTIONS[k], d.get(k, {}), k, source) for k in SECTIONS})
+        cfg = cls(**{k: section_from_dict(SECTIONS[k], d.get(k, {}), k, source) for k in SECTIONS})
+        cfg.explicit = frozenset((k, key) for k in SECTIONS if isinstance(d.get(k), dict) for key in d[k])
+        return cfg
 
     def to_dict(self) -> dict:
         return {k: dataclass_to_dict(getattr(self, k)) for k in SECTIONS}

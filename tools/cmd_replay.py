@@ -3,8 +3,12 @@ put a CAN log back on a bus with its original timing (``--to``)."""
 
 from __future__ import annotations
 
+import math
+import sys
 import time
 from pathlib import Path
+
+import numpy as np
 
 from ..align.aligner import Aligner
 from ..config import load_config
@@ -20,7 +24,8 @@ def register(sub):
     p.add_argument("file", metavar="LOG")
     p.add_argument("--to", metavar="can:IFACE:CHANNEL", help="put the CAN log back on this bus instead")
     p.add_argument("--speed", type=float, default=1.0, help="with --to: multiple of real time")
-    p.add_argument("--can-format", choices=("dbc", "dbc-fd", "dronecan"), default="dbc")
+    p.add_argument("--can-format", choices=("dbc", "dbc-fd", "dronecan"),
+                   help="frame set of a CAN log (default: [can] format of --config, else detected from the log)")
     p.add_argument("--lat", type=float)
     p.add_argument("--lon", type=float)
     p.add_argument("--height", type=float)
@@ -32,18 +37,53 @@ def register(sub):
     p.set_defaults(func=cmd_replay)
 
 
-def log_batches(path: Path, args):
+def log_batches(path: Path, args, cfg):
+    """The IMU batches of a log, read with the same settings the gateway uses ([gateway] for
+    tlogs: IMU lock-on, MAVLink 1; [can] for CAN logs: format, node, reorder window)."""
     suffix = path.suffix.lower()
     if suffix in TLOG_SUFFIXES:
         from ..gateway.tlog import read_imu_batches
 
-        # the gateway's own settings (IMU lock-on, MAVLink 1 policy) apply to its logs too
-        return read_imu_batches(path, load_config(args.config).gateway)
+        return read_imu_batches(path, cfg.gateway)
     if suffix in CAN_LOG_SUFFIXES:
         from ..gateway.canlog import read_imu_batches
 
-        return read_imu_batches(path, args.can_format)
+        fmt = args.can_format or (cfg.can.format if ("can", "format") in cfg.explicit else None)
+        return read_imu_batches(path, fmt, cfg.can.node_id, reorder_window_frames=cfg.can.reorder_window_frames)
     raise ValueError(f"{path}: unknown log type {suffix!r}; known: {sorted(TLOG_SUFFIXES | CAN_LOG_SUFFIXES)}")
+
+
+def align_stream(batches, args) -> Aligner:
+    """Push a log's batches through an Aligner configured exactly as ``align`` would configure
+    it for the same samples: without ``--duration``, an alignment longer than the log is cut to
+    the log's span (to 0.1 s), so a replay ends "aligned" where ``align`` does. Samples are held
+    back only until they span the configured alignment (memory bounded by that)."""
+    base = align_settings(args)
+    if args.duration is not None:
+        al = Aligner(base)
+        for b in batches:
+            al.push(b)
+        return al
+    held, lo, hi, al = [], math.inf, -math.inf, None
+    for b in batches:
+        if al is not None:
+            al.push(b)
+            continue
+        held.append(b)
+        t = b.t[np.isfinite(b.t)]
+        if t.size:
+            lo, hi = min(lo, float(t.min())), max(hi, float(t.max()))
+        if hi - lo >= base.alignment_duration_s:
+            al = Aligner(base)
+            for h in held:
+                al.push(h)
+            held = []
+    if al is None:
+        span = math.floor((hi - lo) * 10) / 10 if hi > lo else 0.0
+        al = Aligner(align_settings(args, n_duration=span) if span > 0 else base)
+        for h in held:
+            al.push(h)
+    return al
 
 
 def cmd_replay(args):
@@ -52,11 +92,12 @@ def cmd_replay(args):
         from ..gateway.canlog import replay_to_bus
 
         return replay_to_bus(path, args.to, args.speed)
-    al = Aligner(align_settings(args))
+    cfg = load_config(args.config)
     t0 = time.perf_counter()
-    reader = log_batches(path, args)
-    for batch in reader:
-        al.push(batch)
+    reader = log_batches(path, args, cfg)
+    al = align_stream(reader, args)
     print(f"replayed {path} in {time.perf_counter() - t0:.2f} s")
-    extra = getattr(reader, "report", None)
-    return run_and_report(al, args, extra={"log": extra() if callable(extra) else extra} if extra else None)
+    damage = reader.damage()
+    if damage:
+        print(f"rocketalign replay: {path}: {damage}", file=sys.stderr)
+    return run_and_report(al, args, extra={"log": reader.report()})
