@@ -14,7 +14,7 @@ from ..gateway.csvlog import read_imu_csv, read_truth, truth_paths, write_imu_cs
 from ..sim.imu import SimulatedImu
 from ..sim.scenario import Scenario
 from . import report
-from .common import add_config_arg, add_scenario_args, parse_vec3, scenario_from_args, write_json
+from .common import FINITE, POSITIVE, add_config_arg, add_scenario_args, parse_vec3, scenario_from_args, write_json
 
 
 def register(sub):
@@ -27,11 +27,11 @@ def register(sub):
 
     p = sub.add_parser("align", help="align an IMU CSV file (t,gx,gy,gz,ax,ay,az; body x right y fwd z up)")
     p.add_argument("file", metavar="FILE.csv")
-    p.add_argument("--lat", type=float, metavar="DEG", help="latitude [deg]")
-    p.add_argument("--lon", type=float, metavar="DEG", help="longitude [deg]")
-    p.add_argument("--height", type=float, metavar="M", help="height [m]")
+    p.add_argument("--lat", type=FINITE, metavar="DEG", help="latitude [deg]")
+    p.add_argument("--lon", type=FINITE, metavar="DEG", help="longitude [deg]")
+    p.add_argument("--height", type=FINITE, metavar="M", help="height [m]")
     p.add_argument("--lever-arm", metavar="X,Y,Z", help="sway centre to IMU, body axes [m]")
-    p.add_argument("--duration", type=float, metavar="S", help="alignment duration [s] (default: 900 or the file)")
+    p.add_argument("--duration", type=POSITIVE, metavar="S", help="alignment duration [s] (default: 900 or the file)")
     p.add_argument("--json", metavar="OUT.json", help="write the result as JSON ('-' for stdout)")
     p.add_argument("--truth", choices=("auto", "off"), default="auto", help="compare with FILE.truth.* if present")
     add_config_arg(p)

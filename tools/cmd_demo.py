@@ -23,7 +23,7 @@ from ..align.aligner import Aligner
 from ..sim.imu import SimulatedImu
 from ..sim.scenario import preset
 from . import report
-from .common import align_config_for
+from .common import FINITE, POSITIVE, align_config_for
 
 DEFAULT_SPEED = 30.0
 
@@ -31,9 +31,9 @@ DEFAULT_SPEED = 30.0
 def register(sub):
     p = sub.add_parser("demo", help="simulated IMU -> gateway -> listener on loopback, result against truth")
     p.add_argument("--seed", type=int, default=1)
-    p.add_argument("--yaw", type=float, default=None, help="nominal yaw [deg] (default 30)")
-    p.add_argument("--duration", type=float, default=None, metavar="S", help="run length [s] (default 900)")
-    p.add_argument("--speed", type=float, default=DEFAULT_SPEED, help=f"multiple of real time (default {DEFAULT_SPEED:g})")
+    p.add_argument("--yaw", type=FINITE, default=None, help="nominal yaw [deg] (default 30)")
+    p.add_argument("--duration", type=POSITIVE, default=None, metavar="S", help="run length [s] (default 900)")
+    p.add_argument("--speed", type=POSITIVE, default=DEFAULT_SPEED, help=f"multiple of real time (default {DEFAULT_SPEED:g})")
     p.add_argument("--realtime", action="store_true", help="play at the sensor's pace (--speed 1)")
     p.add_argument("--offline", action="store_true", help="align in-process, no MAVLink (the core alone)")
     p.add_argument("--tlog", metavar="FILE.tlog", help="keep the gateway's telemetry log")

@@ -9,7 +9,7 @@ import time
 from pathlib import Path
 
 from ..config import Config
-from .common import write_json
+from .common import NON_NEGATIVE, write_json
 
 
 def register(sub):
@@ -29,11 +29,11 @@ def register(sub):
     sg.add_argument("--signing-key-file", metavar="FILE", help="32-byte key (raw or 64 hex digits)")
     sg.add_argument("--signing-policy", choices=("required", "permissive"),
                     help="incoming frames on ground-station links (default from config: required)")
-    p.add_argument("--duration", type=float, metavar="S", help="exit after this many seconds")
+    p.add_argument("--duration", type=NON_NEGATIVE, metavar="S", help="exit after this many seconds")
     p.add_argument("--json", metavar="OUT.json", help="write the final solution and all counters at exit")
     p.add_argument("--ready-file", metavar="FILE", help="write the bound endpoints (JSON) once listening")
     p.add_argument("--quiet", action="store_true", help="do not print status texts and status lines")
-    p.add_argument("--status-every", type=float, default=10.0, metavar="S", help="print a status line every S s (0: never)")
+    p.add_argument("--status-every", type=NON_NEGATIVE, default=10.0, metavar="S", help="print a status line every S s (0: never)")
     p.set_defaults(func=cmd_gateway)
 
     b = sub.add_parser("bench-mavlink", help="benchmark the gateway: loss, latency, CPU at 1-2 kHz; MAVProxy; decoder fuzz")

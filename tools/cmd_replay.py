@@ -13,7 +13,7 @@ import numpy as np
 from ..align.aligner import Aligner
 from ..config import load_config
 from .cmd_core import align_settings, run_and_report
-from .common import add_config_arg
+from .common import FINITE, NON_NEGATIVE, POSITIVE, add_config_arg
 
 TLOG_SUFFIXES = {".tlog"}
 CAN_LOG_SUFFIXES = {".log", ".asc", ".blf", ".trc"}
@@ -23,14 +23,14 @@ def register(sub):
     p = sub.add_parser("replay", help="align offline from a tlog or CAN log, or replay a CAN log onto a bus")
     p.add_argument("file", metavar="LOG")
     p.add_argument("--to", metavar="can:IFACE:CHANNEL", help="put the CAN log back on this bus instead")
-    p.add_argument("--speed", type=float, default=1.0, help="with --to: multiple of real time")
+    p.add_argument("--speed", type=NON_NEGATIVE, default=1.0, help="with --to: multiple of real time")
     p.add_argument("--can-format", choices=("dbc", "dbc-fd", "dronecan"),
                    help="frame set of a CAN log (default: [can] format of --config, else detected from the log)")
-    p.add_argument("--lat", type=float)
-    p.add_argument("--lon", type=float)
-    p.add_argument("--height", type=float)
+    p.add_argument("--lat", type=FINITE)
+    p.add_argument("--lon", type=FINITE)
+    p.add_argument("--height", type=FINITE)
     p.add_argument("--lever-arm", metavar="X,Y,Z")
-    p.add_argument("--duration", type=float, metavar="S")
+    p.add_argument("--duration", type=POSITIVE, metavar="S")
     p.add_argument("--json", metavar="OUT.json")
     p.add_argument("--no-progress", action="store_true")
     add_config_arg(p)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from ..sim.faults import FaultSpec
-from .common import add_config_arg, add_scenario_args, scenario_from_args
+from .common import NON_NEGATIVE, POSITIVE, PROBABILITY, add_config_arg, add_scenario_args, scenario_from_args
 
 
 def register(sub):
@@ -14,8 +14,8 @@ def register(sub):
     p.add_argument("--can-format", choices=("dbc", "dbc-fd", "dronecan"), default="dbc")
     add_scenario_args(p)
     add_config_arg(p)
-    p.add_argument("--speed", type=float, default=1.0, help="multiple of real time (0: as fast as possible)")
-    p.add_argument("--stop-after", type=float, metavar="S", help="stop after this much sensor time")
+    p.add_argument("--speed", type=NON_NEGATIVE, default=1.0, help="multiple of real time (0: as fast as possible)")
+    p.add_argument("--stop-after", type=POSITIVE, metavar="S", help="stop after this much sensor time")
     p.add_argument("--json", metavar="OUT.json", help="write a summary (frames sent, faults injected)")
     p.add_argument("--quiet", action="store_true")
     m = p.add_argument_group("MAVLink endpoint")
@@ -23,18 +23,18 @@ def register(sub):
     m.add_argument("--imu-component-id", type=int, default=200, help="component id (default 200, MAV_COMP_ID_IMU)")
     m.add_argument("--imu-instance", type=int, default=0, help="HIGHRES_IMU id field (default 0)")
     m.add_argument("--frames-per-datagram", type=int, metavar="N", help="pack up to N frames in one UDP datagram")
-    m.add_argument("--wait-peer", dest="wait_peer_s", type=float, default=60.0, metavar="S",
+    m.add_argument("--wait-peer", dest="wait_peer_s", type=NON_NEGATIVE, default=60.0, metavar="S",
                    help="for udpin/tcpin: wait this long for the gateway to connect")
     f = p.add_argument_group("fault injection")
-    f.add_argument("--drop", type=float, default=0.0, metavar="P", help="probability a frame is dropped")
-    f.add_argument("--duplicate", type=float, default=0.0, metavar="P")
-    f.add_argument("--reorder", type=float, default=0.0, metavar="P")
-    f.add_argument("--corrupt", type=float, default=0.0, metavar="P", help="flip one bit of a frame")
-    f.add_argument("--nan", type=float, default=0.0, metavar="P", help="probability a sample gets a NaN field")
-    f.add_argument("--time-repeat", type=float, default=0.0, metavar="P")
-    f.add_argument("--time-backward", type=float, default=0.0, metavar="P")
-    f.add_argument("--pause-at", type=float, metavar="S", help="sensor time at which the stream pauses")
-    f.add_argument("--pause", type=float, default=0.0, metavar="S", help="pause length")
+    f.add_argument("--drop", type=PROBABILITY, default=0.0, metavar="P", help="probability a frame is dropped")
+    f.add_argument("--duplicate", type=PROBABILITY, default=0.0, metavar="P")
+    f.add_argument("--reorder", type=PROBABILITY, default=0.0, metavar="P")
+    f.add_argument("--corrupt", type=PROBABILITY, default=0.0, metavar="P", help="flip one bit of a frame")
+    f.add_argument("--nan", type=PROBABILITY, default=0.0, metavar="P", help="probability a sample gets a NaN field")
+    f.add_argument("--time-repeat", type=PROBABILITY, default=0.0, metavar="P")
+    f.add_argument("--time-backward", type=PROBABILITY, default=0.0, metavar="P")
+    f.add_argument("--pause-at", type=NON_NEGATIVE, metavar="S", help="sensor time at which the stream pauses")
+    f.add_argument("--pause", type=NON_NEGATIVE, default=0.0, metavar="S", help="pause length")
     f.add_argument("--fault-seed", type=int, default=0)
     p.set_defaults(func=cmd_sim_imu)
 

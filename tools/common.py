@@ -2,12 +2,39 @@
 
 from __future__ import annotations
 
+import argparse
 import json
+import math
 import sys
 
 from ..config import load_config
 from ..durable import atomic_write, json_safe
 from ..sim.scenario import PRESETS, preset
+
+
+def number(lo: float = -math.inf, hi: float = math.inf, lo_open: bool = False):
+    """An argparse type: a finite number in [lo, hi] (``lo_open``: lo itself excluded)."""
+    left = "(" if lo_open else "["
+
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+        if not math.isfinite(v) or v < lo or v > hi or (lo_open and v == lo):
+            if lo == -math.inf and hi == math.inf:
+                raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+            raise argparse.ArgumentTypeError(f"expected a number in {left}{lo:g}, {hi:g}], got {text!r}")
+        return v
+
+    parse.__name__ = "number"
+    return parse
+
+
+FINITE = number()
+NON_NEGATIVE = number(0.0)
+POSITIVE = number(0.0, lo_open=True)
+PROBABILITY = number(0.0, 1.0)
 
 
 def add_config_arg(p):
@@ -17,9 +44,9 @@ def add_config_arg(p):
 def add_scenario_args(p):
     p.add_argument("--scenario", default="paper", choices=sorted(PRESETS), help="scenario preset (default: paper)")
     p.add_argument("--seed", type=int, default=1, help="random seed (default 1)")
-    p.add_argument("--yaw", type=float, metavar="DEG", help="nominal yaw, counter-clockwise from north")
-    p.add_argument("--duration", type=float, metavar="S", help="run length [s]")
-    p.add_argument("--rate", type=float, metavar="HZ", help="IMU rate [Hz]")
+    p.add_argument("--yaw", type=FINITE, metavar="DEG", help="nominal yaw, counter-clockwise from north")
+    p.add_argument("--duration", type=POSITIVE, metavar="S", help="run length [s]")
+    p.add_argument("--rate", type=POSITIVE, metavar="HZ", help="IMU rate [Hz]")
 
 
 def scenario_from_args(args):
