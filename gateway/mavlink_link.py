@@ -111,6 +111,7 @@ class Link(Closing, ABC):
             "send_errors": 0, "tx_dropped": 0,
         }
         self._closed_streams: list = []
+        self._events: list = []  # (severity name, text): what happened to the link itself
 
     @property
     def spec(self) -> str:
@@ -161,6 +162,12 @@ class Link(Closing, ABC):
     def connected(self) -> bool:
         """True if :meth:`send` would reach at least one peer."""
         return True
+
+    def drain_events(self) -> list:
+        """(severity name, text) of what happened to the link (a device lost, back) since the
+        last call, for the owner to report."""
+        out, self._events = self._events, []
+        return out
 
     def drain_closed(self) -> list:
         """Stream ids that ended since the last call (their parser state can be dropped)."""

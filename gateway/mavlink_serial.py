@@ -58,6 +58,7 @@ class SerialLink(Link):
         # an epoll instance gives the owner one descriptor that stays valid across re-openings
         self.sel = selectors.DefaultSelector()
         self.counters.update({"opens": 0, "open_failures": 0, "device_lost": 0})
+        self._lost_at = None  # monotonic time the device went away (None: it is open)
         self._open(first=True)
 
     def _open(self, first=False):
@@ -78,8 +79,13 @@ class SerialLink(Link):
         self.sid = next(_ids)
         self.counters["opens"] += 1
         self.backoff.reset()
+        if self._lost_at is not None:
+            self._events.append(("NOTICE", f"{self.address}: device back after {time.monotonic() - self._lost_at:.1f} s"))
+            self._lost_at = None
 
-    def _lost(self):
+    def _lost(self, why: str = "end of file"):
+        self._events.append(("WARNING", f"{self.address}: device lost ({why}); reopening"))
+        self._lost_at = time.monotonic()
         self.sel.unregister(self.fd)
         os.close(self.fd)
         self.fd = -1
@@ -108,7 +114,7 @@ class SerialLink(Link):
             except OSError as e:
                 if e.errno in (errno.EAGAIN, errno.EWOULDBLOCK):
                     break
-                self._lost()  # EIO: the device went away
+                self._lost(e.strerror or str(e))  # EIO: the device went away
                 break
             if not data:
                 if not out:
@@ -126,8 +132,8 @@ class SerialLink(Link):
             n = os.write(self.fd, self.out)
         except (BlockingIOError, InterruptedError):
             return
-        except OSError:
-            self._lost()
+        except OSError as e:
+            self._lost(e.strerror or str(e))
             return
         self.counters["bytes_out"] += n
         del self.out[:n]

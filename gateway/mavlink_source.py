@@ -210,7 +210,7 @@ class MavlinkImuSource(ImuSource):
             self.link.send(buf)
 
     def drain_events(self) -> list:
-        ev, self.imu.events = self.imu.events, []
+        ev, self.imu.events = self.link.drain_events() + self.imu.events, []
         return ev
 
     # ------------------------------------------------------------------ status

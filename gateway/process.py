@@ -509,8 +509,10 @@ class Gateway:
             svc = getattr(src, "service", None)
             if svc is not None and not any(p.idx == i for p in self._pumps):
                 svc(now)
-        for g in self.gcs:
+        for i, g in enumerate(self.gcs):
             g.link.service(now)
+            for sev, text in g.link.drain_events():  # a serial device lost or back
+                self.report(sev, f"GCS link {i}: {text}", limit=False)
         st = self.source_states[self.active]
         if st.last is not None and not st.lost and st.age_s(now) > self.settings.imu_timeout_s:
             st.lost = True
