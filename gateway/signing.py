@@ -55,6 +55,18 @@ def passphrase_key(passphrase: str) -> bytes:
     return hashlib.sha256(passphrase.encode("utf-8")).digest()
 
 
+def secret_file_warning(path) -> str:
+    """A warning if a file holding a signing secret can be read by others ("" if not)."""
+    try:
+        mode = os.stat(path).st_mode
+    except OSError:
+        return ""
+    if mode & 0o077:
+        return (f"{path} is readable by others (mode {mode & 0o777:04o}): anyone who can read it can command "
+                f"this vehicle; chmod 600 {path}")
+    return ""
+
+
 def read_passphrase_file(path) -> bytes:
     text = Path(path).read_text(encoding="utf-8").splitlines()
     if not text or not text[0]:
@@ -106,6 +118,7 @@ class Signing:
         self.counters = {"signed_out": 0, "verified": 0, "bad_signature": 0, "replayed": 0, "stale_stream": 0,
                          "state_saves": 0, "state_save_errors": 0, "unsaved": 0}
         self.command_ids = command_message_ids()
+        self.warnings: list = []  # for the owner to say at start (a secret readable by others)
         self._load()
 
     # ------------------------------------------------------------------ persistence
@@ -212,6 +225,7 @@ def signing_from_settings(settings, passphrase_file=None, key_file=None) -> Opti
         return None
     key = read_passphrase_file(pf) if pf else read_key_file(kf)
     s = Signing(key, getattr(settings, "signing_state_file", "") or None, getattr(settings, "signing_link_id", 0))
+    s.warnings = [w for w in (secret_file_warning(pf or kf),) if w]
     if not s.save(force=True):  # replay protection that cannot be persisted is no protection
         raise ValueError(f"signing state {s.state_path} cannot be written (gateway signing_state_file)")
     return s

@@ -95,6 +95,9 @@ def cmd_gateway(args):
     signing = signing_from_settings(cfg.gateway, args.signing_passphrase_file, args.signing_key_file)
     log = None if args.quiet else (lambda text: print(text, flush=True))
     gw = Gateway(cfg, args.imu, args.gcs, config_path=args.config, tlog_path=args.tlog, signing=signing, log=log)
+    for w in (signing.warnings if signing is not None else []):
+        print(f"rocketalign gateway: warning: {w}", file=sys.stderr, flush=True)
+        gw.report("WARNING", w, limit=False)
     weak = weaker_signing(cfg, signing, args.gcs, args)
     if weak:
         print(f"rocketalign gateway: warning: {weak}", file=sys.stderr, flush=True)

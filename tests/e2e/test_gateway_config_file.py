@@ -29,6 +29,7 @@ def test_cli_override_is_not_saved_and_weak_policy_is_announced(tmp_path):
     cfg_path.write_text(USER_FILE + f'\n[gateway]\nsigning_state_file = "{tmp_path / "state.json"}"\n')
     os.chmod(cfg_path, 0o644)
     (tmp_path / "pass.txt").write_text(PASSPHRASE + "\n")
+    os.chmod(tmp_path / "pass.txt", 0o600)  # (readable by others would be warned about too)
     common = ["--config", cfg_path, "--signing-passphrase-file", tmp_path / "pass.txt"]
     gw = start(tmp_path, *common, "--signing-policy", "permissive", "--can-format", "dronecan")
     cl = MavlinkClient(f"udpout:127.0.0.1:{gw.port('gcs')}")

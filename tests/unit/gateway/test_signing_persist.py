@@ -65,3 +65,18 @@ def test_unwritable_state_refuses_to_start(tmp_path):
     s = GatewaySettings(signing_state_file=str(blocker / "state.json"))
     with pytest.raises(ValueError, match="cannot be written"):
         sg.signing_from_settings(s, tmp_path / "pass.txt")
+
+
+def test_world_readable_passphrase_file_is_warned_about(tmp_path):
+    import os
+
+    from rocketalign.gateway.mavlink_settings import GatewaySettings
+
+    p = tmp_path / "pass.txt"
+    p.write_text("launch pad 39A\n")
+    s = GatewaySettings(signing_state_file=str(tmp_path / "state.json"))
+    os.chmod(p, 0o644)
+    w = sg.signing_from_settings(s, p).warnings
+    assert len(w) == 1 and "readable by others" in w[0] and "0644" in w[0] and "chmod 600" in w[0]
+    os.chmod(p, 0o600)
+    assert sg.signing_from_settings(s, p).warnings == []
