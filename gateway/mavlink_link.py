@@ -111,7 +111,7 @@ class Link(Closing, ABC):
             "send_errors": 0, "tx_dropped": 0,
         }
         self._closed_streams: list = []
-        self._events: list = []  # (severity name, text): what happened to the link itself
+        self._link_events: list = []  # (severity name, text): what happened to the link itself
 
     @property
     def spec(self) -> str:
@@ -166,7 +166,7 @@ class Link(Closing, ABC):
     def drain_events(self) -> list:
         """(severity name, text) of what happened to the link (a device lost, back) since the
         last call, for the owner to report."""
-        out, self._events = self._events, []
+        out, self._link_events = self._link_events, []
         return out
 
     def drain_closed(self) -> list:

@@ -80,11 +80,11 @@ class SerialLink(Link):
         self.counters["opens"] += 1
         self.backoff.reset()
         if self._lost_at is not None:
-            self._events.append(("NOTICE", f"{self.address}: device back after {time.monotonic() - self._lost_at:.1f} s"))
+            self._link_events.append(("NOTICE", f"{self.address}: device back after {time.monotonic() - self._lost_at:.1f} s"))
             self._lost_at = None
 
     def _lost(self, why: str = "end of file"):
-        self._events.append(("WARNING", f"{self.address}: device lost ({why}); reopening"))
+        self._link_events.append(("WARNING", f"{self.address}: device lost ({why}); reopening"))
         self._lost_at = time.monotonic()
         self.sel.unregister(self.fd)
         os.close(self.fd)

@@ -26,8 +26,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable, Optional
 
-import tomlkit
-
 from .align.config import AlignConfig, dataclass_to_dict
 from .durable import atomic_write
 from .gateway.can_settings import CanSettings
@@ -176,6 +174,8 @@ class Config:
         """Write ``keys`` (``(table, key)`` pairs; default: every setting) into the TOML file at
         ``path``, editing it in place: the rest of the file, its comments, order and mode stay as
         they are. Created if missing. Atomic: a crash mid-write leaves the old file or the new."""
+        import tomlkit  # (only saving needs it: not on every start)
+
         path = Path(path)
         if path.is_symlink():
             path = path.resolve()  # edit the file the link points to, keep the link
