@@ -53,3 +53,34 @@ def test_failed_start_names_the_endpoint_and_leaves_no_log(tmp_path, capsys):
     err = capsys.readouterr().err
     assert rc == 2 and spec in err and "in use" in err and err.count("\n") == 1
     assert list(tmp_path.iterdir()) == []
+
+
+def test_gateway_fsyncs_its_tlog_at_a_phase_change(tmp_path):
+    import time
+
+    from rocketalign.config import Config
+    from rocketalign.gateway.process import Gateway
+    from rocketalign.sim.mavlink_imu import MavlinkImuStreamer
+
+    class Null:
+        def send(self, data):
+            pass
+
+    gw = Gateway(Config(), ["udpin:127.0.0.1:0"], [], tlog_path=tmp_path / "run.tlog")
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        port = int(gw.addresses()["imu"][0].rsplit(":", 1)[1])
+        enc = MavlinkImuStreamer(Null())
+        for k in range(50):  # the first samples: waiting -> warmup is a phase change
+            s.sendto(enc.encode(k * 0.01, [0.0, 0.0, 0.0], [0.0, 0.0, -9.8]), ("127.0.0.1", port))
+        end = time.monotonic() + 3
+        while time.monotonic() < end and gw.aligner.phase == "waiting":
+            gw.step(0.02)
+        assert gw.aligner.phase != "waiting"
+        t = gw.tlog._sync_thread
+        assert t is not None
+        t.join(2)
+        assert gw.tlog.status()["syncs"] >= 1
+    finally:
+        s.close()
+        gw.close()
