@@ -24,28 +24,31 @@ MAGIC_V1, MAGIC_V2 = 0xFE, 0xFD
 BATCH_SAMPLES = 20000
 
 
-FLUSH_S = 0.05  # at most this much of the log is lost when the process is killed (kill -9)
+FLUSH_S = 0.05  # buffered writers only: the most a kill -9 can lose of the running process's log
 
 
 class TlogWriter:
     """Append frames with their wall-clock time.
 
-    Durability: records are buffered in the process and handed to the kernel every ``flush_s``
-    (50 ms; the gateway's service pass calls :meth:`service`), so a kill -9 loses at most that
-    much plus one loop pass; what the kernel has survives the process. :meth:`sync` (at every
-    phase change of the alignment) and :meth:`close` also fsync, so the log up to those
-    moments survives a power cut; the sync of a phase change runs on a helper thread so the
-    loop does not wait for the disk.
+    Durability: by default every record goes to the kernel as it is written (one write(2) of
+    timestamp + frame, ~0.5 µs here; at 1 kHz about 0.1 % of a core), so a kill -9 loses
+    nothing that was logged - the gateway logs a frame before it sends it, so whatever a ground
+    station received is in the log, however the process was scheduled. ``buffer_bytes`` > 0
+    buffers in the process instead, handed to the kernel every ``flush_s`` by :meth:`service`
+    (the benchmark compares both). :meth:`sync` (at every phase change of the alignment) and
+    :meth:`close` also fsync, so the log up to those moments survives a power cut; the sync of a
+    phase change runs on a helper thread so the loop does not wait for the disk.
 
     The file (and its folder) is created at the first record, so a gateway that fails to start
     leaves nothing behind; that it can be created is checked at once.
     """
 
-    def __init__(self, path, flush_s: float = FLUSH_S):
+    def __init__(self, path, buffer_bytes: int = 0, flush_s: float = FLUSH_S):
         self.path = Path(path)
         self._check_writable()
         self._f = None
         self._closed = False
+        self.buffer_bytes = int(buffer_bytes)
         self.flush_s = flush_s
         self._last_flush = time.monotonic()
         self._sync_thread: Optional[threading.Thread] = None
@@ -67,7 +70,7 @@ class TlogWriter:
 
     def _open(self):
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._f = open(self.path, "ab", buffering=1 << 16)
+        self._f = open(self.path, "ab", buffering=self.buffer_bytes)
         return self._f
 
     def write(self, frame: bytes, t_s: Optional[float] = None) -> None:
@@ -99,7 +102,7 @@ class TlogWriter:
                 self.errors += 1
 
     def service(self, now: float) -> None:
-        if self._f is not None and now - self._last_flush >= self.flush_s:
+        if self.buffer_bytes and self._f is not None and now - self._last_flush >= self.flush_s:
             self._last_flush = now
             self.flush()
 

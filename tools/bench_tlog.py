@@ -1,9 +1,11 @@
 """``rocketalign bench-tlog``: what the tlog's durability costs at a kHz IMU rate.
 
 Writes what a 1 kHz gateway logs (HIGHRES_IMU in, ATTITUDE_QUATERNION + ATTITUDE out at 50 Hz
-each, a few others) in real time for a while, with the gateway's 50 ms service pass flushing
-it, and reports the CPU time of the log as a share of one core, with and without the periodic
-flush, and the time an fsync (phase change, stop) takes. Real files, real clock.
+each) in real time for a while, with the gateway's 50 ms service pass, and reports the CPU time
+of the log as a share of one core for: a 64 KiB buffer flushed every 1 s (what the gateway did
+before), the same flushed every 50 ms, and no buffer at all (the default: every record handed
+to the kernel as it is written); and the time an fsync (phase change, stop) takes. Real files,
+real clock.
 """
 
 from __future__ import annotations
@@ -27,9 +29,9 @@ def _frames():
     return imu, att_q, att
 
 
-def run_one(path, rate_hz: float, seconds: float, flush_s: float) -> dict:
+def run_one(path, rate_hz: float, seconds: float, buffer_bytes: int, flush_s: float) -> dict:
     imu, att_q, att = _frames()
-    w = TlogWriter(path, flush_s=flush_s)
+    w = TlogWriter(path, buffer_bytes=buffer_bytes, flush_s=flush_s)
     n = int(rate_hz * seconds)
     out_every = max(1, int(rate_hz / 50))
     cpu = 0.0
@@ -57,18 +59,15 @@ def run_one(path, rate_hz: float, seconds: float, flush_s: float) -> dict:
     fsync_ms = (time.perf_counter() - s0) * 1e3
     w.close()
     records = sum(1 for _ in iter_frames(path))
-    return {"flush_s": flush_s, "records": records, "flushes": w.flushes, "cpu_core_percent": 100.0 * cpu / wall,
+    return {"buffer_bytes": buffer_bytes, "flush_s": flush_s, "records": records, "flushes": w.flushes, "cpu_core_percent": 100.0 * cpu / wall,
             "fsync_ms": fsync_ms}
 
 
 def run_bench(rate_hz: float = 1000.0, seconds: float = 10.0) -> dict:
     dialect.load()
     with tempfile.TemporaryDirectory(prefix="rocketalign-tlog-") as d:
-        # 1e9: never flushed by the timer (Python's 64 KiB buffer decides): the cost of logging alone
-        rows = [run_one(os.path.join(d, f"{i}.tlog"), rate_hz, seconds, f) for i, f in enumerate((1e9, 1.0, 0.05))]
-    base = rows[0]["cpu_core_percent"]
-    for r in rows:
-        r["flush_cost_core_percent"] = r["cpu_core_percent"] - base
+        cases = ((1 << 16, 1.0), (1 << 16, 0.05), (0, 0.0))
+        rows = [run_one(os.path.join(d, f"{i}.tlog"), rate_hz, seconds, b, f) for i, (b, f) in enumerate(cases)]
     return {"rate_hz": rate_hz, "seconds": seconds, "runs": rows}
 
 
@@ -83,7 +82,7 @@ def cmd_bench_tlog(args):
     r = run_bench(args.rate, args.duration)
     print(f"tlog at {r['rate_hz']:.0f} Hz IMU, {r['seconds']:.0f} s per run (CPU share of one core):")
     for row in r["runs"]:
-        label = "no timed flush" if row["flush_s"] > 1e6 else f"flush every {row['flush_s'] * 1e3:.0f} ms"
-        print(f"  {label:22s} {row['cpu_core_percent']:6.3f} %  (flushing {row['flush_cost_core_percent']:+.3f} %)"
-              f"  {row['flushes']} flushes, {row['records']} records, fsync {row['fsync_ms']:.1f} ms")
+        label = (f"64 KiB buffer, flushed every {row['flush_s'] * 1e3:.0f} ms" if row["buffer_bytes"]
+                 else "unbuffered (default)")
+        print(f"  {label:36s} {row['cpu_core_percent']:6.3f} %  {row['records']} records, fsync {row['fsync_ms']:.1f} ms")
     return 0

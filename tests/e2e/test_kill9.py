@@ -2,7 +2,7 @@
 
 * a signed command captured while it was accepted is rejected after the restart, even when the
   kill came right after its ACK (its signing timestamp is on disk before it is acted on);
-* the tlog loses at most 100 ms of what the gateway did (1 kHz IMU in).
+* the tlog loses nothing the gateway did (1 kHz IMU in): the issue asked for at most 100 ms.
 """
 
 import signal
@@ -69,9 +69,10 @@ def test_signed_command_replayed_after_kill9_is_rejected(tmp_path):
 
 
 def test_tlog_loses_at_most_100_ms_at_kill9(tmp_path):
-    """Every frame the gateway sent 100 ms or more before the kill is in its tlog. (Measured on
-    what the gateway did, as a ground station received it, so that a gateway that was merely
-    descheduled on a busy machine does not count as log loss.)"""
+    """Every frame a ground station received from the gateway before the kill is in its tlog
+    (each is logged before it is sent, and a record is with the kernel as soon as it is
+    written). Measured on what the gateway did, as a ground station received it, so that a
+    gateway that was merely descheduled on a busy machine does not count as log loss."""
     tlog = tmp_path / "run.tlog"
     gw = GatewayProcess(["--imu", "udpin:127.0.0.1:0", "--gcs", "udpin:127.0.0.1:0", "--tlog", tlog, "--quiet"], tmp_path)
     sim = spawn_sim_imu(f"udpout:127.0.0.1:{gw.port()}", "--speed", 10, "--duration", 60)  # 1 kHz
@@ -90,11 +91,11 @@ def test_tlog_loses_at_most_100_ms_at_kill9(tmp_path):
         gw.stop()
         cl.close()
     logged = {frame for _, frame in iter_frames(tlog)}
-    due = [f for t, f in got if t <= t_kill - 0.1]
+    due = [f for t, f in got if t <= t_kill]
     assert len(due) > 40
     missing = [f for f in due if f not in logged]
     last = max((t for t, f in got if f in logged), default=t_kill - 99)
-    assert not missing, (f"{len(missing)} of {len(due)} frames sent >= 100 ms before the kill are not in the tlog "
+    assert not missing, (f"{len(missing)} of {len(due)} frames received before the kill are not in the tlog "
                          f"(the last logged one arrived {t_kill - last:.3f} s before it)")
     imu = [f for f in logged if f[7] == ml.MAVLINK_MSG_ID_HIGHRES_IMU]
     assert len(imu) > 500  # the input is logged too

@@ -1,5 +1,5 @@
 """The tlog writer: nothing on disk until the first record (a failed start leaves no empty log
-nor folders), records handed to the kernel every 50 ms, fsync on sync and close."""
+nor folders), every record handed to the kernel as it is written, fsync on sync and close."""
 
 import socket
 
@@ -22,13 +22,21 @@ def test_nothing_created_until_the_first_record(tmp_path):
     assert w.status()["syncs"] == 1  # close fsyncs
 
 
-def test_flushed_by_the_service_pass(tmp_path):
+def test_each_record_is_with_the_kernel_at_once(tmp_path):
     path = tmp_path / "run.tlog"
     w = TlogWriter(path)
     w.write(FRAME, 1.0)
+    assert path.stat().st_size == 8 + len(FRAME)  # not in the process: survives a kill -9
+    w.close()
+
+
+def test_buffered_writer_is_flushed_by_the_service_pass(tmp_path):
+    path = tmp_path / "run.tlog"
+    w = TlogWriter(path, buffer_bytes=1 << 16)
+    w.write(FRAME, 1.0)
     assert path.stat().st_size == 0  # still in the process
     w.service(w._last_flush + 0.06)
-    assert path.stat().st_size == 8 + len(FRAME)  # with the kernel: survives a kill -9
+    assert path.stat().st_size == 8 + len(FRAME)
     w.sync()
     w.close()
 
