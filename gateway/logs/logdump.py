@@ -14,10 +14,10 @@ or JSON reader takes the output as it is.
 from __future__ import annotations
 
 import fnmatch
-import math
 import time
 from typing import Iterable, Iterator, Optional
 
+from ...durable import json_safe
 from ..mavlink import dialect
 from ..mavlink.codec import FrameDecoder, LinkPolicy, new_counters
 from .tlog import iter_frames
@@ -102,13 +102,10 @@ class MessageFilter:
 
 
 def _plain(v):
+    """A field's value JSON-safe: a char array as text, NaN/inf as null (:func:`json_safe`)."""
     if isinstance(v, bytes):
         return v.decode("utf-8", "replace").rstrip("\x00")
-    if isinstance(v, float) and not math.isfinite(v):
-        return None
-    if isinstance(v, (list, tuple)):
-        return [_plain(x) for x in v]
-    return v
+    return json_safe(v)
 
 
 def message_data(m) -> dict:

@@ -1,8 +1,11 @@
 """The Gateway in-process (no child processes): samples in through its input side, what it
 sends captured at the links. The attitude goes out first and alone, carried to the newest
 sample; the vehicle's outbox is carried out (parameters applied and persisted, a restart with
-the pending parameters); a lost IMU stops the attitude and says so."""
+the pending parameters); a lost IMU stops the attitude and says so. A parameter write saves
+only its own key and is answered once saved; a failed save keeps the value in force."""
 
+import os
+import socket
 import time
 
 import pytest
@@ -94,6 +97,35 @@ def test_parameters_applied_persisted_and_held_for_the_next_alignment(gateway):
     assert any("SR_ATT_HZ=10 now" in t for t in texts(gw)) and any("at next alignment" in t for t in texts(gw))
 
 
+def param_values(gw):
+    mav = dialect.new_mavlink(255, 190)
+    return [m for d in gw.sent for m in (mav.parse_buffer(d) or []) if m.get_type() == "PARAM_VALUE"]
+
+
+def test_a_parameter_write_saves_only_its_own_key(gateway):
+    gw = gateway
+    gw.config_path.write_text("# ours\n[align]\nlat_deg = 28.6  # surveyed\n")
+    gw.config.gateway.signing_policy = gw.pending.gateway.signing_policy = "permissive"  # a one-run option
+    gw.ingest_gcs(0, "t", GCS.pack(GCS.mav.param_set_encode(1, 1, b"SR_ATT_HZ", 10.0, ml.MAV_PARAM_TYPE_REAL32)), True)
+    assert gw.config_path.read_text() == "# ours\n[align]\nlat_deg = 28.6  # surveyed\n\n[gateway]\nattitude_hz = 10.0\n"
+    (pv,) = param_values(gw)
+    assert pv.param_id == "SR_ATT_HZ" and pv.param_value == 10.0
+
+
+def test_a_failed_save_keeps_the_value_in_force(gateway, tmp_path):
+    gw = gateway
+    gw.config_path = tmp_path / "gone" / "gw.toml"  # its folder does not exist: the save fails
+    before = gw.pending.gateway.attitude_hz
+    gw.ingest_gcs(0, "t", GCS.pack(GCS.mav.param_set_encode(1, 1, b"SR_ATT_HZ", 10.0, ml.MAV_PARAM_TYPE_REAL32)), True)
+    (pv,) = param_values(gw)  # one answer: the value in force, never the unsaved one
+    assert pv.param_value == before and gw.pending.gateway.attitude_hz == before
+    assert gw.schedule.interval_s(ml.MAVLINK_MSG_ID_ATTITUDE_QUATERNION) == pytest.approx(1 / before)
+    said = "".join(texts(gw))  # (a long text goes out in 50-character chunks)
+    assert "SR_ATT_HZ not set: " in said and "gw.toml not saved" in said
+    assert not any("SR_ATT_HZ=10" in t for t in texts(gw))
+    assert gw.summary()["vehicle"]["param_save_errors"] == 1 and not os.path.exists(gw.config_path)
+
+
 def test_a_lost_imu_stops_the_attitude_and_says_so(gateway):
     gw = gateway
     feed(gw)
@@ -107,3 +139,30 @@ def test_a_lost_imu_stops_the_attitude_and_says_so(gateway):
     assert "HEARTBEAT" in sent and "ATTITUDE_QUATERNION" not in sent and "ATTITUDE" not in sent
     hb = [m for d in gw.sent for m in dialect.new_mavlink(255, 190).parse_buffer(d) or [] if m.get_type() == "HEARTBEAT"]
     assert hb[0].system_status == ml.MAV_STATE_CRITICAL
+
+
+def test_gateway_fsyncs_its_tlog_at_a_phase_change(tmp_path):
+    from rocketalign.tools.sim_imu.mavlink import MavlinkImuStreamer
+
+    class Null:
+        def send(self, data):
+            pass
+
+    gw = Gateway(Config(), ["udpin:127.0.0.1:0"], [], tlog_path=tmp_path / "run.tlog")
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        port = int(gw.addresses()["imu"][0].rsplit(":", 1)[1])
+        enc = MavlinkImuStreamer(Null())
+        for k in range(50):  # the first samples: waiting -> warmup is a phase change
+            s.sendto(enc.encode(k * 0.01, [0.0, 0.0, 0.0], [0.0, 0.0, -9.8]), ("127.0.0.1", port))
+        end = time.monotonic() + 3
+        while time.monotonic() < end and gw.aligner.phase == "waiting":
+            gw.step(0.02)
+        assert gw.aligner.phase != "waiting"
+        t = gw.tlog._sync_thread
+        assert t is not None
+        t.join(2)
+        assert gw.tlog.status()["syncs"] >= 1
+    finally:
+        s.close()
+        gw.close()

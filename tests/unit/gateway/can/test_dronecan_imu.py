@@ -1,7 +1,12 @@
 """DroneCAN uavcan.equipment.ahrs.RawIMU: our packing and framing bit for bit against the dronecan
 package, our decoding against dronecan's, a real dronecan Node's frames, FRD -> RFU, and the
-faults DroneCAN's transport can and cannot survive."""
+faults DroneCAN's transport can and cannot survive.
 
+DroneCAN RawIMU with timestamp 0 ("unknown"): the first sample's time is the frame's own
+receive time (a log's time stamp), never this computer's clock, so a log gives the same
+result every time it is read."""
+
+import can
 import numpy as np
 import pytest
 
@@ -10,7 +15,7 @@ from dronecan import transport  # noqa: E402
 
 from rocketalign.align.frames import frd_to_rfu  # noqa: E402
 from rocketalign.gateway.can.dronecan_imu import (  # noqa: E402
-    DroneCanDriver, DroneCanImuDecoder, RawImuNode, raw_imu_type, unpack_raw_imu)
+    DroneCanDriver, DroneCanImuDecoder, RawImuNode, pack_raw_imu, raw_imu_type, unpack_raw_imu)
 from rocketalign.tools.sim_imu.can import FrameFaults  # noqa: E402
 from rocketalign.sim.faults import FaultInjector, FaultSpec  # noqa: E402
 
@@ -173,3 +178,23 @@ def test_can_fd_rawimu_single_frames_are_decoded():
     np.testing.assert_allclose(b.t, t, atol=1e-9)
     np.testing.assert_allclose(b.gyro, g, rtol=1e-6, atol=1e-8)
     assert dec.counters["frames_used"] == 30 and dec.counters["samples_missing"] == 0
+
+
+def decode(log_t0):
+    node = RawImuNode(42)
+    dec = DroneCanImuDecoder()
+    for k in range(5):
+        p = pack_raw_imu(0, 0.01, [0, 0, 0], [1e-3, 0, 0], [0, 0, -9.8], [0, 0, -0.098])
+        for j, (fid, d) in enumerate(node.frames(p)):
+            dec.feed_message(can.Message(timestamp=log_t0 + 0.01 * k + 1e-4 * j, arbitration_id=fid, data=d,
+                                         is_extended_id=True))
+    return dec.take(), dec.counters, j
+
+
+def test_timestamp_zero_starts_at_the_frames_time():
+    b, c, last = decode(1000.0)
+    assert c["timestamp_unknown"] == 5
+    t_end0 = 1000.0 + 1e-4 * last  # the last frame of the first transfer
+    np.testing.assert_allclose(b.t, t_end0 + 0.01 * np.arange(5) - 0.005, atol=2e-6)
+    b2, _, _ = decode(1000.0)
+    np.testing.assert_array_equal(b.t, b2.t)  # the same log, the same times

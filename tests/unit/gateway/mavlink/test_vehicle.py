@@ -93,14 +93,29 @@ def test_param_set_goes_through_the_outbox_in_order():
     before = get_value(s.params, BY_NAME["SR_ATT_HZ"])
     v.handle(GCS.mav.param_set_encode(1, 1, b"SR_ATT_HZ", 20.0, ml.MAV_PARAM_TYPE_REAL32), s)
     out = v.take_outbox()
-    assert [a[0] for a in out] == ["params", "send", "report"]
+    assert [a[0] for a in out] == ["params"]  # no answer before the gateway has saved it
     _, cfg, p, changed = out[0]
     assert p.name == "SR_ATT_HZ" and changed and cfg.gateway.attitude_hz == 20.0
     assert get_value(s.params, p) == before  # the snapshot is not written to
-    (pv,) = out[1][1]
+    v.param_saved(p, cfg, changed)
+    out = v.take_outbox()
+    assert [a[0] for a in out] == ["send", "report"]
+    (pv,) = out[0][1]
     assert pv.param_id == "SR_ATT_HZ" and pv.param_value == 20.0
-    assert out[2][1] == "INFO" and "SR_ATT_HZ=20" in out[2][2]
+    assert out[1][1] == "INFO" and "SR_ATT_HZ=20" in out[1][2]
     assert v.take_outbox() == []
+
+
+def test_a_parameter_whose_save_failed_is_answered_with_the_value_in_force():
+    v = vehicle()
+    s = state()
+    v.handle(GCS.mav.param_set_encode(1, 1, b"SR_ATT_HZ", 20.0, ml.MAV_PARAM_TYPE_REAL32), s)
+    ((_, cfg, p, _),) = v.take_outbox()
+    v.param_not_saved(p, s.params, "C.toml not saved: No such file or directory")
+    out = v.take_outbox()
+    assert [a[0] for a in out] == ["report", "send"]
+    assert out[0][1:] == ("ERROR", "SR_ATT_HZ not set: C.toml not saved: No such file or directory", False)
+    assert out[1][1][0].param_value == s.params.gateway.attitude_hz != 20.0
 
 
 def test_a_rejected_parameter_is_answered_with_the_unchanged_value():
@@ -130,7 +145,7 @@ def test_commands_are_acked_and_asked_of_the_gateway():
     for conf in (0, 1):
         v.handle(GCS.mav.command_long_encode(1, 1, ml.MAV_CMD_PREFLIGHT_CALIBRATION, conf, 0, 0, 0, 0, 0, 0, 0), s)
     out = v.take_outbox()
-    assert [a[0] for a in out] == ["restart", "save_signing", "send", "send"]
+    assert [a[0] for a in out] == ["restart", "send", "send"]  # (its signing timestamp is saved by the verifier)
     assert v.counters["command_repeats"] == 1
     # GET_MESSAGE_INTERVAL reads the snapshot's intervals
     v.handle(GCS.mav.command_long_encode(1, 1, ml.MAV_CMD_GET_MESSAGE_INTERVAL, 0, qid, 0, 0, 0, 0, 0, 0), s)
