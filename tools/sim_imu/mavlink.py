@@ -18,7 +18,7 @@ from typing import Optional
 
 from ...align.frames import rfu_to_frd
 from ...gateway.mavlink import dialect
-from ...gateway.mavlink.codec import Packer
+from ...gateway.mavlink.codec import LinkPolicy, Packer, StreamDecoders
 from ...sim.faults import FaultInjector, FaultSpec
 from ...sim.imu import SimulatedImu
 
@@ -34,6 +34,9 @@ class MavlinkImuStreamer:
         self.ml = dialect.load()
         self.link = link
         self.packer = Packer(system_id, component_id, signing)
+        # what the gateway sends us is decoded only so that a udpin link learns its peer (a link
+        # admits a peer on its first valid frame, not on any datagram)
+        self.streams = StreamDecoders(policy=LinkPolicy(signing, "permissive"))
         self.instance = instance
         self.max_frames = max(1, int(max_frames_per_datagram))
         self.frames_sent = 0
@@ -78,8 +81,7 @@ class MavlinkImuStreamer:
             self._next_hb = now + 1.0
             self.link.send(self.heartbeat())
         self.link.service(now)
-        self.link.recv()  # drain what the gateway sends us (its heartbeats)
-        self.link.drain_closed()
+        self.streams.read(self.link)  # drain what the gateway sends us (its heartbeats)
 
     def wait_peer(self, timeout_s: float) -> bool:
         """udpin/tcpin/tcp: wait until there is somebody to send to."""
