@@ -1,4 +1,5 @@
-"""CAN logs: align from them, put them back on a bus, and write the simulator's run as one.
+"""CAN logs: align from them, and write the simulator's run as one (putting one back on a bus:
+:mod:`.canreplay`).
 
 * :func:`read_imu_batches` reads candump ``.log`` (``candump -L``), Vector ``.asc``, ``.blf`` and
   PEAK ``.trc`` through python-can's LogReader and decodes the IMU frames with the same decoder
@@ -9,17 +10,13 @@
   counted by the decoder and the first of them listed with their line numbers. A truncated
   file (no final newline, a BLF shorter than its header says, a BLF object cut off) is
   reported as such. Nothing in a log raises; ``.status()`` says what was read and skipped.
-* :func:`replay_to_bus` sends a log's frames with their recorded timing (python-can's
-  MessageSync; ``speed`` scales it) and measures how late each frame left.
 * :func:`write_sim_candump` writes a simulator run as a ``candump -L`` log (what candump would
   have recorded from the simulated IMU), which ``canplayer`` plays and this module reads.
 """
 
 from __future__ import annotations
 
-import gc
 import logging
-import math
 import os
 import sys
 import time
@@ -354,89 +351,6 @@ def read_imu_batches(path, can_format: Optional[str] = "dbc", node_id: int = 0, 
     r = CanLogImuBatches(path, can_format, node_id, progress, reorder_window_frames)
     r.detected = detected
     return r
-
-
-# ---------------------------------------------------------------------------------- replay
-def replay_to_bus(path, spec: str, speed: float = 1.0, settings=None, quiet: bool = False) -> int:
-    """Send a log's frames on a bus with their recorded timing (``speed`` times real time; 0 =
-    as fast as possible). Prints a summary with the lateness of the frames; returns 0 if every
-    frame was sent, 1 otherwise."""
-    res = replay_frames(path, spec, speed, settings)
-    if not quiet:
-        lat = res["lateness_ms"]
-        print(f"replayed {res['sent']} frames of {path} onto {res['bus']} in {res['duration_s']:.2f} s "
-              f"(speed {speed:g}); lateness p50 {lat['p50']:.3f} ms, p99 {lat['p99']:.3f} ms, "
-              f"max {lat['max']:.3f} ms; send errors {res['send_errors']}; skipped lines {res['log']['skipped_lines']}")
-        for p in res["log"].get("problems", []):
-            print(f"  {path}: {p}")
-    return 0 if res["send_errors"] == 0 and res["sent"] > 0 else 1
-
-
-def replay_frames(path, spec: str, speed: float = 1.0, settings=None) -> dict:
-    """The work of :func:`replay_to_bus`; returns its figures."""
-    import can
-
-    from ..can.source import bus_arguments, open_bus
-
-    if not (speed >= 0 and math.isfinite(speed)):
-        raise ValueError(f"speed must be >= 0, got {speed}")
-    msgs = LogMessages(path)
-    iface, channel, kw, _ = bus_arguments(spec, settings)
-    if (iface or "") in ("socketcan", "virtual"):
-        kw.setdefault("fd", True)  # so that FD frames in the log can be sent
-    bus = open_bus(iface, channel, kw)
-    late = []
-    sent = errors = 0
-    last_error = ""
-    t_start = None
-
-    def scaled():
-        first = None
-        for m in msgs:
-            if m.is_error_frame:
-                continue
-            if first is None:
-                first = m.timestamp
-            if speed > 0:
-                m.timestamp = first + (m.timestamp - first) / speed
-            yield m
-
-    stream = can.MessageSync(scaled(), timestamps=True) if speed > 0 else scaled()
-    t_first = None
-    gc_was = gc.isenabled()
-    gc.disable()  # a collection in the middle of a timed replay is a late frame
-    try:
-        for m in stream:
-            now = time.perf_counter()
-            if t_first is None:
-                t_first, ts0, t_start = now, m.timestamp, now
-            m.channel = None
-            try:
-                bus.send(m, timeout=0.5)
-                sent += 1
-            except (can.CanError, OSError) as e:
-                errors += 1
-                last_error = _reason(e)
-            if speed > 0:
-                late.append(time.perf_counter() - (t_first + (m.timestamp - ts0)))
-    finally:
-        if gc_was:
-            gc.enable()
-        bus.shutdown()
-    dur = time.perf_counter() - t_start if t_start is not None else 0.0
-    lat = np.array(late) * 1e3 if late else np.zeros(1)
-    out = {
-        "bus": f"{iface}:{channel}",
-        "sent": sent,
-        "send_errors": errors,
-        "duration_s": dur,
-        "lateness_ms": {"p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99)),
-                        "max": float(lat.max())},
-        "log": msgs.status(),
-    }
-    if last_error:
-        out["last_error"] = last_error
-    return out
 
 
 # ---------------------------------------------------------------------------------- writing

@@ -136,7 +136,8 @@ def bench_timed_replay(iface, workdir, rate_hz=1000.0, seconds=10.0, fmt="dbc-fd
     import shutil
     import signal
 
-    from ...gateway.logs.canlog import LogMessages, replay_frames, write_sim_candump
+    from ...gateway.logs.canlog import LogMessages, write_sim_candump
+    from ...gateway.logs.canreplay import replay_frames
 
     sc, chunk = _paper_chunk(seconds, rate_hz)
     path = Path(workdir) / f"replay_{int(rate_hz)}hz.log"

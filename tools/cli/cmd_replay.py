@@ -90,7 +90,7 @@ def align_stream(batches, args) -> Aligner:
 def cmd_replay(args):
     path = Path(args.file)
     if args.to:
-        from ...gateway.logs.canlog import replay_to_bus
+        from ...gateway.logs.canreplay import replay_to_bus
 
         return replay_to_bus(path, args.to, args.speed)
     cfg = load_config(args.config)

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from rocketalign.gateway.can import dbc_decoder, encoder
-from rocketalign.gateway.logs import canlog
+from rocketalign.gateway.logs import canlog, canreplay
 from rocketalign.sim.imu import simulate
 from rocketalign.sim.scenario import preset
 
@@ -161,7 +161,7 @@ def test_replay_to_a_bus_keeps_order_content_and_timing(run60, log60):
     sc, run = run60
     rx = can.Bus(interface="virtual", channel="replay-test")
     try:
-        res = canlog.replay_frames(log60, "can:virtual:replay-test", speed=20.0)
+        res = canreplay.replay_frames(log60, "can:virtual:replay-test", speed=20.0)
         got = []
         while (m := rx.recv(0)) is not None:
             got.append((m.arbitration_id, bytes(m.data)))
