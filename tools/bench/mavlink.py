@@ -37,7 +37,9 @@ WARMUP_S = 12.0  # sensor seconds before the first attitude (the core's 10 s war
 
 
 def add_arguments(p):
-    p.add_argument("--duration", type=float, default=60.0, metavar="S", help="stream length per run (default 60)")
+    from ..cli.common import POSITIVE
+
+    p.add_argument("--duration", type=POSITIVE, default=60.0, metavar="S", help="stream length per run (default 60)")
     p.add_argument("--rates", default="1000,2000", metavar="HZ,HZ", help="HIGHRES_IMU rates (default 1000,2000)")
     p.add_argument("--mavproxy", choices=("auto", "off"), default="auto", help="also measure MAVProxy forwarding 1 kHz")
     p.add_argument("--fuzz", type=int, default=1_000_000, metavar="N", help="decoder fuzz inputs (0: skip)")

@@ -20,6 +20,8 @@ import signal
 import sys
 import time
 
+from .common import NON_NEGATIVE, POSITIVE
+
 SEVERITY_STYLE = {0: "bold red", 1: "bold red", 2: "bold red", 3: "red", 4: "yellow", 5: "cyan", 6: "", 7: "dim"}
 PHASE_STYLE = {"waiting": "dim", "warmup": "yellow", "coarse": "yellow", "fine": "cyan", "aligned": "bold green"}
 HEARTBEAT_S = 1.0
@@ -38,8 +40,8 @@ def register(sub):
     sg = p.add_argument_group("MAVLink 2 signing (incoming frames must then be signed)")
     sg.add_argument("--signing-passphrase-file", metavar="FILE", help="key = SHA-256 of the file's first line")
     sg.add_argument("--signing-key-file", metavar="FILE", help="32-byte key (raw or 64 hex digits)")
-    p.add_argument("--refresh", type=float, default=10.0, metavar="HZ", help="screen refresh rate (default 10)")
-    p.add_argument("--duration", type=float, metavar="S", help="quit after this many seconds")
+    p.add_argument("--refresh", type=POSITIVE, default=10.0, metavar="HZ", help="screen refresh rate (default 10)")
+    p.add_argument("--duration", type=NON_NEGATIVE, metavar="S", help="quit after this many seconds")
     p.add_argument("--png", metavar="OUT.png", help="at the end, write the plots of the session as a PNG")
     p.set_defaults(func=cmd_monitor)
 

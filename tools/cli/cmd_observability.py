@@ -4,12 +4,12 @@ from __future__ import annotations
 
 from ...sim.scenario import preset
 from ..paper import experiments
-from .common import write_json
+from .common import FINITE, write_json
 
 
 def register(sub):
     p = sub.add_parser("observability", help="observability of the 10-state model, fixed and swaying base")
-    p.add_argument("--yaw", type=float, default=30.0)
+    p.add_argument("--yaw", type=FINITE, default=30.0)
     p.add_argument("--json", metavar="OUT.json")
     p.set_defaults(func=cmd_observability)
 

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from ...sim.scenario import preset
 from ..paper import experiments, figures
-from .common import align_config_for, write_json
+from .common import POSITIVE, align_config_for, write_json
 
 
 def register(sub):
@@ -17,8 +17,8 @@ def register(sub):
     p.add_argument("--seeds", type=int, default=8, help="number of seeds (default 8, as the paper)")
     p.add_argument("--yaws", default="30,0", help="nominal yaws [deg], comma-separated (default 30,0)")
     p.add_argument("--out", default="paper-out", help="output folder for PNG, markdown and JSON")
-    p.add_argument("--step", type=float, default=1.0, help="time step of the error curves [s]")
-    p.add_argument("--duration", type=float, default=900.0, help="run length [s] (default 900, as DESIGN.md)")
+    p.add_argument("--step", type=POSITIVE, default=1.0, help="time step of the error curves [s]")
+    p.add_argument("--duration", type=POSITIVE, default=900.0, help="run length [s] (default 900, as DESIGN.md)")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=cmd_paper)
 

@@ -131,6 +131,12 @@ BAD = [
     ["replay", "x.tlog", "--lat", "nan"],
     ["align", "x.csv", "--duration", "0"],
     ["demo", "--speed", "0"],
+    ["monitor", "--refresh", "0"],
+    ["paper", "--step", "nan"],
+    ["observability", "--yaw", "inf"],
+    ["bench-can", "--seconds", "-1"],
+    ["bench-mavlink", "--duration", "0"],
+    ["bench-tlog", "--rate", "nan"],
 ]
 
 
