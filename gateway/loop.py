@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import copy
 import json
-import math
 import os
 import selectors
 import time
@@ -20,9 +19,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Optional
 
-import numpy as np
-
 from ..align.aligner import Aligner
+from ..durable import json_safe
 from .imu_source import EVENT_SEVERITY
 from .inputs import Inputs
 from .logs.tlog import TlogWriter
@@ -182,49 +180,58 @@ class Gateway:
 
     # ------------------------------------------------------------------ what the vehicle asks for
     def _run_outbox(self) -> None:
-        for action, *args in self.vehicle.take_outbox():
-            if action == "send":
-                self.broadcast(args[0])
-            elif action == "report":
-                self.report(*args)
-            elif action == "log":
-                self.log(args[0])
-            elif action == "restart":
-                self.restart_alignment(args[0])
-            elif action == "interval":
-                self.schedule.set_interval(args[0], args[1], time.monotonic())
-            elif action == "params":
-                self._apply_params(*args)
-            elif action == "save_signing":
-                if self.signing is not None:
-                    self.signing.save(force=True)
-            else:
-                raise ValueError(f"unknown vehicle action {action!r}")
+        while self.vehicle.outbox:  # (an action can give the vehicle more to say: a parameter's answer)
+            for action, *args in self.vehicle.take_outbox():
+                if action == "send":
+                    self.broadcast(args[0])
+                elif action == "report":
+                    self.report(*args)
+                elif action == "log":
+                    self.log(args[0])
+                elif action == "restart":
+                    self.restart_alignment(args[0])
+                elif action == "interval":
+                    self.schedule.set_interval(args[0], args[1], time.monotonic())
+                elif action == "params":
+                    self._apply_params(*args)
+                else:
+                    raise ValueError(f"unknown vehicle action {action!r}")
 
     def _apply_params(self, cfg, p, changed: bool) -> None:
+        """Save a parameter write, then apply it; if the save fails the value in force stays
+        (and is the answer). A signed write's signing timestamp is on disk already: the
+        verifier saves before it delivers a command."""
+        error = self._persist(cfg, p)
+        if error:
+            self.vehicle.param_not_saved(p, self.pending, error)
+            return
         self.pending = cfg
         if p.immediate:
             setattr(self.config.gateway, p.field, getattr(cfg.gateway, p.field))
             self.schedule.rates_changed(time.monotonic())
         elif changed:
             self.params_pending = True
-        self._persist()
+        self.vehicle.param_saved(p, cfg, changed)
 
-    def _persist(self) -> None:
-        if self.config_path is not None:
-            try:
-                self.pending.save(self.config_path)
-                self.param_counters["param_saves"] += 1
-            except OSError as e:
-                self.param_counters["param_save_errors"] += 1
-                self.report("ERROR", f"config not saved: {e.strerror or e}")
-            if self.signing is not None:
-                self.signing.save(force=True)  # the write was accepted: its timestamp must stick
+    def _persist(self, cfg, p) -> str:
+        """Write the parameter's own key (only it: a one-run command-line option or a default
+        never goes into the user's file) into the config file; what went wrong, or ""."""
+        if self.config_path is None:
+            return ""
+        try:
+            cfg.save(self.config_path, keys=[(p.section, p.field)])
+        except OSError as e:
+            self.param_counters["param_save_errors"] += 1
+            return f"{self.config_path} not saved: {e.strerror or e}"
+        self.param_counters["param_saves"] += 1
+        return ""
 
     # ------------------------------------------------------------------ input
     def _handle_core_events(self) -> None:
         restarted = False
         for ev in self.aligner.drain_events():
+            if ev.kind == "phase" and self.tlog is not None:
+                self.tlog.sync()  # the log up to a phase change survives a power cut
             text = f"align phase: {ev.message.split()[-1]}" if ev.kind == "phase" else ev.message
             self.report(EVENT_SEVERITY.get(ev.kind, "INFO"), text, limit=ev.kind in ("fault", "info"))
             restarted |= ev.kind == "restart"
@@ -298,8 +305,10 @@ class Gateway:
         self._next_service = now + SERVICE_S
         inp = self.inputs
         inp.service(now)
-        for g in self.gcs:
+        for i, g in enumerate(self.gcs):
             g.link.service(now)
+            for ev in g.link.drain_events():  # a serial device lost or back
+                self.report(EVENT_SEVERITY[ev.kind], f"GCS link {i}: {ev.message}", limit=False)
         if inp.check_lost(now):
             self._sol = None
         j = inp.failover_candidate(now)
@@ -372,7 +381,7 @@ class Gateway:
     def summary(self) -> dict:
         self.flush_input()
         sol = self.aligner.solution()
-        return _plain({
+        return json_safe({
             "solution": sol.to_dict(),
             "sources": [{"spec": s.spec, **s.counters()} for s in self.inputs.sources],
             "gcs": [{"spec": g.spec, **g.counters, "rejected": dict(g.rejected), "link": g.link.status()} for g in self.gcs],
@@ -402,15 +411,3 @@ class Gateway:
         self.sel.close()
         self.sel_quiet.close()
 
-
-def _plain(d):
-    """JSON-safe copy: NaN/inf become None (a summary must always be writable)."""
-    if isinstance(d, dict):
-        return {str(k): _plain(v) for k, v in d.items()}
-    if isinstance(d, (list, tuple)):
-        return [_plain(v) for v in d]
-    if isinstance(d, float) and not math.isfinite(d):
-        return None
-    if isinstance(d, np.generic):
-        return _plain(d.item())
-    return d

@@ -1,4 +1,5 @@
-"""CAN logs: align from them, put them back on a bus, and write the simulator's run as one.
+"""CAN logs: align from them, and write the simulator's run as one (putting one back on a bus:
+:mod:`.canreplay`).
 
 * :func:`read_imu_batches` reads candump ``.log`` (``candump -L``), Vector ``.asc``, ``.blf`` and
   PEAK ``.trc`` through python-can's LogReader and decodes the IMU frames with the same decoder
@@ -9,16 +10,13 @@
   counted by the decoder and the first of them listed with their line numbers. A truncated
   file (no final newline, a BLF shorter than its header says, a BLF object cut off) is
   reported as such. Nothing in a log raises; ``.status()`` says what was read and skipped.
-* :func:`replay_to_bus` sends a log's frames with their recorded timing (python-can's
-  MessageSync; ``speed`` scales it) and measures how late each frame left.
 * :func:`write_sim_candump` writes a simulator run as a ``candump -L`` log (what candump would
   have recorded from the simulated IMU), which ``canplayer`` plays and this module reads.
 """
 
 from __future__ import annotations
 
-import gc
-import math
+import logging
 import os
 import sys
 import time
@@ -119,6 +117,7 @@ class LogMessages:
     def _text(self):
         lines = self._lines = _Lines(self.path)
         reader = _reader_class(self.suffix)(lines)
+        fold = _FoldLibraryWarnings(self, lambda: lines.no)
         try:
             while True:
                 try:
@@ -128,14 +127,13 @@ class LogMessages:
                         yield msg
                     break
                 except Exception as e:  # python-can could not parse this line: skip it, go on
-                    self.skipped += 1
-                    if len(self.skipped_listed) < MAX_LISTED:
-                        self.skipped_listed.append((lines.no, _reason(e), lines.line.strip()[:120]))
+                    self.skip(lines.no, _reason(e), lines.line.strip()[:120])
                     # resume on the next line with the header state already read
                     reader._extract_header = lambda: None
             if not lines.last_had_newline and lines.no:
                 self.problems.append(f"line {lines.no}: the file ends without a newline (truncated?)")
         finally:
+            fold.close()
             lines.close()
 
     def _blf_messages(self):
@@ -148,6 +146,7 @@ class LogMessages:
             return
         if reader.file_size and self.size < reader.file_size:
             self.problems.append(f"the file has {self.size} bytes, its header says {reader.file_size}: truncated")
+        fold = _FoldLibraryWarnings(self, lambda: self.messages)
         try:
             for msg in reader:
                 self.messages += 1
@@ -157,10 +156,16 @@ class LogMessages:
             self.problems.append(f"after object {self.messages}, at byte {self.position()}: {_reason(e)}; "
                                  "the rest of the file is not read")
         finally:
+            fold.close()
             try:
                 reader.file.close()
             except Exception:
                 pass
+
+    def skip(self, where: int, reason: str, text: str = "") -> None:
+        self.skipped += 1
+        if len(self.skipped_listed) < MAX_LISTED:
+            self.skipped_listed.append((where, reason, text))
 
     def status(self) -> dict:
         out = {"file": str(self.path), "bytes": self.size, "messages": self.messages, "skipped_lines": self.skipped}
@@ -169,6 +174,32 @@ class LogMessages:
         if self.problems:
             out["problems"] = list(self.problems)
         return out
+
+
+class _FoldLibraryWarnings(logging.Handler):
+    """While a log is read, python-can's own warnings ("Failed to parse message ...", one per
+    bad line: 313 KB of them for a random .trc) are not printed: each becomes a skipped line of
+    ours, counted and listed with its line number like the lines we skip ourselves."""
+
+    def __init__(self, messages: "LogMessages", where):
+        super().__init__(logging.WARNING)
+        self.messages, self.where = messages, where
+        self.logger = logging.getLogger("can")
+        self._propagate = self.logger.propagate
+        self.logger.addHandler(self)
+        self.logger.propagate = False
+
+    def emit(self, record):
+        try:
+            text = record.getMessage()
+        except Exception:
+            text = str(record.msg)
+        self.messages.skip(self.where(), f"python-can: {text.split(chr(39))[0].strip()}", text[:120])
+
+    def close(self):
+        self.logger.removeHandler(self)
+        self.logger.propagate = self._propagate
+        super().close()
 
 
 def _reason(e: BaseException) -> str:
@@ -191,6 +222,7 @@ class CanLogImuBatches:
         self.rejected: list = []  # (line, reason, arbitration id)
         self.elapsed_s = 0.0
         self.samples = 0
+        self.detected = False
 
     def __iter__(self):
         t0 = time.perf_counter()
@@ -241,13 +273,37 @@ class CanLogImuBatches:
 
     def status(self) -> dict:
         out = self.messages.status()
-        out["format"] = self.can_format
+        dec = self.decoder.status()
+        out["format"] = dec.get("format", self.can_format)  # what the log holds ("dbc-fd" for FD frames)
         out["samples"] = self.samples
         out["read_s"] = round(self.elapsed_s, 3)
-        out["decoder"] = self.decoder.status()
+        out["decoder"] = dec
         if self.rejected:
             out["rejected_frames"] = [{"line": n, "reason": r, "id": i} for n, r, i in self.rejected]
+        if self.detected:
+            out["format_detected"] = True
         return out
+
+    def damage(self) -> str:
+        """What was skipped and why, in one line ("" if the log was read whole and clean)."""
+        m = self.messages
+        parts = []
+        if m.skipped:
+            why = list(dict.fromkeys("".join(ch if ch.isprintable() else "?" for ch in r[:60])
+                                     for _, r, _ in m.skipped_listed))[:2]
+            first = m.skipped_listed[0][0] if m.skipped_listed else "?"
+            unit = "lines" if m.suffix in TEXT_SUFFIXES else "objects"
+            parts.append(f"{m.skipped} unreadable {unit} skipped (first: {first}; {'; '.join(why)})")
+        parts += m.problems
+        c = self.decoder.counters
+        bad = {k: c[k] for k in self.REJECTS if c.get(k)}
+        if bad:
+            parts.append("frames not used: " + ", ".join(f"{v} {k.replace('_', ' ')}" for k, v in bad.items()))
+        if m.messages and not self.samples:
+            parts.append(f"no IMU samples in {m.messages} frames (format {self.can_format})")
+        elif not m.messages:
+            parts.append("no CAN frames read")
+        return "; ".join(parts)
 
 
 def _progress(total, enabled, desc):
@@ -261,92 +317,40 @@ def _progress(total, enabled, desc):
                 disable=None if enabled is None else not enabled, file=sys.stderr)
 
 
-def read_imu_batches(path, can_format: str = "dbc", node_id: int = 0, progress: Optional[bool] = None):
-    """ImuBatch iterable from a CAN log (see :class:`CanLogImuBatches`); has ``.status()``."""
-    return CanLogImuBatches(path, can_format, node_id, progress)
+DETECT_FRAMES = 2000
 
 
-# ---------------------------------------------------------------------------------- replay
-def replay_to_bus(path, spec: str, speed: float = 1.0, settings=None, quiet: bool = False) -> int:
-    """Send a log's frames on a bus with their recorded timing (``speed`` times real time; 0 =
-    as fast as possible). Prints a summary with the lateness of the frames; returns 0 if every
-    frame was sent, 1 otherwise."""
-    res = replay_frames(path, spec, speed, settings)
-    if not quiet:
-        lat = res["lateness_ms"]
-        print(f"replayed {res['sent']} frames of {path} onto {res['bus']} in {res['duration_s']:.2f} s "
-              f"(speed {speed:g}); lateness p50 {lat['p50']:.3f} ms, p99 {lat['p99']:.3f} ms, "
-              f"max {lat['max']:.3f} ms; send errors {res['send_errors']}; skipped lines {res['log']['skipped_lines']}")
-        for p in res["log"].get("problems", []):
-            print(f"  {path}: {p}")
-    return 0 if res["send_errors"] == 0 and res["sent"] > 0 else 1
+def detect_format(path, node_id: int = 0) -> Optional[str]:
+    """The frame set of a CAN log ("dbc", "dbc-fd" or "dronecan"): each decoder is tried on the
+    first DETECT_FRAMES frames and the one that uses most of them wins; None if none uses any."""
+    import itertools
+
+    best, best_used = None, 0
+    for fmt in ("dbc", "dronecan"):
+        msgs = LogMessages(path)
+        fold = _FoldLibraryWarnings(msgs, lambda: 0)  # what is wrong is said by the real read
+        try:
+            dec = make_decoder(fmt, node_id if fmt == "dronecan" or node_id <= 15 else 0)
+            for msg in itertools.islice(msgs, DETECT_FRAMES):
+                dec.feed_message(msg)
+        finally:
+            fold.close()
+        used = dec.counters.get("frames_used", 0)
+        if used > best_used:
+            best, best_used = dec.status().get("format", fmt), used
+    return best
 
 
-def replay_frames(path, spec: str, speed: float = 1.0, settings=None) -> dict:
-    """The work of :func:`replay_to_bus`; returns its figures."""
-    import can
-
-    from ..can.source import bus_arguments, open_bus
-
-    if not (speed >= 0 and math.isfinite(speed)):
-        raise ValueError(f"speed must be >= 0, got {speed}")
-    msgs = LogMessages(path)
-    iface, channel, kw, _ = bus_arguments(spec, settings)
-    if (iface or "") in ("socketcan", "virtual"):
-        kw.setdefault("fd", True)  # so that FD frames in the log can be sent
-    bus = open_bus(iface, channel, kw)
-    late = []
-    sent = errors = 0
-    last_error = ""
-    t_start = None
-
-    def scaled():
-        first = None
-        for m in msgs:
-            if m.is_error_frame:
-                continue
-            if first is None:
-                first = m.timestamp
-            if speed > 0:
-                m.timestamp = first + (m.timestamp - first) / speed
-            yield m
-
-    stream = can.MessageSync(scaled(), timestamps=True) if speed > 0 else scaled()
-    t_first = None
-    gc_was = gc.isenabled()
-    gc.disable()  # a collection in the middle of a timed replay is a late frame
-    try:
-        for m in stream:
-            now = time.perf_counter()
-            if t_first is None:
-                t_first, ts0, t_start = now, m.timestamp, now
-            m.channel = None
-            try:
-                bus.send(m, timeout=0.5)
-                sent += 1
-            except (can.CanError, OSError) as e:
-                errors += 1
-                last_error = _reason(e)
-            if speed > 0:
-                late.append(time.perf_counter() - (t_first + (m.timestamp - ts0)))
-    finally:
-        if gc_was:
-            gc.enable()
-        bus.shutdown()
-    dur = time.perf_counter() - t_start if t_start is not None else 0.0
-    lat = np.array(late) * 1e3 if late else np.zeros(1)
-    out = {
-        "bus": f"{iface}:{channel}",
-        "sent": sent,
-        "send_errors": errors,
-        "duration_s": dur,
-        "lateness_ms": {"p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99)),
-                        "max": float(lat.max())},
-        "log": msgs.status(),
-    }
-    if last_error:
-        out["last_error"] = last_error
-    return out
+def read_imu_batches(path, can_format: Optional[str] = "dbc", node_id: int = 0, progress: Optional[bool] = None,
+                     reorder_window_frames: int = 1):
+    """ImuBatch iterable from a CAN log (see :class:`CanLogImuBatches`); has ``.status()`` and
+    ``.damage()``. ``can_format`` None: detected from the log (:func:`detect_format`)."""
+    detected = can_format is None
+    if detected:
+        can_format = detect_format(path, node_id) or "dbc"
+    r = CanLogImuBatches(path, can_format, node_id, progress, reorder_window_frames)
+    r.detected = detected
+    return r
 
 
 # ---------------------------------------------------------------------------------- writing

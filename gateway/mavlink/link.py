@@ -111,6 +111,7 @@ class Link(Closing, ABC):
             "send_errors": 0, "tx_dropped": 0,
         }
         self._closed_streams: list = []
+        self._link_events: list = []  # Event (source_event): what happened to the link itself
 
     @property
     def spec(self) -> str:
@@ -133,6 +134,10 @@ class Link(Closing, ABC):
     @abstractmethod
     def send(self, data: bytes) -> None:
         """Send to every connected peer; never blocks (drops and counts what cannot go)."""
+
+    def admit(self, stream_id) -> None:
+        """The stream sent a frame the link's policy accepts. Links that learn their peers
+        (udpin) add it to the peers they send to; the others ignore it."""
 
     def service(self, now: float) -> None:
         """Periodic housekeeping (reconnects); called by the owner at least every 0.1 s."""
@@ -157,6 +162,12 @@ class Link(Closing, ABC):
     def connected(self) -> bool:
         """True if :meth:`send` would reach at least one peer."""
         return True
+
+    def drain_events(self) -> list:
+        """Events (:func:`~..imu_source.source_event`) of what happened to the link (a device
+        lost, back) since the last call, for the owner to report."""
+        out, self._link_events = self._link_events, []
+        return out
 
     def drain_closed(self) -> list:
         """Stream ids that ended since the last call (their parser state can be dropped)."""
@@ -230,4 +241,7 @@ def open_link(spec, settings=None) -> Link:
     if ep.scheme in ("udpin", "tcpin") and not ep.host:
         # servers written without a host (udpin::14550) bind the configured host, loopback by default
         ep = Endpoint(ep.scheme, host=setting(settings, "bind_host", "127.0.0.1"), port=ep.port, spec=ep.spec)
-    return link_class(ep.scheme)(ep, settings)
+    try:
+        return link_class(ep.scheme)(ep, settings)
+    except OSError as e:  # "Address already in use" must say which endpoint
+        raise OSError(e.errno, f"{ep.spec or ep}: {e.strerror or e}") from None

@@ -33,9 +33,10 @@ CMD_REPEAT_WINDOW_S = 3.0  # a retransmitted command (confirmation > 0) is ACKed
 class Vehicle(Telemetry):
     """Builds the vehicle's messages and answers ground stations, from a :class:`VehicleState`.
     What it wants done goes into :attr:`outbox`, in order, as ``(action, *args)``: ``send``
-    (messages), ``report`` (severity, text), ``log`` (text), ``restart`` (reason), ``interval``
-    (msg_id, interval or None or 0.0), ``params`` (new Config, Param, changed), ``save_signing``.
-    The gateway carries them out after each message; the vehicle never touches it."""
+    (messages), ``report`` (severity, text[, limit]), ``log`` (text), ``restart`` (reason), ``interval``
+    (msg_id, interval or None or 0.0), ``params`` (new Config, Param, changed: save, apply, then
+    call :meth:`param_saved` or :meth:`param_not_saved`). The gateway carries them out after each
+    message; the vehicle never touches it."""
 
     def __init__(self, mav, settings):
         super().__init__(mav)
@@ -133,11 +134,20 @@ class Vehicle(Telemetry):
             self._send([self.param_value(p, s.params)])  # always answered: with the unchanged value
             return
         changed = get_value(cfg, p) != get_value(s.params, p)
-        self.outbox.append(("params", cfg, p, changed))  # the gateway applies and persists them
+        # answered once saved: a ground station must never be told a value the file does not hold
+        self.outbox.append(("params", cfg, p, changed))
+
+    def param_saved(self, p, cfg, changed: bool) -> None:
+        """The gateway saved and applied a PARAM_SET: answer with the new value."""
         self._send([self.param_value(p, cfg)])
         if changed:
             when = "now" if p.immediate else "at next alignment"
             self._report("INFO", f"{p.name}={as_float32(get_value(cfg, p)):g} {when}")
+
+    def param_not_saved(self, p, in_force, why: str) -> None:
+        """The save of a PARAM_SET failed: the value in force stays, is the answer, and why is said."""
+        self.outbox.append(("report", "ERROR", f"{p.name} not set: {why}", False))
+        self._send([self.param_value(p, in_force)])
 
     # ------------------------------------------------------------------ commands
     def _command_long(self, m, s):
@@ -176,7 +186,6 @@ class Vehicle(Telemetry):
 
     def _cmd_restart(self, params, src, s):
         self.outbox.append(("restart", f"MAV_CMD_PREFLIGHT_CALIBRATION from {src[0]}/{src[1]}"))
-        self.outbox.append(("save_signing",))
         return self.ml.MAV_RESULT_ACCEPTED, []
 
     @staticmethod

@@ -165,7 +165,8 @@ def replay_settings(args) -> dict:
 
     d = {"align": align_settings(args).to_dict(), "can_format": args.can_format}
     if getattr(args, "config", None):
-        d["gateway"] = load_config(args.config).to_dict()["gateway"]
+        cfg = load_config(args.config).to_dict()
+        d["gateway"], d["can"] = cfg["gateway"], cfg["can"]  # tlogs read with [gateway], CAN logs with [can]
     return d
 
 

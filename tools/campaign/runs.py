@@ -215,17 +215,21 @@ def file_sha256(path) -> str:
 
 def replay_and_align(path, args) -> dict:
     """One recorded log through the replay command's own reader and alignment settings."""
-    from ..cli.cmd_align import align_settings
-    from ..cli.cmd_replay import log_batches
+    from ...config import load_config
+    from ..cli.cmd_replay import align_stream, log_batches
 
     path = Path(path)
-    al = Aligner(align_settings(args))
-    reader = log_batches(path, args)
-    t_first = None
-    for batch in reader:
-        if t_first is None and len(batch):
-            t_first = float(batch.t[0])
-        al.push(batch)
+    reader = log_batches(path, args, load_config(args.config))
+    first = []
+
+    def batches():
+        for batch in reader:
+            if not first and len(batch):
+                first.append(float(batch.t[0]))
+            yield batch
+
+    al = align_stream(batches(), args)  # exactly what `replay LOG` does with the same log
+    t_first = first[0] if first else None
     sol = al.solution()
     d = sol.to_dict()
     out = dict.fromkeys(LOG_FLOAT_COLUMNS, NAN)

@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import signal
+import sys
 import time
 from pathlib import Path
 
 from ...config import Config
 from ...gateway.can.formats import CAN_FORMATS
-from .common import write_json
+from .common import NON_NEGATIVE, write_json
 
 
 def register(sub):
@@ -28,18 +29,38 @@ def register(sub):
     sg.add_argument("--signing-key-file", metavar="FILE", help="32-byte key (raw or 64 hex digits)")
     sg.add_argument("--signing-policy", choices=("required", "permissive"),
                     help="incoming frames on ground-station links (default from config: required)")
-    p.add_argument("--duration", type=float, metavar="S", help="exit after this many seconds")
+    p.add_argument("--duration", type=NON_NEGATIVE, metavar="S", help="exit after this many seconds")
     p.add_argument("--json", metavar="OUT.json", help="write the final solution and all counters at exit")
     p.add_argument("--ready-file", metavar="FILE", help="write the bound endpoints (JSON) once listening")
     p.add_argument("--quiet", action="store_true", help="do not print status texts and status lines")
-    p.add_argument("--status-every", type=float, default=10.0, metavar="S", help="print a status line every S s (0: never)")
+    p.add_argument("--status-every", type=NON_NEGATIVE, default=10.0, metavar="S", help="print a status line every S s (0: never)")
     p.set_defaults(func=cmd_gateway)
 
 
 def load_or_new_config(path):
-    if path is None or not Path(path).exists():
+    if path is None:
+        return Config()
+    folder = Path(path).parent
+    if not folder.is_dir():
+        # else the gateway would start and only fail at the first PARAM_SET it tries to save
+        raise ValueError(f"--config {path}: folder {folder} does not exist")
+    if not Path(path).exists():
         return Config()
     return Config.load(path)
+
+
+def weaker_signing(cfg, signing, gcs_specs, args) -> str:
+    """A warning if a ground-station link accepts unsigned frames although signing is on (the
+    default is to require signatures there); "" if not."""
+    if signing is None:
+        return ""
+    s = cfg.gateway
+    weak = [spec for spec in (gcs_specs if gcs_specs is not None else s.gcs)
+            if s.policy_for(spec, imu=False) != "required"]
+    if not weak:
+        return ""
+    origin = "--signing-policy" if args.signing_policy else ("config [gateway]" + (f" in {args.config}" if args.config else ""))
+    return (f"signing policy permissive ({origin}): unsigned commands and parameter writes accepted on {', '.join(weak)}")
 
 
 def status_line(gw) -> str:
@@ -59,6 +80,8 @@ def cmd_gateway(args):
     from ...gateway.mavlink.signing import signing_from_settings
 
     cfg = load_or_new_config(args.config)
+    # one-run overrides: they change what runs, never the config file (a parameter write saves
+    # only its own key)
     if args.signing_policy:
         cfg.gateway.signing_policy = args.signing_policy
     if args.can_format:
@@ -66,6 +89,14 @@ def cmd_gateway(args):
     signing = signing_from_settings(cfg.gateway, args.signing_passphrase_file, args.signing_key_file)
     log = None if args.quiet else (lambda text: print(text, flush=True))
     gw = Gateway(cfg, args.imu, args.gcs, config_path=args.config, tlog_path=args.tlog, signing=signing, log=log)
+    for w in (signing.warnings if signing is not None else []):
+        print(f"rocketalign gateway: warning: {w}", file=sys.stderr, flush=True)
+        gw.report("WARNING", w, limit=False)
+    weak = weaker_signing(cfg, signing, args.gcs, args)
+    if weak:
+        print(f"rocketalign gateway: warning: {weak}", file=sys.stderr, flush=True)
+        gw.report("WARNING", weak, limit=False)
+    gcs_heard = 0
 
     def stop(signum, frame):
         gw.stop_requested = True
@@ -75,7 +106,8 @@ def cmd_gateway(args):
     addr = gw.addresses()
     if log:
         log(f"gateway: IMU {', '.join(addr['imu'])} -> GCS {', '.join(addr['gcs'])}"
-            f" (system {cfg.gateway.system_id}, signing {'on' if signing else 'off'})")
+            f" (system {cfg.gateway.system_id}, signing "
+            f"{'off' if signing is None else ('on, NOT required from ground stations' if weak else 'on, required from ground stations')})")
     if args.ready_file:
         gw.write_ready(args.ready_file)
     t_end = None if args.duration is None else time.monotonic() + args.duration
@@ -89,6 +121,9 @@ def cmd_gateway(args):
                 next_status = now + args.status_every
                 log(status_line(gw))
             gw.step()
+            if weak and len(gw.vehicle.gcs_seen) > gcs_heard:
+                gcs_heard = len(gw.vehicle.gcs_seen)  # a ground station that came later hears it too
+                gw.report("WARNING", weak, limit=False)
     finally:
         summary = gw.summary()
         gw.close()

@@ -31,6 +31,7 @@ COMMAND_MODULES = [
     "rocketalign.tools.cli.cmd_dialect",
     "rocketalign.tools.cli.cmd_campaign",
     "rocketalign.tools.cli.cmd_robustness",
+    "rocketalign.tools.cli.cmd_bench_tlog",
 ]
 
 

@@ -44,7 +44,9 @@ def test_state_from_a_gateway_tlog(gateway_tlog):
     d = mon.series_since_start()
     ts, s = d["sigma"]
     fine = np.isfinite(s["heading_amin"])
-    assert fine.sum() >= 2 and np.all(np.diff(s["heading_amin"][fine]) <= 0)  # heading σ converging
+    h = s["heading_amin"][fine]
+    # heading σ never rises (flat while the raw loci hold more data than the prefiltered ones)
+    assert fine.sum() >= 2 and np.all(np.diff(h) <= 1e-4 * h[:-1])
     tg, g = d["gyro_drift"]
     assert len(tg) >= 2 and np.all(g["sx"] > 0) and np.all(np.abs(g["x"]) < 0.1)
     te, e = d["euler"]

@@ -1,6 +1,10 @@
-"""tlog: the format MAVProxy writes and mavlogdump.py reads; HIGHRES_IMU back out for replay."""
+"""tlog: the format MAVProxy writes and mavlogdump.py reads; HIGHRES_IMU back out for replay.
+
+The tlog writer: nothing on disk until the first record (a failed start leaves no empty log
+nor folders), every record handed to the kernel as it is written, fsync on sync and close."""
 
 import os
+import socket
 import struct
 import subprocess
 import sys
@@ -10,12 +14,12 @@ import numpy as np
 import pytest
 
 from rocketalign.align.frames import rfu_to_frd
-from rocketalign.gateway.mavlink import dialect
 from rocketalign.gateway.logs.tlog import TlogWriter, iter_frames, read_imu_batches
+from rocketalign.gateway.mavlink import dialect
 from rocketalign.sim.imu import SimulatedImu
-from rocketalign.tools.sim_imu.mavlink import MavlinkImuStreamer
 from rocketalign.sim.scenario import preset
 from rocketalign.tools.cli.main import main
+from rocketalign.tools.sim_imu.mavlink import MavlinkImuStreamer
 
 ml = dialect.load()
 
@@ -106,4 +110,61 @@ def test_replay_command_aligns_from_a_tlog(tmp_path, capsys):
     write_sim_tlog(p, seconds=150.0)
     assert main(["replay", str(p), "--json", str(tmp_path / "r.json"), "--no-progress"]) == 0
     out = capsys.readouterr().out
-    assert "phase fine" in out and "15001/15001 samples accepted" in out
+    assert "phase aligned" in out and "15001/15001 samples accepted" in out  # as `align` ends
+
+
+# ------------------------------------------------------------------ the writer's durability
+FRAME = bytes([0xFD, 0, 0, 0, 0, 1, 1, 0, 0, 0, 0, 0])  # a HEARTBEAT-sized header, empty payload
+
+
+def test_nothing_created_until_the_first_record(tmp_path):
+    w = TlogWriter(tmp_path / "a" / "b" / "run.tlog")
+    w.close()
+    assert list(tmp_path.iterdir()) == []
+    w = TlogWriter(tmp_path / "a" / "run.tlog")
+    w.write(FRAME, 1.0)
+    w.close()
+    assert [t for t, _ in iter_frames(tmp_path / "a" / "run.tlog")] == [1.0]
+    assert w.status()["syncs"] == 1  # close fsyncs
+
+
+def test_each_record_is_with_the_kernel_at_once(tmp_path):
+    path = tmp_path / "run.tlog"
+    w = TlogWriter(path)
+    w.write(FRAME, 1.0)
+    assert path.stat().st_size == 8 + len(FRAME)  # not in the process: survives a kill -9
+    w.close()
+
+
+def test_buffered_writer_is_flushed_by_the_service_pass(tmp_path):
+    path = tmp_path / "run.tlog"
+    w = TlogWriter(path, buffer_bytes=1 << 16)
+    w.write(FRAME, 1.0)
+    assert path.stat().st_size == 0  # still in the process
+    w.service(w._last_flush + 0.06)
+    assert path.stat().st_size == 8 + len(FRAME)
+    w.sync()
+    w.close()
+
+
+def test_unwritable_path_is_refused_at_once(tmp_path):
+    (tmp_path / "file").write_text("")
+    with pytest.raises(OSError):
+        TlogWriter(tmp_path / "file" / "run.tlog")
+    with pytest.raises(OSError):
+        TlogWriter(tmp_path)
+
+
+def test_failed_start_names_the_endpoint_and_leaves_no_log(tmp_path, capsys):
+    busy = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    busy.bind(("127.0.0.1", 0))
+    try:
+        spec = f"udpin:127.0.0.1:{busy.getsockname()[1]}"
+        rc = main(["gateway", "--imu", "udpin:127.0.0.1:0", "--gcs", spec, "--tlog", str(tmp_path / "logs" / "run.tlog"),
+                   "--quiet", "--duration", "0"])
+    finally:
+        busy.close()
+    err = capsys.readouterr().err
+    assert rc == 2 and spec in err and "in use" in err and err.count("\n") == 1
+    assert list(tmp_path.iterdir()) == []
+
