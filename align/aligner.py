@@ -42,8 +42,9 @@ from . import stages
 from .rotations import dcm_from_rotvec, quat_from_rotvec, quat_mul, quat_propagate, quat_to_dcm, rotvec_from_dcm
 from .imu_batch import ImuBatch, _FastBatch
 from .input_gate import InputGate
+from .levelling import UNKNOWN_HEADING_SIGMA_RAD, fuse_heading
 from .solution import PHASES, Event, Solution
-from .stages import DPH, MIN_COARSE_DATA_S, UG, FineStage, Ib0Stage
+from .stages import ARCSEC, DPH, MIN_COARSE_DATA_S, UG, FineStage, Ib0Stage
 from .strapdown import epoch_increments, rotation_since
 
 __all__ = ["Aligner", "ImuBatch", "Event", "Solution", "align_arrays", "PHASES", "COUNTER_NAMES"]
@@ -362,29 +363,54 @@ class Aligner:
                 coarse_time_s=self.coarse_time, ib0_c_b_n=f.ib0_c_b_n, counters=counters,
                 restarts=self._counters["restarts"], motion=self.gate.motion_recent,
                 gyro_drift_cov_dph2=f.gyro_drift_cov_dph2, heading_observable=f.heading_observable,
+                attitude_source="propagated", heading_source=f.heading_source, attitude_good=f.attitude_good,
             )
         q = carried(ib0.q)
         c_ib0 = ib0.solve()
         ib0_att = None if c_ib0 is None else ib0.attitude(c_ib0, t_rel, q)
         progress = min(1.0, k / max(self.k_aligned, 1))
         if self.fine is None:
-            # the coarse solution's own sigma: its Cramér-Rao bound and the sensor errors' floors
-            sig_c = nan3 if ib0_att is None else np.sqrt(np.diag(ib0.misalignment_cov_n() + self._prior_floor_cov(ib0_att)))
+            yaw_prior, sig_prior = self._heading_prior()
+            if ib0_att is None:
+                # before the fit: tilt by levelling, heading from the prior
+                sig_h = UNKNOWN_HEADING_SIGMA_RAD if yaw_prior is None else sig_prior
+                c, sig_tilt = ib0.levelling(0.0 if yaw_prior is None else yaw_prior, sig_h, t_rel, q)
+                if c is None:
+                    sig_c = nan3
+                    src, hsrc = "none", "none"
+                else:
+                    floor = np.sqrt(np.diag(self._prior_floor_cov(c)))
+                    sig_c = np.array([math.hypot(sig_tilt, floor[0]), math.hypot(sig_tilt, floor[1]),
+                                      sig_h])
+                    src, hsrc = "levelling", "unknown" if yaw_prior is None else "nominal"
+            else:
+                # the coarse solution's own sigma: its Cramér-Rao bound and the sensor errors'
+                # floors; its young heading fused with the prior, when there is one
+                c = ib0_att
+                sig_c = np.sqrt(np.diag(ib0.misalignment_cov_n() + self._prior_floor_cov(ib0_att)))
+                src, hsrc = "ib0", "ib0"
+                if yaw_prior is not None:
+                    c, sig_c[2] = fuse_heading(c, float(sig_c[2]), yaw_prior, sig_prior)
+                    hsrc = "ib0+nominal"
+            heading_ok = bool(sig_c[2] <= math.radians(self.config.heading_sigma_limit_deg))
             return Solution(
-                phase=self._phase, time_s=t, elapsed_s=t_rel, progress=progress, c_b_n=ib0_att,
+                phase=self._phase, time_s=t, elapsed_s=t_rel, progress=progress, c_b_n=c,
                 attitude_sigma_rad=sig_c, gyro_drift_dph=nan3, gyro_drift_sigma_dph=nan3, accel_bias_ug=nan3,
                 accel_bias_sigma_ug=nan3, coarse_c_b_n=None, coarse_time_s=float("nan"), ib0_c_b_n=ib0_att,
                 counters=counters, restarts=self._counters["restarts"], motion=self.gate.motion_recent,
-                heading_observable=bool(not sig_c[2] > math.radians(self.config.heading_sigma_limit_deg)),
+                heading_observable=heading_ok, attitude_source=src, heading_source=hsrc,
+                attitude_good=self._good(c, sig_c, heading_ok),
             )
         c, sig_phi = self.fine.attitude(k, t_rel, q)
         sig_phi = np.maximum(sig_phi, self._floor_sigma(c))
         heading_ok = bool(sig_phi[2] <= math.radians(self.config.heading_sigma_limit_deg))
         # a heading the filter cannot observe is the fit's (the filter's linear model with a
         # heading degrees off only adds its own error to the floor)
+        hsrc = "fine"
         if ib0_att is not None and (t_rel < self.config.heading_from_fit_until_s or not heading_ok):
             c, sig_phi = self._fit_heading(c, sig_phi, ib0_att)
             sig_phi = np.maximum(sig_phi, self._floor_sigma(c))
+            hsrc = "ib0"
         x = self.fine.kf.x
         p = self.fine.kf.P
         sig = np.sqrt(np.diag(p))
@@ -396,7 +422,20 @@ class Aligner:
             accel_bias_sigma_ug=acc_s, coarse_c_b_n=self.coarse_c_b_n, coarse_time_s=self.coarse_time,
             ib0_c_b_n=ib0_att, counters=counters, restarts=self._counters["restarts"],
             motion=self.gate.motion_recent, gyro_drift_cov_dph2=p[7:10, 7:10] / DPH**2, heading_observable=heading_ok,
+            attitude_source="fine", heading_source=hsrc, attitude_good=self._good(c, sig_phi, heading_ok),
         )
+
+    def _heading_prior(self):
+        """(PSINS yaw, 1-sigma) [rad] of the configured nominal heading, or (None, inf)."""
+        h = self.config.nominal_heading_deg
+        if h is None:
+            return None, math.inf
+        return -math.radians(float(h)), math.radians(self.config.nominal_heading_sigma_deg)
+
+    def _good(self, c, sig, heading_ok) -> bool:
+        """Good to the configured limits: tilt 1-sigma and heading observability."""
+        lim = self.config.tilt_sigma_limit_arcsec * ARCSEC
+        return bool(c is not None and heading_ok and sig[0] <= lim and sig[1] <= lim)
 
     def _prior_floor_cov(self, c):
         """Covariance of the misalignment the unobservable sensor errors leave (the floors of

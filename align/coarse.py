@@ -116,14 +116,22 @@ def solve_two_epoch_triad(v1_i, v2_i, v1_ib0, v2_ib0):
     nearly parallel vectors) into the tilt; TRIAD keeps the tilt on the better measured
     vector, the one that carries the most integrated gravity."""
 
-    def triad(a, b):
-        t1 = a / np.linalg.norm(a)
-        t2 = np.cross(a, b)
-        t2 = t2 / np.linalg.norm(t2)
-        return np.stack([t1, t2, np.cross(t1, t2)], -1)
+    return triad(v2_i, v1_i, v2_ib0, v1_ib0)
 
-    return triad(np.asarray(v2_i, float), np.asarray(v1_i, float)) @ triad(
-        np.asarray(v2_ib0, float), np.asarray(v1_ib0, float)).T
+
+def _triad_frame(a, b):
+    t1 = a / np.linalg.norm(a)
+    t2 = np.cross(a, b)
+    t2 = t2 / np.linalg.norm(t2)
+    return np.stack([t1, t2, np.cross(t1, t2)], -1)
+
+
+def triad(anchor_ref, second_ref, anchor_obs, second_obs):
+    """TRIAD: the rotation C with C anchor_obs parallel to anchor_ref exactly; the second pair
+    only fixes the rotation about the anchor (C second_obs lies in the plane of anchor_ref
+    and second_ref, on second_ref's side)."""
+    return _triad_frame(np.asarray(anchor_ref, float), np.asarray(second_ref, float)) @ _triad_frame(
+        np.asarray(anchor_obs, float), np.asarray(second_obs, float)).T
 
 
 def wahba_outer(ref_i, obs_ib0, weights=None):

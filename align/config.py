@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+from typing import Optional
 
 import numpy as np
 
@@ -126,6 +127,17 @@ class AlignConfig(SettingsMixin):
     # a heading whose 1-sigma exceeds this is declared not observable (flag, event, sigma):
     # with a tactical or MEMS gyro the east drift's floor eps_E / (Omega cos L) is degrees
     heading_sigma_limit_deg: float = 5.0
+    # before the i_b0 fit exists (its first MIN_COARSE_DATA_S) the tilt comes from levelling and
+    # the heading from this prior (clockwise from north, 1-sigma); the fit's heading is fused
+    # with it while the fit is young. None: no prior, the heading is reported unknown
+    nominal_heading_deg: Optional[float] = None
+    nominal_heading_sigma_deg: float = 2.0
+    # relative 1-sigma of the lever arm's length and direction the levelling's sigma allows
+    # for (0.4 m on the paper's 40 m; issue 7 tests 15 %: set it so there); "none" and "centrifugal" modes: 1
+    lever_arm_sigma_frac: float = 0.01
+    # the attitude is good (SYS_STATUS AHRS healthy) while its tilt 1-sigma is within this
+    # and the heading is observable (heading_sigma_limit_deg)
+    tilt_sigma_limit_arcsec: float = 60.0
     # input checks
     max_gap_s: float = 0.05  # longer drop-outs restart the alignment
     max_rate_rad_s: float = 35.0  # beyond a sensor's full scale: the sample is garbage
@@ -191,5 +203,13 @@ class AlignConfig(SettingsMixin):
         ):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name} must be positive")
+        if self.nominal_heading_deg is not None and (isinstance(self.nominal_heading_deg, bool)
+                                                     or not np.isfinite(float(self.nominal_heading_deg))):
+            raise ValueError(f"nominal_heading_deg must be finite or absent, got {self.nominal_heading_deg!r}")
+        for name in ("nominal_heading_sigma_deg", "tilt_sigma_limit_arcsec"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"{name} must be positive")
+        if self.lever_arm_sigma_frac < 0:
+            raise ValueError("lever_arm_sigma_frac must not be negative")
         if self.time_reset_samples < 2:
             raise ValueError("time_reset_samples must be at least 2")

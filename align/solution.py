@@ -45,6 +45,16 @@ class Solution:
     #: False when the heading's 1-sigma exceeds the configured limit: the heading is then
     #: only as good as its sigma says (never a confident wrong heading)
     heading_observable: bool = True
+    #: where the attitude came from: "levelling" (tilt from the mean specific force, before
+    #: the i_b0 fit exists), "ib0" (the coarse fit), "fine" (the Kalman filter), "propagated"
+    #: (after alignment, from the gyros with the drift removed); "none" while there is none
+    attitude_source: str = "none"
+    #: where the heading came from: "unknown" (no prior: yaw 0 with sigma pi/sqrt(3)),
+    #: "nominal" (the configured prior), "ib0+nominal" (the fit fused with the prior),
+    #: "ib0" (the fit's), "fine" (the filter's); "none" while there is no attitude
+    heading_source: str = "none"
+    #: tilt 1-sigma within the configured limit and the heading observable (AHRS healthy)
+    attitude_good: bool = False
 
     @property
     def valid(self) -> bool:
@@ -110,4 +120,7 @@ class Solution:
             "restarts": self.restarts,
             "motion": self.motion,
             "heading_observable": self.heading_observable,
+            "attitude_source": self.attitude_source,
+            "heading_source": self.heading_source,
+            "attitude_good": self.attitude_good,
         }

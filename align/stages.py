@@ -13,11 +13,18 @@ from .config import AlignConfig
 from .fir import StreamingFir, design_kaiser_lowpass
 from .kalman import FineAlignmentKf, discretize, process_noise_psd
 from .kalman import system_matrix
+from .levelling import levelling_attitude, levelling_tilt_sigma
 from .rotations import dcm_from_rotvec, quat_from_rotvec, quat_propagate, quat_to_dcm
 from .units import ARCSEC, DPH, UG  # noqa: F401  (the aligner imports them from here)
 
 #: the loci must hold this much data before a coarse solution is given
 MIN_COARSE_DATA_S = 10.0
+#: levelling gives an attitude from this much data on (its sigma says how good it is)
+LEVELLING_MIN_S = 0.5
+#: levelling averages the specific force over the last this many seconds: longer would lower
+#: the noise (1/sqrt(T)) but, while the heading is unknown, the earth's rotation over the
+#: window tilts the result by up to Omega cos L T (12.7"/s at 32°)
+LEVELLING_WINDOW_S = 1.0
 
 
 class Loci:
@@ -138,6 +145,12 @@ class Ib0Stage:
         self.loci_raw = Loci(self)
         self.loci_fir = Loci(self) if self.coarse_filtered else None
         self._solve_cache = None
+        # the last LEVELLING_WINDOW_S of projected increments and mean body rates, kept while
+        # no coarse solution can exist (the levelling's data)
+        self._lev_n = max(1, int(round(LEVELLING_WINDOW_S / dt_epoch)))
+        self._lev_until = int(round(MIN_COARSE_DATA_S / dt_epoch)) + self._lev_n
+        self._lev_a = np.zeros((0, 3))
+        self._lev_w = np.zeros((0, 3))
 
     def edge_time(self, k):
         """Seconds since t0 of real edge k."""
@@ -176,6 +189,9 @@ class Ib0Stage:
             ok = j_f >= 0
             if np.any(ok):
                 a_f[ok] = np.einsum("kij,kj->ki", quat_to_dcm(self.q_at_edges(j_f[ok])), y[ok])
+        if k0 < self._lev_until:
+            self._lev_a = np.concatenate([self._lev_a, a_raw])[-self._lev_n:]
+            self._lev_w = np.concatenate([self._lev_w, dtheta / self.dt])[-self._lev_n:]
         # filtered row i is delayed epoch j_f[i]; valid once the FIR has seen a full window
         valid = real_idx >= self.warmup_epochs
         out = None
@@ -244,6 +260,31 @@ class Ib0Stage:
         t = float(self.edge_time(self.k))
         c = coarse.c_i_n(t, self.lat, self.lon)
         return c @ (np.linalg.solve(info, n1) - t * np.eye(3)) @ c.T @ np.asarray(c_b_n, dtype=float)
+
+    def levelling(self, yaw_rad, heading_sigma, t_rel=None, q=None):
+        """C_b^n by levelling (:mod:`.levelling`) from the i_b0 velocity increments of the last
+        LEVELLING_WINDOW_S (fewer at the start), at yaw ``yaw_rad``, and the tilt 1-sigma [rad]
+        of its noise, sway residue and the earth's rotation since the window's mean time seen
+        through a heading of 1-sigma ``heading_sigma``; (None, nan) before LEVELLING_MIN_S of
+        data or once its data are no longer kept."""
+        n = self._lev_a.shape[0]
+        if n * self.dt < LEVELLING_MIN_S - 1e-9 or self.k >= self._lev_until:
+            return None, float("nan")
+        t_rel = float(self.edge_time(self.k)) if t_rel is None else float(t_rel)
+        q = self.q if q is None else q
+        t_a, t_b = float(self.edge_time(self.k - n)), float(self.edge_time(self.k))
+        v_i = coarse.velocity_locus_interval(t_a, t_b, self.lat, self.lon, self.g)
+        up_b = quat_to_dcm(q).T @ self._lev_a.sum(axis=0)  # the window's mean, in today's body axes
+        up_n = coarse.c_i_n(t_rel, self.lat, self.lon) @ v_i  # its direction in n: vertical but for
+        c = levelling_attitude(up_b, up_n, yaw_rad)  # the earth's turn since the mean time
+        r = np.asarray(self.cfg.lever_arm_m, dtype=float)
+        frac = self.cfg.lever_arm_sigma_frac if self.cfg.lever_arm_mode == "full" else 1.0
+        dv_la = frac * float(np.linalg.norm(np.cross(self._lev_w[-1] - self._lev_w[0], r)))
+        # up_n leans from the vertical by Omega cos L (t - t_mean); turning about it by a
+        # heading error d tilts by 2 sin(d/2) times that (rms sqrt(2) for an unknown heading)
+        lean = earth.OMEGA_IE * math.cos(self.lat) * (t_rel - 0.5 * (t_a + t_b))
+        sig = levelling_tilt_sigma(n * self.dt, self.g, self.cfg.kf_accel_vrw_mps_rth / 60.0, dv_la)
+        return c, math.hypot(sig, lean * min(heading_sigma, math.sqrt(2.0)))
 
     def attitude(self, c_ib0_i, t_rel=None, q=None):
         """C_b^n at t_rel seconds since t0 (default: the last real edge) from C_ib0^i, eq. (1)."""
