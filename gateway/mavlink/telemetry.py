@@ -126,7 +126,9 @@ class Telemetry:
         fresh = s.input_fresh
         gyro = fresh and d["gyro_bad"] == 0 and d["implausible"] == 0
         accel = fresh and d["accel_bad"] == 0 and d["implausible"] == 0
-        ahrs = (gyro and accel and sol is not None and sol.valid and s.phase in ("fine", "aligned")
+        # AHRS healthy only while the attitude is good to the configured limits (the core's
+        # verdict: tilt sigma, heading observable), whatever the phase
+        ahrs = (gyro and accel and sol is not None and sol.valid and sol.attitude_good
                 and d["restarts"] == 0 and not sol.motion)
         lost, n = d["seq_lost"], d["samples"]
         self.health = {"gyro": gyro, "accel": accel, "ahrs": ahrs, "fresh": fresh,
