@@ -94,7 +94,7 @@ def test_several_tcp_clients(rig):
 
 def test_status_and_drift_messages_decode_with_the_dialect(rig):
     cl = rig["cl"]
-    st = latest(cl, dialect.ALIGN_STATUS)
+    st = cl.wait_for(dialect.ALIGN_STATUS, 3.0)  # a fresh one: the attitude (and the rig) are ready at 0.5 s
     assert st.phase in (1, 2) and st.flags & ml.ROCKETALIGN_STATUS_IMU_FRESH and st.samples_accepted > 100
     assert st.samples_accepted == st.samples_in and st.restarts == 0
     dr = latest(cl, dialect.DRIFT_ESTIMATE)
@@ -102,11 +102,17 @@ def test_status_and_drift_messages_decode_with_the_dialect(rig):
     ins = latest(cl, dialect.INPUT_STATUS)
     assert (ins.imu_sysid, ins.imu_compid, ins.active) == (1, 200, 1) and 0.9 * 100 * SPEED <= ins.rate <= 1.1 * 100 * SPEED
     assert ins.crc_errors == 0 and ins.foreign_imu == 0
-    ss = latest(cl, "SYS_STATUS")
+    ss = cl.wait_for("SYS_STATUS", 3.0)
+    st2 = cl.wait_for(dialect.ALIGN_STATUS, 3.0)
     sensors = ml.MAV_SYS_STATUS_SENSOR_3D_GYRO | ml.MAV_SYS_STATUS_SENSOR_3D_ACCEL | ml.MAV_SYS_STATUS_AHRS
     assert ss.onboard_control_sensors_present & sensors == sensors
-    # clean input: gyro and accel healthy; AHRS not before the fine phase
-    assert ss.onboard_control_sensors_health & sensors == ml.MAV_SYS_STATUS_SENSOR_3D_GYRO | ml.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+    # clean input: gyro and accel healthy; AHRS only while the attitude is good to the limits - not
+    # while the heading is unknown (no prior configured here: before the coarse fit at 10 s)
+    gyro_accel = ml.MAV_SYS_STATUS_SENSOR_3D_GYRO | ml.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+    assert ss.onboard_control_sensors_health & gyro_accel == gyro_accel
+    unknown = [bool(m.flags & ml.ROCKETALIGN_STATUS_HEADING_UNOBSERVABLE) for m in (st, st2)]
+    if unknown[0] == unknown[1]:  # (not across the moment the heading became known)
+        assert bool(ss.onboard_control_sensors_health & ml.MAV_SYS_STATUS_AHRS) == (not unknown[0])
     assert cl.counts["NAMED_VALUE_FLOAT"] > 0 and cl.last["NAMED_VALUE_FLOAT"].name == "ALN_PROG"
 
 

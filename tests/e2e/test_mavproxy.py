@@ -44,7 +44,9 @@ def test_mavproxy_sees_vehicle_and_attitude(tmp_path):
             while time.monotonic() < end:
                 time.sleep(0.5)
                 text = (tmp_path / "mavproxy.out").read_text(errors="replace")
-                if "Detected vehicle 1:1" in text and len(re.findall(r"ATTITUDE_QUATERNION \{", text)) >= 5:
+                if ("Detected vehicle 1:1" in text and len(re.findall(r"ATTITUDE_QUATERNION \{", text)) >= 5
+                        and len(re.findall(r"ATTITUDE_QUATERNION \{", text.split("AP: align phase: coarse", 1)[-1])) >= 5
+                        and "AP: align phase: coarse" in text):  # (attitude comes from 0.5 s, coarse at 10 s)
                     break
             assert mp.poll() is None, text[-2000:]
     finally:
@@ -53,8 +55,9 @@ def test_mavproxy_sees_vehicle_and_attitude(tmp_path):
         out.close()
     assert "Detected vehicle 1:1" in text, text[-2000:]
     assert "AP: align phase: coarse" in text  # our STATUSTEXT, shown as MAVProxy shows an autopilot's
+    # the heading is known from the coarse phase on (before it: yaw 0, flagged unknown)
     quats = re.findall(r"ATTITUDE_QUATERNION \{time_boot_ms : (\d+), q1 : ([-\d.e]+), q2 : ([-\d.e]+), "
-                       r"q3 : ([-\d.e]+), q4 : ([-\d.e]+)", text)
+                       r"q3 : ([-\d.e]+), q4 : ([-\d.e]+)", text.split("AP: align phase: coarse", 1)[1])
     assert len(quats) >= 5, text[-2000:]
     for _, *q in quats:
         w, x, y, z = map(float, q)

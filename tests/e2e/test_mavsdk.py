@@ -18,6 +18,8 @@ import pytest
 from rocketalign import __version__
 from rocketalign.config import Config
 from rocketalign.gateway.mavlink import dialect
+
+ml = dialect.load()
 from rocketalign.gateway.mavlink.client import MavlinkClient
 from rocketalign.gateway.mavlink.params import PARAMS
 from rocketalign.tools.harness import GatewayProcess, spawn_sim_imu, stop_process
@@ -114,6 +116,10 @@ def test_not_armable_while_aligning(rig):
 
 def test_telemetry_equals_what_the_gateway_sent(rig):
     system, ours = rig["system"], rig["ours"]
+    # the heading is unknown (yaw 0, flagged) until the coarse fit at 10 s sensor time: wait for it
+    known = ours.wait_for(lambda m: m.get_type() == "ROCKETALIGN_ALIGN_STATUS"
+                          and not m.flags & ml.ROCKETALIGN_STATUS_HEADING_UNOBSERVABLE, 10.0)
+    assert known is not None
     tel = Telemetry(system)
     quats, eulers, headings = Recorder(), Recorder(), Recorder()
     subs = [tel.subscribe_attitude_quaternion(quats), tel.subscribe_attitude_euler(eulers), tel.subscribe_heading(headings)]
@@ -139,8 +145,8 @@ def test_telemetry_equals_what_the_gateway_sent(rig):
         assert abs(e.roll_deg - math.degrees(m.roll)) < 1e-4
         assert abs(e.pitch_deg - math.degrees(m.pitch)) < 1e-4
         assert abs(e.yaw_deg - math.degrees(m.yaw)) < 1e-4
-        # the paper pad: heading 330°, level within the sway
-        assert abs(e.yaw_deg + 30.0) < 1.0 and abs(e.roll_deg) < 0.5 and abs(e.pitch_deg) < 0.5
+        # the paper pad: heading 330°, level within the sway (an early coarse heading: 1σ 0.5°)
+        assert abs(e.yaw_deg + 30.0) < 2.0 and abs(e.roll_deg) < 0.5 and abs(e.pitch_deg) < 0.5
 
     # heading: MAVSDK takes it from GLOBAL_POSITION_INT.hdg (cdeg), which repeats the yaw of the
     # ATTITUDE just sent (same time stamp): within the 0.005° of its rounding
