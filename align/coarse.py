@@ -24,7 +24,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import earth
-from .rotations import orthonormalize
+from .rotations import cross3, orthonormalize
 
 
 def _one_minus_cos(u):
@@ -121,9 +121,9 @@ def solve_two_epoch_triad(v1_i, v2_i, v1_ib0, v2_ib0):
 
 def _triad_frame(a, b):
     t1 = a / np.linalg.norm(a)
-    t2 = np.cross(a, b)
+    t2 = cross3(a, b)
     t2 = t2 / np.linalg.norm(t2)
-    return np.stack([t1, t2, np.cross(t1, t2)], -1)
+    return np.stack([t1, t2, cross3(t1, t2)], -1)
 
 
 def triad(anchor_ref, second_ref, anchor_obs, second_obs):

@@ -22,6 +22,12 @@ import math
 import numpy as np
 
 
+def cross3(a, b):
+    """a x b of two 3-vectors (np.cross costs ~40 µs on single vectors: this is for the
+    per-output paths)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
 def skew(v):
     """Skew-symmetric cross-product matrix [v x], shape (..., 3, 3)."""
     v = np.asarray(v, dtype=float)

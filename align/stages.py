@@ -14,7 +14,7 @@ from .fir import StreamingFir, design_kaiser_lowpass
 from .kalman import FineAlignmentKf, discretize, process_noise_psd
 from .kalman import system_matrix
 from .levelling import levelling_attitude, levelling_tilt_sigma
-from .rotations import dcm_from_rotvec, quat_from_rotvec, quat_propagate, quat_to_dcm
+from .rotations import cross3, dcm_from_rotvec, quat_from_rotvec, quat_propagate, quat_to_dcm
 from .units import ARCSEC, DPH, UG  # noqa: F401  (the aligner imports them from here)
 
 #: the loci must hold this much data before a coarse solution is given
@@ -279,7 +279,7 @@ class Ib0Stage:
         c = levelling_attitude(up_b, up_n, yaw_rad)  # the earth's turn since the mean time
         r = np.asarray(self.cfg.lever_arm_m, dtype=float)
         frac = self.cfg.lever_arm_sigma_frac if self.cfg.lever_arm_mode == "full" else 1.0
-        dv_la = frac * float(np.linalg.norm(np.cross(self._lev_w[-1] - self._lev_w[0], r)))
+        dv_la = frac * float(np.linalg.norm(cross3(self._lev_w[-1] - self._lev_w[0], r)))
         # up_n leans from the vertical by Omega cos L (t - t_mean); turning about it by a
         # heading error d tilts by 2 sin(d/2) times that (rms sqrt(2) for an unknown heading)
         lean = earth.OMEGA_IE * math.cos(self.lat) * (t_rel - 0.5 * (t_a + t_b))
