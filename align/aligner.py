@@ -374,7 +374,8 @@ class Aligner:
             if ib0_att is None:
                 # before the fit: tilt by levelling, heading from the prior
                 sig_h = UNKNOWN_HEADING_SIGMA_RAD if yaw_prior is None else sig_prior
-                c, sig_tilt = ib0.levelling(0.0 if yaw_prior is None else yaw_prior, sig_h, t_rel, q)
+                c, sig_tilt = ib0.levelling(0.0 if yaw_prior is None else yaw_prior, sig_h, t_rel, q,
+                                            self.gate.nominal_dt_s or self.dt_epoch)
                 if c is None:
                     sig_c = nan3
                     src, hsrc = "none", "none"

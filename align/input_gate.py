@@ -26,6 +26,11 @@ class InputGate:
         self.sink = sink
         self.reset(config, g)
 
+    @property
+    def nominal_dt_s(self) -> Optional[float]:
+        """The IMU's nominal sample interval [s] as judged so far (None before it is known)."""
+        return self._nominal_dt
+
     def reset(self, config, g: float):
         """A new alignment: forget the stream (the counters are kept)."""
         self.config = config

@@ -47,6 +47,24 @@ def levelling_tilt_sigma(window_s, g, accel_vrw_mps_rtsec, lever_arm_dv_mps=0.0)
     return math.hypot(accel_vrw_mps_rtsec / math.sqrt(t), lever_arm_dv_mps / t) / g
 
 
+def levelling_scatter_sigma(f_epochs, g):
+    """1-sigma tilt [rad] of the mean of per-epoch specific forces ``f_epochs`` (n x 3, i_b0,
+    m/s^2) judged from their own scatter about the mean, across it: what the sensor model does
+    not know of (pad vibration, the gyro noise in eq. (9)'s lever-arm velocity) shows here. As
+    for white noise, std / sqrt(n); noise differenced from epoch to epoch, as a lever-arm
+    velocity's is, averages faster, so this errs on the safe side."""
+    f = np.asarray(f_epochs, dtype=float)
+    n = f.shape[0]
+    if n < 2:
+        return 0.0
+    m = f.mean(axis=0)
+    u = m / np.linalg.norm(m)
+    dev = f - m
+    dev_h = dev - np.outer(dev @ u, u)  # across the mean: the two tilt axes
+    var_axis = float(np.sum(dev_h * dev_h)) / (n - 1) / 2.0
+    return math.sqrt(var_axis / n) / g
+
+
 def fuse_heading(c_b_n, sigma_up, yaw_prior_rad, sigma_prior):
     """Inverse-variance fusion of the heading of C_b^n (1-sigma ``sigma_up``) with a prior
     heading (PSINS yaw, 1-sigma ``sigma_prior``): the attitude turned about the vertical to the

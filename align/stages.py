@@ -13,7 +13,7 @@ from .config import AlignConfig
 from .fir import StreamingFir, design_kaiser_lowpass
 from .kalman import FineAlignmentKf, discretize, process_noise_psd
 from .kalman import system_matrix
-from .levelling import levelling_attitude, levelling_tilt_sigma
+from .levelling import levelling_attitude, levelling_scatter_sigma, levelling_tilt_sigma
 from .rotations import cross3, dcm_from_rotvec, quat_from_rotvec, quat_propagate, quat_to_dcm
 from .units import ARCSEC, DPH, UG  # noqa: F401  (the aligner imports them from here)
 
@@ -261,12 +261,13 @@ class Ib0Stage:
         c = coarse.c_i_n(t, self.lat, self.lon)
         return c @ (np.linalg.solve(info, n1) - t * np.eye(3)) @ c.T @ np.asarray(c_b_n, dtype=float)
 
-    def levelling(self, yaw_rad, heading_sigma, t_rel=None, q=None):
+    def levelling(self, yaw_rad, heading_sigma, t_rel=None, q=None, sample_dt_s=0.01):
         """C_b^n by levelling (:mod:`.levelling`) from the i_b0 velocity increments of the last
         LEVELLING_WINDOW_S (fewer at the start), at yaw ``yaw_rad``, and the tilt 1-sigma [rad]
         of its noise, sway residue and the earth's rotation since the window's mean time seen
         through a heading of 1-sigma ``heading_sigma``; (None, nan) before LEVELLING_MIN_S of
-        data or once its data are no longer kept."""
+        data or once its data are no longer kept. ``sample_dt_s``: the IMU's sample interval (the
+        gyro noise of the lever-arm velocity at the window's two edges is one sample's)."""
         n = self._lev_a.shape[0]
         if n * self.dt < LEVELLING_MIN_S - 1e-9 or self.k >= self._lev_until:
             return None, float("nan")
@@ -280,10 +281,15 @@ class Ib0Stage:
         r = np.asarray(self.cfg.lever_arm_m, dtype=float)
         frac = self.cfg.lever_arm_sigma_frac if self.cfg.lever_arm_mode == "full" else 1.0
         dv_la = frac * float(np.linalg.norm(cross3(self._lev_w[-1] - self._lev_w[0], r)))
+        if self.cfg.lever_arm_mode == "full":
+            # eq. (9)'s velocity at the two edges, from one gyro sample each: its white noise
+            w_noise = math.radians(self.cfg.kf_gyro_arw_deg_rth) / 60.0 / math.sqrt(sample_dt_s)
+            dv_la = math.hypot(dv_la, math.sqrt(2.0) * w_noise * float(np.linalg.norm(r)))
         # up_n leans from the vertical by Omega cos L (t - t_mean); turning about it by a
         # heading error d tilts by 2 sin(d/2) times that (rms sqrt(2) for an unknown heading)
         lean = earth.OMEGA_IE * math.cos(self.lat) * (t_rel - 0.5 * (t_a + t_b))
         sig = levelling_tilt_sigma(n * self.dt, self.g, self.cfg.kf_accel_vrw_mps_rth / 60.0, dv_la)
+        sig = max(sig, levelling_scatter_sigma(self._lev_a / self.dt, self.g))
         return c, math.hypot(sig, lean * min(heading_sigma, math.sqrt(2.0)))
 
     def attitude(self, c_ib0_i, t_rel=None, q=None):
