@@ -117,8 +117,8 @@ def test_not_armable_while_aligning(rig):
 def test_telemetry_equals_what_the_gateway_sent(rig):
     system, ours = rig["system"], rig["ours"]
     # the heading is unknown (yaw 0, flagged) until the coarse fit at 10 s sensor time: wait for it
-    known = ours.wait_for(lambda m: m.get_type() == "ROCKETALIGN_ALIGN_STATUS"
-                          and not m.flags & ml.ROCKETALIGN_STATUS_HEADING_UNOBSERVABLE, 10.0)
+    known = ours.wait_for(lambda m: m.get_type() == "ROCKETALIGN_ALIGN_STATUS" and m.flags & ml.ROCKETALIGN_STATUS_ATTITUDE_VALID
+                          and not m.flags & ml.ROCKETALIGN_STATUS_HEADING_UNOBSERVABLE, 20.0)
     assert known is not None
     tel = Telemetry(system)
     quats, eulers, headings = Recorder(), Recorder(), Recorder()

@@ -53,8 +53,13 @@ def test_csv_one_column_per_field_and_element(gateway_tlog, capsys):
     drift = [r for r in body if r[col["ROCKETALIGN_DRIFT_ESTIMATE.phase"]] != ""]
     att = [r for r in body if r[col["ATTITUDE.yaw"]] != ""]
     assert drift and len(att) > 50
+    # the heading is unknown (yaw 0, flagged) until the coarse fit: check it from the fine phase on
+    first_fine = next(i for i, r in enumerate(body) if r[col["ROCKETALIGN_DRIFT_ESTIMATE.phase"]] == "3")
+    att_fine = [r for r in body[first_fine:] if r[col["ATTITUDE.yaw"]] != ""]
+    assert len(att_fine) > 50
     for r in att:
         assert r[col["ROCKETALIGN_DRIFT_ESTIMATE.phase"]] == ""  # other types' columns stay empty
+    for r in att_fine:
         assert abs(math.degrees(float(r[col["ATTITUDE.yaw"]])) + 30.0) < 1.0
     fine = [r for r in drift if r[col["ROCKETALIGN_DRIFT_ESTIMATE.phase"]] == "3"]
     assert fine and abs(float(fine[-1][col["ROCKETALIGN_DRIFT_ESTIMATE.gyro_drift[0]"]])) < 0.1  # deg/h
