@@ -15,6 +15,14 @@ against hostile input:
 * MAVLink 1 frames are rejected unless the link allows them (never when signing is required);
 * signatures are checked by :mod:`signing` according to the link's policy.
 
+An IMU link may pass ``fast_imu``: plain HIGHRES_IMU frames (MAVLink 2, no incompatibility
+flags, so unsigned, on a link that does not require signing; a known payload length; the right
+CRC) at the start of the bytes are then checked and handed over as raw bytes, without building
+a pymavlink message: at kHz rates the message objects cost more than the rest of the path.
+Everything else (a bad CRC, a truncated or signed frame, other messages, the bytes after the
+first one that is not plain) goes through the general parser above, so every rule for hostile
+input is written once.
+
 Every outcome is counted in a counters dict shared by all streams of a link. Everything that
 parsed as a frame, accepted or not, goes to the ``tap`` (the tlog).
 """
@@ -27,9 +35,15 @@ from typing import Callable, Optional
 
 from . import dialect
 
+try:  # pymavlink's own CRC backend (a dependency of ours); the pure-Python fallback is its own
+    from fastcrc.crc16 import mcrf4xx as _mcrf4xx
+except ImportError:  # pragma: no cover - only without fastcrc
+    _mcrf4xx = None
+
 MAGIC_V1 = 0xFE
 MAGIC_V2 = 0xFD
 IFLAG_SIGNED = 0x01
+HEADER_LEN_V2 = 10
 _MAGICS = (MAGIC_V1, MAGIC_V2)
 _MAGIC_RE = re.compile(rb"[\xfd\xfe]")
 
@@ -60,7 +74,7 @@ class FrameDecoder:
     """One stream's parser. ``feed(data, datagram=True)`` returns the accepted messages."""
 
     def __init__(self, counters: dict, policy: Optional[LinkPolicy] = None, tap: Optional[Callable] = None,
-                 rejected_types: Optional[dict] = None):
+                 rejected_types: Optional[dict] = None, fast_imu: Optional[Callable] = None):
         self.ml = dialect.load()
         self.mav = dialect.new_mavlink()
         self.counters = counters
@@ -72,6 +86,39 @@ class FrameDecoder:
         self._unknown_cls = self.ml.MAVLink_unknown
         self._reset_len = self.ml.HEADER_LEN_V1 + 2
         self._budget = 0
+        # fast_imu(data, offset, payload_len): a plain HIGHRES_IMU frame at data[offset:]
+        self.fast_imu = fast_imu if _mcrf4xx is not None else None
+        hri = self.ml.MAVLink_highres_imu_message
+        self._hri_id = hri.id
+        self._hri_len = hri.unpacker.size
+        self._hri_extra = bytes([hri.crc_extra])
+
+    def _fast(self, data) -> int:
+        """Check and hand over the plain HIGHRES_IMU frames at the start of ``data``; returns the
+        offset of the first byte that is not one (the general parser takes it from there)."""
+        if self.policy.required:
+            return 0  # unsigned frames are rejected there, with their counts
+        n, o = len(data), 0
+        c, tap, hand = self.counters, self.tap, self.fast_imu
+        want_id, max_len, extra, crc = self._hri_id, self._hri_len, self._hri_extra, _mcrf4xx
+        view = memoryview(data)
+        while n - o > HEADER_LEN_V2 + 2:
+            # magic, len, incompat, compat, seq, sys, comp, id (3 bytes, little endian)
+            if data[o] != MAGIC_V2 or data[o + 2] or data[o + 7] != want_id or data[o + 8] or data[o + 9]:
+                break
+            length = data[o + 1]
+            end = o + HEADER_LEN_V2 + length + 2
+            if length > max_len or end > n:
+                break
+            if crc(extra, crc(view[o + 1:end - 2], 0xFFFF)) != data[end - 2] | (data[end - 1] << 8):
+                break  # the general parser counts it and rescans behind it
+            c["frames"] += 1
+            c["accepted"] += 1
+            if tap is not None:
+                tap(data[o:end])
+            hand(data, o, length)
+            o = end
+        return o
 
     def _rewind(self, frame: bytes) -> None:
         """Continue parsing at the byte after the bad frame's start marker."""
@@ -91,6 +138,15 @@ class FrameDecoder:
     def feed(self, data: bytes, datagram: bool = True) -> list:
         out = []
         mav = self.mav
+        if self.fast_imu is not None and mav.buf_index >= len(mav.buf):
+            o = self._fast(data)
+            if o:
+                self._resync = False
+                if o == len(data):
+                    if mav.buf:
+                        self._clear()
+                    return out
+                data = data[o:]
         self._budget = 32 + len(data) // 16
         if datagram:
             self._resync = False  # a datagram stands alone: its first bad frame counts
@@ -199,8 +255,10 @@ class StreamDecoders:
     """A FrameDecoder per stream of a link (peer, connection), all counting into one dict."""
 
     def __init__(self, counters: Optional[dict] = None, policy: Optional[LinkPolicy] = None,
-                 tap: Optional[Callable] = None, rejected_types: Optional[dict] = None):
+                 tap: Optional[Callable] = None, rejected_types: Optional[dict] = None,
+                 fast_imu: Optional[Callable] = None):
         self.counters = counters if counters is not None else new_counters()
+        self.fast_imu = fast_imu
         self.policy = policy or LinkPolicy()
         self.tap = tap
         self.rejected_types = rejected_types if rejected_types is not None else {}
@@ -214,7 +272,8 @@ class StreamDecoders:
     def feed(self, sid, data: bytes, datagram: bool) -> list:
         dec = self._decoders.get(sid)
         if dec is None:
-            dec = self._decoders[sid] = FrameDecoder(self.counters, self.policy, self.tap, self.rejected_types)
+            dec = self._decoders[sid] = FrameDecoder(self.counters, self.policy, self.tap, self.rejected_types,
+                                                     self.fast_imu)
         return dec.feed(data, datagram)
 
     def read(self, link) -> list:

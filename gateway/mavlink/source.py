@@ -46,8 +46,19 @@ def gateway_settings(settings) -> GatewaySettings:
     return getattr(settings, "gateway", settings)
 
 
+#: HIGHRES_IMU's payload as it is on the wire (little endian, fields in wire order)
+HIGHRES_IMU_ROW = np.dtype({"names": ["time_usec", "acc", "gyro", "fields_updated", "id"],
+                            "formats": ["<u8", ("<f4", 3), ("<f4", 3), "<u2", "u1"],
+                            "offsets": [0, 8, 20, 60, 62], "itemsize": 63})
+_PAYLOAD = 10  # MAVLink 2 header length: the payload starts here
+
+
 class HighresImuDecoder:
-    """HIGHRES_IMU messages -> samples of one IMU (seconds, rad/s and m/s^2, body RFU)."""
+    """HIGHRES_IMU messages -> samples of one IMU (seconds, rad/s and m/s^2, body RFU).
+
+    Accepted payloads are copied as raw bytes into one preallocated block (:data:`HIGHRES_IMU_ROW`)
+    and converted with numpy once per batch: :meth:`add_frame` takes a plain frame's bytes
+    straight from the datagram (the codec's fast path), :meth:`add` a decoded message."""
 
     COUNTERS = ("samples", "foreign_imu", "incomplete", "seq_lost", "seq_reordered", "seq_repeats",
                 "gyro_nonfinite", "accel_nonfinite")
@@ -57,35 +68,74 @@ class HighresImuDecoder:
         self.want = (s.imu_system_id, s.imu_component_id, s.imu_instance)
         self.require_fields = s.require_fields_updated
         self.locked = None  # (sysid, compid, instance)
+        self._lock_sys = self._lock_comp = self._lock_id = -1
         self.counters = {k: 0 for k in self.COUNTERS}
         self.events: list = []  # Event (source_event) for the owner to report
         self._foreign: set = set()
         self._last_seq = None
-        self._rows: list = []
         self.msg_class = dialect.load().MAVLink_highres_imu_message
+        self._pack = self.msg_class.unpacker.pack_into
+        self._row = HIGHRES_IMU_ROW.itemsize
+        self._block = bytearray(self._row * 1024)
+        self._zeros = bytes(self._row)
+        self._n = 0
 
     def _accepts(self, ident) -> bool:
         ws, wc, wi = self.want
         return (not ws or ident[0] == ws) and (not wc or ident[1] == wc) and (wi < 0 or ident[2] == wi)
 
+    def _lock(self, ident) -> bool:
+        """A HIGHRES_IMU of an IMU other than the locked one: lock on to it (the first one that
+        fits the configuration) or count it as foreign. True if it is now the locked IMU."""
+        if self.locked is None and self._accepts(ident):
+            self.locked = ident
+            self._lock_sys, self._lock_comp, self._lock_id = ident
+            self.events.append(source_event("info", "IMU %d/%d id %d locked on" % ident))
+            return True
+        self.counters["foreign_imu"] += 1
+        if ident not in self._foreign and len(self._foreign) < MAX_REPORTED_FOREIGN:
+            self._foreign.add(ident)
+            self.events.append(source_event("fault", "2nd IMU %d/%d id %d ignored" % ident))
+        return False
+
+    def _slot(self) -> int:
+        """Byte offset of the next row in the block (the block doubles when full)."""
+        off = self._n * self._row
+        if off + self._row > len(self._block):
+            self._block.extend(bytes(len(self._block)))
+        self._n += 1
+        return off
+
+    def add_frame(self, data, o: int, length: int) -> None:
+        """A plain, CRC-checked HIGHRES_IMU frame at ``data[o:]`` with a ``length``-byte payload
+        (MAVLink 2 drops trailing zero bytes: the missing ones are zero)."""
+        p = o + _PAYLOAD
+        inst = data[p + 62] if length > 62 else 0
+        if data[o + 5] != self._lock_sys or data[o + 6] != self._lock_comp or inst != self._lock_id:
+            if not self._lock((data[o + 5], data[o + 6], inst)):
+                return
+        self.note_seq(data[o + 4])
+        if self.require_fields and ((data[p + 60] if length > 60 else 0) & FIELDS_GYRO_ACCEL) != FIELDS_GYRO_ACCEL:
+            self.counters["incomplete"] += 1
+            return
+        off = self._slot()
+        blk, row = self._block, self._row
+        blk[off:off + length] = data[p:p + length]
+        if length < row:
+            blk[off + length:off + row] = self._zeros[length:]
+
     def add(self, m) -> None:
         hdr = m._header
         ident = (hdr.srcSystem, hdr.srcComponent, m.id)
-        if ident != self.locked:
-            if self.locked is None and self._accepts(ident):
-                self.locked = ident
-                self.events.append(source_event("info", "IMU %d/%d id %d locked on" % ident))
-            else:
-                self.counters["foreign_imu"] += 1
-                if ident not in self._foreign and len(self._foreign) < MAX_REPORTED_FOREIGN:
-                    self._foreign.add(ident)
-                    self.events.append(source_event("fault", "2nd IMU %d/%d id %d ignored" % ident))
-                return
+        if ident != self.locked and not self._lock(ident):
+            return
         self.note_seq(hdr.seq)
         if self.require_fields and (m.fields_updated & FIELDS_GYRO_ACCEL) != FIELDS_GYRO_ACCEL:
             self.counters["incomplete"] += 1
             return
-        self._rows.append((m.time_usec, m.xgyro, m.ygyro, m.zgyro, m.xacc, m.yacc, m.zacc))
+        self._pack(self._block, self._slot(), m.time_usec, m.xacc, m.yacc, m.zacc, m.xgyro, m.ygyro, m.zgyro,
+                   m.xmag, m.ymag, m.zmag, m.abs_pressure, m.diff_pressure, m.pressure_alt, m.temperature,
+                   m.fields_updated, m.id)
 
     def note_seq(self, seq: int) -> None:
         """Sequence number of a frame from the locked IMU (any message: they share the counter)."""
@@ -93,7 +143,9 @@ class HighresImuDecoder:
             self._last_seq = seq
             return
         d = (seq - self._last_seq - 1) & 0xFF
-        if d == 0xFF:
+        if d == 0:
+            self._last_seq = seq
+        elif d == 0xFF:
             self.counters["seq_repeats"] += 1
         elif d >= 128:  # behind the newest: it came late (its slot was counted lost)
             self.counters["seq_reordered"] += 1
@@ -109,18 +161,24 @@ class HighresImuDecoder:
             self.note_seq(hdr.seq)
 
     def take_batch(self) -> Optional[ImuBatch]:
-        if not self._rows:
+        n = self._n
+        if not n:
             return None
-        rows, self._rows = self._rows, []
-        arr = np.array(rows, dtype=float)
-        ga = frd_to_rfu(arr[:, 1:7].reshape(-1, 2, 3))  # gyro and accel in one call
+        self._n = 0
+        rows = np.frombuffer(self._block, dtype=HIGHRES_IMU_ROW, count=n)
+        ga = np.empty((n, 2, 3))
+        ga[:, 0] = rows["gyro"]
+        ga[:, 1] = rows["acc"]
+        t = rows["time_usec"] * 1e-6
+        del rows  # (the block may grow again only once no array looks into it)
+        ga = frd_to_rfu(ga)  # gyro and accel in one call
         gyro, accel = ga[:, 0], ga[:, 1]
         bad = ~np.isfinite(ga).all(axis=2)
-        self.counters["samples"] += len(rows)
+        self.counters["samples"] += n
         if bad.any():
             self.counters["gyro_nonfinite"] += int(bad[:, 0].sum())
             self.counters["accel_nonfinite"] += int(bad[:, 1].sum())
-        return ImuBatch(arr[:, 0] * 1e-6, gyro, accel)
+        return ImuBatch(t, gyro, accel)
 
 
 class MavlinkImuSource(ImuSource):
@@ -140,7 +198,8 @@ class MavlinkImuSource(ImuSource):
         self.packer: Optional[Packer] = None
         self.tap_in = None
         self.tap_out = None
-        self.streams = StreamDecoders(self.decoder_counters, self.policy, None, self.rejected_types)
+        self.streams = StreamDecoders(self.decoder_counters, self.policy, None, self.rejected_types,
+                                      fast_imu=self.imu.add_frame)
         self._hri = self.ml.MAVLink_highres_imu_message
         self._hb = self.ml.MAVLink_heartbeat_message
         self.other_messages: dict = {}
