@@ -89,8 +89,9 @@ class ImuSource(Closing, ABC):
         """The :class:`Event` (:func:`source_event`) since the last call, for STATUSTEXT."""
         return []
 
-    def attach(self, packer=None, signing=None, tap_in=None, tap_out=None) -> None:
-        """The gateway's packer, signing and tlog taps (a MAVLink IMU link may share them)."""
+    def attach(self, packer=None, signing=None, tap_in=None, tap_out=None, heartbeat=None) -> None:
+        """The gateway's packer, signing and tlog taps (a MAVLink IMU link may share them), and
+        ``heartbeat()``: the vehicle's HEARTBEAT message now (a MAVLink IMU link sends it)."""
 
     def healthy(self) -> bool:
         """True while data keeps arriving."""

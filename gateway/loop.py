@@ -84,7 +84,8 @@ class Gateway:
         self.sel = selectors.DefaultSelector()
         self.sel_quiet = selectors.DefaultSelector()
         self._next_input_poll = 0.0
-        self.inputs = Inputs(imu_specs if imu_specs is not None else s.imu, self.config, (self.packer, signing, tap, tap),
+        hb = lambda: self.vehicle.stream(self.ml.MAVLINK_MSG_ID_HEARTBEAT, self.vehicle_state())[0]  # noqa: E731
+        self.inputs = Inputs(imu_specs if imu_specs is not None else s.imu, self.config, (self.packer, signing, tap, tap, hb),
                              self.sel, (self.sel, self.sel_quiet), self.report, lambda: self.settings.imu_timeout_s)
         self.gcs = []
         for i, spec in enumerate(gcs_specs if gcs_specs is not None else s.gcs):

@@ -206,11 +206,15 @@ class MavlinkImuSource(ImuSource):
         self.imu_heartbeats = 0
         self.last_sample_mono: Optional[float] = None
         self._next_hb = 0.0
+        self._heartbeat = None
 
     # ------------------------------------------------------------------ wiring
-    def attach(self, packer: Optional[Packer] = None, signing=None, tap_in=None, tap_out=None) -> None:
-        """Used by the gateway: share its packer (ids, sequence, signing) and its tlog."""
+    def attach(self, packer: Optional[Packer] = None, signing=None, tap_in=None, tap_out=None,
+               heartbeat=None) -> None:
+        """Used by the gateway: share its packer (ids, sequence, signing), its tlog and its
+        vehicle's HEARTBEAT (one component, one heartbeat: the same on every link)."""
         self.packer = packer
+        self._heartbeat = heartbeat
         if signing is not None:
             self.policy.signing = signing
         self.tap_in, self.tap_out = tap_in, tap_out
@@ -259,10 +263,17 @@ class MavlinkImuSource(ImuSource):
         if now >= self._next_hb:
             # some IMU bridges stream only to a peer they have heard from (udpout/tcp from our side)
             self._next_hb = now + self.HEARTBEAT_S
+            # It is the vehicle's own heartbeat (MAVLink: a component sends one heartbeat, the
+            # same on all its links), so a tlog never holds two conflicting ones from one id.
+            # Alone (no gateway attached), the source is no vehicle: it says only that it runs.
             if self.packer is None:
                 self.packer = Packer(self.settings.system_id, self.settings.component_id)
             ml = self.ml
-            msg = self.packer.mav.heartbeat_encode(ml.MAV_TYPE_ROCKET, ml.MAV_AUTOPILOT_GENERIC, 0, 0, ml.MAV_STATE_ACTIVE)
+            if self._heartbeat is not None:
+                msg = self._heartbeat()
+            else:
+                msg = self.packer.mav.heartbeat_encode(ml.MAV_TYPE_ROCKET, ml.MAV_AUTOPILOT_GENERIC, 0, 0,
+                                                       ml.MAV_STATE_ACTIVE)
             buf = self.packer.pack(msg)
             if self.tap_out is not None:
                 self.tap_out(buf)

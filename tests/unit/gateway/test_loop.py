@@ -107,3 +107,35 @@ def test_a_lost_imu_stops_the_attitude_and_says_so(gateway):
     assert "HEARTBEAT" in sent and "ATTITUDE_QUATERNION" not in sent and "ATTITUDE" not in sent
     hb = [m for d in gw.sent for m in dialect.new_mavlink(255, 190).parse_buffer(d) or [] if m.get_type() == "HEARTBEAT"]
     assert hb[0].system_status == ml.MAV_STATE_CRITICAL
+
+
+def test_the_imu_link_gets_the_vehicles_own_heartbeat(tmp_path):
+    """One component (1/1), one heartbeat: what the IMU link hears is what a ground station
+    hears (type, base mode, custom mode = phase, system status), never a second, different one."""
+    import socket
+
+    imu_peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    imu_peer.bind(("127.0.0.1", 0))
+    imu_peer.settimeout(5.0)
+    gw = Gateway(Config(), [f"udpout:127.0.0.1:{imu_peer.getsockname()[1]}"], ["udpin:127.0.0.1:0"])
+    try:
+        sent = []
+        gw._send_all = sent.append
+        feed(gw)
+        gw.flush_input()
+        now = time.monotonic()
+        gw.inputs.sources[0].service(now)
+        gw._emit_due(now + 1.0, fresh_sample=False)
+        mav = dialect.new_mavlink(255, 190)
+        on_imu = [m for m in mav.parse_buffer(imu_peer.recv(2048)) or [] if m.get_type() == "HEARTBEAT"]
+        to_gcs = [m for d in sent for m in dialect.new_mavlink(255, 190).parse_buffer(d) or []
+                  if m.get_type() == "HEARTBEAT"]
+        assert on_imu and to_gcs
+        a, b = on_imu[0], to_gcs[0]
+        assert (a.get_srcSystem(), a.get_srcComponent()) == (b.get_srcSystem(), b.get_srcComponent()) == (1, 1)
+        assert (a.type, a.autopilot, a.base_mode, a.custom_mode, a.system_status) == \
+               (b.type, b.autopilot, b.base_mode, b.custom_mode, b.system_status)
+        assert a.custom_mode != 0 and a.system_status == ml.MAV_STATE_CALIBRATING
+    finally:
+        gw.close()
+        imu_peer.close()
