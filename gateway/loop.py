@@ -34,7 +34,7 @@ from .streams import OutputSchedule
 
 SERVICE_S = 0.05
 PUSH_MAX_AGE_S = 0.02
-INPUT_POLL_S = 0.01
+INPUT_POLL_S = 0.02  # at most the attitude period: the listen window reads the IMUs anyway
 SEVERITY = {"EMERGENCY": 0, "ALERT": 1, "CRITICAL": 2, "ERROR": 3, "WARNING": 4, "NOTICE": 5, "INFO": 6, "DEBUG": 7}
 MAX_DATAGRAM = 1400
 
@@ -84,6 +84,7 @@ class Gateway:
         self.sel = selectors.DefaultSelector()
         self.sel_quiet = selectors.DefaultSelector()
         self._next_input_poll = 0.0
+        self._listening = False
         hb = lambda: self.vehicle.stream(self.ml.MAVLINK_MSG_ID_HEARTBEAT, self.vehicle_state())[0]  # noqa: E731
         self.inputs = Inputs(imu_specs if imu_specs is not None else s.imu, self.config, (self.packer, signing, tap, tap, hb),
                              self.sel, (self.sel, self.sel_quiet), self.report, lambda: self.settings.imu_timeout_s)
@@ -352,8 +353,12 @@ class Gateway:
             for i in inp.fd_sources:
                 fresh |= self._fed(inp.read_source(i))
         self._emit_due(now, fresh)
-        if inp.pending and (now - inp.pending_since >= PUSH_MAX_AGE_S or sched.attitude_soon(now)):
+        # the core's work for the samples so far is done once, on entering the listen window
+        # (off the latency path); the few samples in the window go in with the output itself
+        soon = sched.attitude_soon(now)
+        if inp.pending and (now - inp.pending_since >= PUSH_MAX_AGE_S or (soon and not self._listening)):
             self.flush_input()
+        self._listening = soon
         if now >= self._next_service:
             self._service(now)
 

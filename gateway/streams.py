@@ -14,7 +14,9 @@ from typing import Optional
 
 from .mavlink import dialect
 
-PREPUSH_S = 0.003  # the loop listens per datagram from this long before an attitude is due
+# the loop listens per datagram from this long before an attitude is due: more than the 1 ms
+# by which epoll may round a timeout up, and as few datagrams (wake-ups) as that allows
+PREPUSH_S = 0.0015
 SYNC_WAIT_MAX_S = 0.02  # an attitude waits at most this (or half its period) for a fresh sample
 
 
