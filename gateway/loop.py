@@ -37,6 +37,12 @@ PUSH_MAX_AGE_S = 0.02
 INPUT_POLL_S = 0.02  # at most the attitude period: the listen window reads the IMUs anyway
 SEVERITY = {"EMERGENCY": 0, "ALERT": 1, "CRITICAL": 2, "ERROR": 3, "WARNING": 4, "NOTICE": 5, "INFO": 6, "DEBUG": 7}
 MAX_DATAGRAM = 1400
+# Work on a ground-station link is bounded (a flood must not starve the IMU and the outputs):
+# at most this many datagrams per second are decoded, in bursts up to GCS_BURST; what waits
+# beyond that is dropped unread and counted (the link's over_budget_dropped). A ground station
+# sends tens of messages a second, a parameter download a few hundred.
+GCS_DATAGRAMS_PER_S = 2000.0
+GCS_BURST = 256.0
 
 
 @dataclass
@@ -48,6 +54,8 @@ class GcsLink:
     rejected: dict = field(default_factory=dict)
     streams: Optional[StreamDecoders] = None
     reported_rejected: int = 0
+    tokens: float = GCS_BURST  # datagrams it may still decode now (refilled GCS_DATAGRAMS_PER_S)
+    tokens_t: float = 0.0
 
 
 class Gateway:
@@ -272,7 +280,18 @@ class Gateway:
 
     def _read_gcs(self, i: int) -> None:
         g = self.gcs[i]
-        self._handle_gcs(g.streams.read(g.link))
+        link = g.link
+        if hasattr(link, "recv_budget"):  # a datagram link: bounded work, the excess dropped unread
+            now = time.monotonic()
+            g.tokens = min(GCS_BURST, g.tokens + (now - g.tokens_t) * GCS_DATAGRAMS_PER_S)
+            g.tokens_t = now
+            link.recv_budget = int(g.tokens)
+            before = link.counters["chunks_in"]
+            msgs = g.streams.read(link)
+            g.tokens -= link.counters["chunks_in"] - before
+        else:
+            msgs = g.streams.read(link)
+        self._handle_gcs(msgs)
         n = g.counters["signing_rejected"] + g.counters["mavlink1"] + g.counters["unknown_ids"]
         if n > g.reported_rejected:
             kinds = ", ".join(f"{k} {v}" for k, v in sorted(g.rejected.items()))
@@ -339,14 +358,17 @@ class Gateway:
         if not listen:  # wake for the next input poll, or when it is time to listen
             t = min(t, max(self._next_input_poll - now, 0.0), max(sched.listen_at() - now, 0.0))
         fresh = False
+        gcs_ready = []
         for key, _ in (self.sel if listen else self.sel_quiet).select(t):
             kind, i = key.data
             if kind == "src":
                 fresh |= self._fed(inp.read_source(i))
             elif kind == "gcs":
-                self._read_gcs(i)
+                gcs_ready.append(i)
             else:
                 fresh |= self._fed(inp.drain_pump())
+        for i in gcs_ready:  # the IMU first: a ground station's traffic never delays a sample
+            self._read_gcs(i)
         now = time.monotonic()
         if not listen and now >= self._next_input_poll:
             self._next_input_poll = now + INPUT_POLL_S

@@ -49,7 +49,7 @@ _MAGIC_RE = re.compile(rb"[\xfd\xfe]")
 
 DECODER_COUNTERS = (
     "frames", "accepted", "bad_bytes", "crc_errors", "truncated", "unknown_ids", "mavlink1",
-    "signing_rejected", "unsigned", "bad_signature", "replayed", "signed_unverified",
+    "signing_rejected", "unsigned", "bad_signature", "replayed", "signed_unverified", "over_budget",
 )
 
 
@@ -276,13 +276,17 @@ class StreamDecoders:
                                                      self.fast_imu)
         return dec.feed(data, datagram)
 
-    def read(self, link) -> list:
-        """Everything the link has now, decoded; streams that ended are forgotten."""
+    def recv(self, link) -> list:
+        """The link's chunks ``[(sid, bytes)]`` now, not yet decoded; streams that ended are forgotten."""
         chunks = link.recv()
         for sid in link.drain_closed():
             self._decoders.pop(sid, None)
+        return chunks
+
+    def read(self, link) -> list:
+        """Everything the link has now, decoded."""
         out = []
-        for sid, data in chunks:
+        for sid, data in self.recv(link):
             out.extend(self.feed(sid, data, link.datagram))
         return out
 

@@ -36,6 +36,12 @@ from .link import open_link
 from ..settings import GatewaySettings
 
 FIELDS_GYRO_ACCEL = 0x3F  # HIGHRES_IMU_UPDATED_XACC .. _ZGYRO
+# Chunks from streams (peers, connections) other than the one the locked IMU's samples come
+# from are decoded at most at this rate (bursts up to OTHER_BURST); the rest is dropped
+# undecoded and counted (over_budget): a flood at the IMU port costs a read per datagram, not
+# a decode, and the IMU's own datagrams are always decoded.
+OTHER_CHUNKS_PER_S = 2000.0
+OTHER_BURST = 256.0
 MAX_REPORTED_FOREIGN = 16
 
 
@@ -79,6 +85,7 @@ class HighresImuDecoder:
         self._block = bytearray(self._row * 1024)
         self._zeros = bytes(self._row)
         self._n = 0
+        self.rows = 0  # samples accepted so far (all batches)
 
     def _accepts(self, ident) -> bool:
         ws, wc, wi = self.want
@@ -104,6 +111,7 @@ class HighresImuDecoder:
         if off + self._row > len(self._block):
             self._block.extend(bytes(len(self._block)))
         self._n += 1
+        self.rows += 1
         return off
 
     def add_frame(self, data, o: int, length: int) -> None:
@@ -206,6 +214,8 @@ class MavlinkImuSource(ImuSource):
         self.imu_heartbeats = 0
         self.last_sample_mono: Optional[float] = None
         self._next_hb = 0.0
+        self._imu_sid = None  # the stream the locked IMU's samples come from
+        self._tokens, self._tokens_t = OTHER_BURST, time.monotonic()
         self._heartbeat = None
 
     # ------------------------------------------------------------------ wiring
@@ -232,12 +242,28 @@ class MavlinkImuSource(ImuSource):
         self.link.wait(timeout_s)
         now = time.monotonic()
         self.service(now)
-        self._take(self.streams.read(self.link))
+        self._tokens = min(OTHER_BURST, self._tokens + (now - self._tokens_t) * OTHER_CHUNKS_PER_S)
+        self._tokens_t = now
+        self._read_chunks()
         batch = self.imu.take_batch()
         if batch is None:
             return []
         self.last_sample_mono = now
         return [batch]
+
+    def _read_chunks(self) -> None:
+        """Decode what the link has: all of the IMU's own stream, the others within budget."""
+        streams, imu, datagram = self.streams, self.imu, self.link.datagram
+        for sid, data in streams.recv(self.link):
+            if sid != self._imu_sid:
+                if self._tokens < 1.0:
+                    self.decoder_counters["over_budget"] += 1
+                    continue
+                self._tokens -= 1.0
+            n = imu.rows
+            self._take(streams.feed(sid, data, datagram))
+            if imu.rows > n:
+                self._imu_sid = sid
 
     def ingest(self, sid, data: bytes, datagram: bool) -> None:
         """Decode bytes of one stream of the link (what ``read`` does with what arrives)."""

@@ -14,7 +14,8 @@ import socket
 
 from .link import Endpoint, Link, resolve, setting, tune_socket
 
-MAX_DATAGRAMS_PER_RECV = 512  # bound one recv() so that outputs are not starved by a flood
+MAX_DATAGRAMS_PER_RECV = 4096  # one recv() takes what a 20 ms poll of a flooded IMU port holds, bounded
+DRAIN_MAX = 4096  # datagrams beyond a link's budget dropped unread per recv() (at most)
 RCVBUF_DEFAULT = 4 << 20
 
 
@@ -28,7 +29,11 @@ class _UdpLink(Link):
         self.sock.setblocking(False)
         self.rcvbuf = tune_socket(self.sock, int(setting(settings, "rcvbuf_bytes", RCVBUF_DEFAULT)),
                                   int(setting(settings, "sndbuf_bytes", 1 << 20)))
-        self.counters.update({"refused": 0})
+        self.counters.update({"refused": 0, "over_budget_dropped": 0})
+        #: datagrams the next recv() may return; the rest waiting then is dropped unread (a flood
+        #: costs a recv_into each, not a decode). None: MAX_DATAGRAMS_PER_RECV, nothing dropped
+        self.recv_budget = None
+        self._scratch = bytearray(65536)
 
     def fileno(self) -> int:
         return self.sock.fileno()
@@ -51,7 +56,8 @@ class _UdpLink(Link):
 
     def _recv_all(self):
         out = []
-        for _ in range(MAX_DATAGRAMS_PER_RECV):
+        budget = self.recv_budget
+        for _ in range(MAX_DATAGRAMS_PER_RECV if budget is None else budget):
             try:
                 data, addr = self.sock.recvfrom(65535)
             except (BlockingIOError, InterruptedError):
@@ -67,7 +73,23 @@ class _UdpLink(Link):
             self.counters["chunks_in"] += 1
             self.counters["bytes_in"] += len(data)
             out.append((addr, data))
+        else:
+            if budget is not None:
+                self._drop_waiting()
         return out
+
+    def _drop_waiting(self) -> None:
+        recv_into, scratch = self.sock.recv_into, self._scratch
+        n = 0
+        for _ in range(DRAIN_MAX):
+            try:
+                recv_into(scratch)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:
+                continue
+            n += 1
+        self.counters["over_budget_dropped"] += n
 
     def status(self) -> dict:
         return {**super().status(), "rcvbuf_bytes": self.rcvbuf}
