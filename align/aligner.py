@@ -546,6 +546,41 @@ class Aligner:
             p[7:10, 7:10] / DPH**2,
         )
 
+    def solution_now(self) -> Solution:
+        """:meth:`solution` ``(latest=True)`` without processing the samples waiting in the inbox:
+        the estimates of the last processed epoch edge, carried with the gyros to the newest
+        sample pushed. No epoch work (filters, the phase changes and their recomputes) runs
+        here, so a low-latency output is not held up by it; the next :meth:`flush` (or any
+        reader) processes the waiting samples as usual. The carry uses only the waiting rows
+        that pass the cheap checks (finite, within full scale, later than the last one, no gap):
+        an output, never the alignment, is what it serves."""
+        box, n = self._inbox, self._inbox_n
+        if not box or self.t0 is None:
+            return self.solution(latest=True)
+        cfg = self.config
+        t = np.concatenate([b[0] for b in box])
+        g = np.concatenate([b[1] for b in box])
+        with np.errstate(invalid="ignore"):
+            ok = np.isfinite(t) & np.isfinite(g).all(axis=1) & (np.abs(g).max(axis=1) <= cfg.max_rate_rad_s)
+        t, g = t[ok], g[ok]
+        last = self._pend_t[-1] if self._pend_t.size else -math.inf
+        prev = np.maximum.accumulate(np.concatenate([[last], t]))[:-1]
+        later = t > prev
+        t, g, step = t[later], g[later], t[later] - prev[later]
+        if step.size and not math.isfinite(last):
+            step[0] = 0.0
+        gap = np.nonzero(step > cfg.max_gap_s)[0]
+        if gap.size:  # (a gap will restart the alignment: carry no further than it)
+            t, g = t[:gap[0]], g[:gap[0]]
+        pend_t, pend_g = self._pend_t, self._pend_g
+        self._inbox, self._inbox_n = [], 0  # hidden from this call's flush, kept for the next
+        try:
+            self._pend_t, self._pend_g = np.concatenate([pend_t, t]), np.concatenate([pend_g, g])
+            return self.solution(latest=True)
+        finally:
+            self._pend_t, self._pend_g = pend_t, pend_g
+            self._inbox, self._inbox_n = box, n
+
     # ------------------------------------------------------------------ paper's final step
     def recompute_ib0_drift_compensated(self, gyro_drift_rad_s=None, method: Optional[str] = None):
         """The paper's last step: the i_b0 alignment recomputed over the whole record with the

@@ -238,3 +238,48 @@ def test_pushed_buffers_may_be_reused_by_the_caller(run):
         bt[:], bg[:], ba[:] = d.t[i : i + 3], d.gyro[i : i + 3], d.accel[i : i + 3]
         al.push(bt, bg, ba)
     assert ang(al.solution().c_b_n, ref.solution().c_b_n) < 1e-12
+
+
+def test_solution_now_carries_without_processing_and_leaves_the_samples_waiting(run):
+    """solution_now(): the attitude at the newest pushed sample with no epoch work (the inbox
+    stays for the next flush). Where no epoch edge waits it is solution(latest=True) exactly;
+    across an edge it lags by that edge's update of the estimate (within 3 sigma). NaN and
+    backward rows are left out of the carry, and the alignment is the same as without it."""
+    imu, ch = run
+    n0 = int(130.0 * SC.rate_hz)  # in the fine phase
+    ref, al = Aligner(cfg_short()), Aligner(cfg_short())
+    for a in (ref, al):
+        a.push(ImuBatch(ch.t[:n0], ch.gyro[:n0], ch.accel[:n0]))
+        a.flush()
+    same = 0
+    for k in range(n0, n0 + 300, 7):  # 7 samples a time: some pushes cross an epoch edge, some not
+        b = ImuBatch(ch.t[k:k + 7], ch.gyro[k:k + 7], ch.accel[k:k + 7])
+        epochs = ref._counters["epochs"]
+        ref.push(b)
+        al.push(b)
+        now = al.solution_now()
+        assert al._counters["epochs"] == epochs and al._inbox_n == 7  # nothing processed
+        want = ref.solution(latest=True)
+        assert now.time_s == want.time_s == ch.t[k + 6]
+        d = ang(now.c_b_n, want.c_b_n)
+        if ref._counters["epochs"] == epochs:
+            assert d < math.radians(0.01 / 3600)
+            same += 1
+        else:  # (each axis of the nav-frame difference within 3 sigma of that axis)
+            assert (np.abs(rotvec_from_dcm(now.c_b_n @ want.c_b_n.T)) <= 3.0 * want.attitude_sigma_rad).all()
+        al.flush()
+    assert same >= 5
+    # hostile rows in the inbox: the carry skips them, the alignment counts them as always
+    k = n0 + 301
+    g = ch.gyro[k:k + 5].copy()
+    g[2] = np.nan
+    t = ch.t[k:k + 5].copy()
+    t[3] = t[0]  # backwards
+    for a in (ref, al):
+        a.push(ImuBatch(t, g, ch.accel[k:k + 5]))
+    now = al.solution_now()
+    assert now.time_s == t[4] and np.isfinite(now.c_b_n).all()
+    want = ref.solution(latest=True)
+    assert (np.abs(rotvec_from_dcm(now.c_b_n @ want.c_b_n.T)) <= 3.0 * want.attitude_sigma_rad).all()
+    al.flush()
+    assert al.counters == ref.counters and ang(al.solution().c_b_n, ref.solution().c_b_n) == 0.0
