@@ -93,6 +93,7 @@ class Gateway:
         self.sel_quiet = selectors.DefaultSelector()
         self._next_input_poll = 0.0
         self._listening = False
+        self._core_waiting = False  # samples pushed into the aligner but not processed yet
         hb = lambda: self.vehicle.stream(self.ml.MAVLINK_MSG_ID_HEARTBEAT, self.vehicle_state())[0]  # noqa: E731
         self.inputs = Inputs(imu_specs if imu_specs is not None else s.imu, self.config, (self.packer, signing, tap, tap, hb),
                              self.sel, (self.sel, self.sel_quiet), self.report, lambda: self.settings.imu_timeout_s)
@@ -149,9 +150,12 @@ class Gateway:
             g.link.send(data)
 
     def solution(self):
-        self.flush_input()
+        """The solution carried to the newest sample, for an output now: the samples waiting are
+        pushed but not processed (Aligner.solution_now), so no epoch work (filters, phase
+        changes and their recomputes) holds the output up; it runs right after the output."""
+        self._push_input()
         if self._sol is None:
-            self._sol = self.aligner.solution(latest=True)
+            self._sol = self.aligner.solution_now()
         return self._sol
 
     def _inputs_view(self) -> list:
@@ -263,20 +267,36 @@ class Gateway:
                 self.flush_input()
         return fresh
 
-    def flush_input(self) -> None:
-        """Push the samples received so far into the aligner (before any output uses it)."""
+    def _push_input(self) -> None:
+        """Hand the samples received so far to the aligner (not processed yet)."""
         b = self.inputs.take()
         if b is None:
             return
+        self._sol = None
         try:
             self.aligner.push(b)
-            self.aligner.flush()  # do the core's work now, off the latency-critical path
-        except Exception as e:  # never expected; if the core fails, start clean rather than stop
-            self.core_errors += 1
-            self.report("ERROR", f"internal error in the alignment: {type(e).__name__}: {e}", limit=False)
-            self.restart_alignment("internal error")
+            self._core_waiting = True
+        except Exception as e:
+            self._core_failed(e)
+
+    def flush_input(self) -> None:
+        """Push the samples received so far into the aligner and do the core's work for them."""
+        self._push_input()
+        if not self._core_waiting:
+            return
+        self._core_waiting = False
+        try:
+            self.aligner.flush()
+        except Exception as e:
+            self._core_failed(e)
         self._sol = None
         self._handle_core_events()
+
+    def _core_failed(self, e: Exception) -> None:
+        # never expected; if the core fails, start clean rather than stop
+        self.core_errors += 1
+        self.report("ERROR", f"internal error in the alignment: {type(e).__name__}: {e}", limit=False)
+        self.restart_alignment("internal error")
 
     def _read_gcs(self, i: int) -> None:
         g = self.gcs[i]
@@ -375,6 +395,8 @@ class Gateway:
             for i in inp.fd_sources:
                 fresh |= self._fed(inp.read_source(i))
         self._emit_due(now, fresh)
+        if self._core_waiting:  # what the outputs pushed: processed now that they are out
+            self.flush_input()
         # the core's work for the samples so far is done once, on entering the listen window
         # (off the latency path); the few samples in the window go in with the output itself
         soon = sched.attitude_soon(now)
