@@ -8,8 +8,12 @@
    IMU-to-ATTITUDE_QUATERNION latency p50/p99 (from the sample leaving the sender to the
    attitude that includes it arriving at the listener; the attitude's ``time_boot_ms`` is the
    sample's sensor time), gateway CPU % of one core, CPU per message.
-2. The same 1 kHz stream through MAVProxy forwarding it (``--master udpin --out udpout``):
-   messages lost and CPU per message, for comparison.
+2. The same 1 kHz stream through MAVProxy forwarding it (``--master udpin --out udpout``) and,
+   when ``mavlink-routerd`` is on PATH, through mavlink-router (C++): messages lost and CPU per
+   message, printed beside the gateway's with the ratios.
+   ``--soak S`` instead runs one 1 kHz stream of S s (600 for ten minutes) whose alignment
+   completes half-way: latency p50/p99/p99.9, the worst 30 s windows, the latency at completion.
+   ``--flood HZ`` adds the double flood of :mod:`.flood`.
 3. A decoder fuzz: ``--fuzz N`` hostile inputs (default 1,000,000) through every input path of
    a real Gateway (IMU and ground-station decoders, HIGHRES_IMU decoding into the aligner,
    parameter and command handling), in two worker processes: with atheris (coverage-guided
@@ -44,6 +48,11 @@ def add_arguments(p):
     p.add_argument("--fuzz-workers", type=int, default=2)
     p.add_argument("--fuzz-engine", choices=("auto", "atheris", "hypothesis"), default="auto",
                    help="auto: atheris (coverage-guided) if installed, else hypothesis")
+    p.add_argument("--soak", type=float, default=0.0, metavar="S",
+                   help="instead: a 1 kHz soak of S s (600: ten minutes) whose alignment completes half-way; "
+                        "latency p50/p99/p99.9, the worst 30 s window, the latency at completion")
+    p.add_argument("--flood", type=float, default=0.0, metavar="HZ",
+                   help="also: HZ random datagrams/s at the IMU port and at a GCS udpin port at once (20000)")
     p.add_argument("--json", metavar="OUT.json", help="write the figures as JSON")
 
 
@@ -128,7 +137,7 @@ def _stream(addr, frames, heartbeat, rate_hz, lead_s=0.5):
 
 
 # ---------------------------------------------------------------------------------- gateway run
-def bench_gateway(rate_hz: float, duration_s: float, workdir: Path) -> dict:
+def bench_gateway(rate_hz: float, duration_s: float, workdir: Path, align_s: float = 900.0) -> dict:
     from ...config import Config
     from ...gateway.mavlink.client import MavlinkClient
     from ..harness import GatewayProcess
@@ -137,7 +146,7 @@ def bench_gateway(rate_hz: float, duration_s: float, workdir: Path) -> dict:
     # the attitude exists once the core has 10 s of data: measure from 1 s after it appears
     sc, t, frames, hb = make_frames(rate_hz, duration_s + WARMUP_S)
     cfg = Config()
-    cfg.align = align_config_for(sc.replace(duration_s=900.0))
+    cfg.align = align_config_for(sc.replace(duration_s=align_s))
     cfg_path = workdir / f"gw_{int(rate_hz)}.toml"
     cfg.save(cfg_path)
     lis = MavlinkClient("udpin:127.0.0.1:0")
@@ -184,6 +193,12 @@ def bench_gateway(rate_hz: float, duration_s: float, workdir: Path) -> dict:
     lat = lat[np.isfinite(lat)]
     wall = w1 - w0
     taken = int(src.get("samples", 0))
+    # the worst 30 s window, and the attitudes within 1 s of the alignment's completion (sensor time)
+    rk = recv[ok][np.isfinite(recv[ok] - st[k[ok]])]
+    windows = [float(lat[(rk >= a) & (rk < a + 30.0)].max()) for a in np.arange(w0, w1, 30.0)
+               if ((rk >= a) & (rk < a + 30.0)).any()]
+    ts = tms[ok][np.isfinite(recv[ok] - st[k[ok]])] * 1e-3 - t[0]
+    at_done = lat[np.abs(ts - align_s) <= 1.0]
     in_window = int(((st >= w0) & (st <= w1)).sum())
     return {
         "rate_hz": rate_hz, "duration_s": duration_s, "sent": sent, "taken_by_gateway": taken,
@@ -194,6 +209,10 @@ def bench_gateway(rate_hz: float, duration_s: float, workdir: Path) -> dict:
         "latency_ms_p50": float(np.percentile(lat, 50)) if lat.size else None,
         "latency_ms_p99": float(np.percentile(lat, 99)) if lat.size else None,
         "latency_ms_max": float(lat.max()) if lat.size else None,
+        "latency_ms_p999": float(np.percentile(lat, 99.9)) if lat.size else None,
+        "latency_ms_max_per_30s": windows,
+        "latency_ms_max_at_completion": float(at_done.max()) if at_done.size else None,
+        "phase_end": summary.get("solution", {}).get("phase"),
         "gateway_cpu_percent": 100.0 * (cpu1 - cpu0) / wall,
         "cpu_us_per_message": 1e6 * (cpu1 - cpu0) / max(in_window, 1),
     }
@@ -209,12 +228,38 @@ def find_mavproxy():
 
 
 def bench_mavproxy(rate_hz: float, duration_s: float, workdir: Path) -> dict:
-    from ...gateway.mavlink.client import MavlinkClient
-    from ..harness import stop_process
-
     exe = find_mavproxy()
     if exe is None:
         return {"skipped": "mavproxy.py not installed (pip install --no-deps mavproxy pyserial defusedxml pynmeagps)"}
+    home = workdir / "mavproxy_home"
+    home.mkdir(exist_ok=True)
+    return bench_forwarder(
+        lambda port, out: [sys.executable, exe, f"--master=udpin:127.0.0.1:{port}", f"--out=udpout:127.0.0.1:{out}",
+                           "--non-interactive", "--no-state", "--nowait"],
+        rate_hz, duration_s, cwd=home, env=dict(os.environ, HOME=str(home)))
+
+
+ROUTER_MISSING = ("mavlink-routerd not on PATH (Debian has no mavlink-router package: `apt-cache policy "
+                  "mavlink-router` shows no candidate; build it from github.com/mavlink-router/mavlink-router)")
+
+
+def bench_router(rate_hz: float, duration_s: float, workdir: Path) -> dict:
+    """mavlink-router (C++) forwarding the same stream: UDP server endpoint in, UDP client out."""
+    exe = shutil.which("mavlink-routerd")
+    if exe is None:
+        return {"skipped": ROUTER_MISSING}
+    conf = workdir / "router.conf"
+    conf.write_text("[General]\nTcpServerPort = 0\nReportStats = false\n")
+    return bench_forwarder(lambda port, out: [exe, "-c", str(conf), "-e", f"127.0.0.1:{out}", f"127.0.0.1:{port}"],
+                           rate_hz, duration_s, cwd=workdir)
+
+
+def bench_forwarder(command, rate_hz: float, duration_s: float, cwd=None, env=None) -> dict:
+    """A MAVLink forwarder (``command(in_port, out_port)``) between the 1 kHz sender and a listener:
+    messages lost and the forwarder's CPU per message."""
+    from ...gateway.mavlink.client import MavlinkClient
+    from ..harness import stop_process
+
     _, _, frames, hb = make_frames(rate_hz, duration_s)
     lis = MavlinkClient("udpin:127.0.0.1:0")
     import socket
@@ -223,13 +268,8 @@ def bench_mavproxy(rate_hz: float, duration_s: float, workdir: Path) -> dict:
     s.bind(("127.0.0.1", 0))
     port = s.getsockname()[1]
     s.close()
-    home = workdir / "mavproxy_home"
-    home.mkdir(exist_ok=True)
-    env = dict(os.environ, HOME=str(home))
-    mp_proc = subprocess.Popen([sys.executable, exe, f"--master=udpin:127.0.0.1:{port}",
-                                f"--out=udpout:{lis.address.split(':', 1)[1]}", "--non-interactive", "--no-state",
-                                "--nowait"], cwd=str(home), env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                               stdin=subprocess.DEVNULL)
+    proc = subprocess.Popen(command(port, int(lis.address.rsplit(":", 1)[1])), cwd=None if cwd is None else str(cwd),
+                            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, stdin=subprocess.DEVNULL)
     try:
         end = time.monotonic() + 30
         while time.monotonic() < end and not any(int(ln.split()[1].rsplit(":", 1)[1], 16) == port
@@ -240,15 +280,15 @@ def bench_mavproxy(rate_hz: float, duration_s: float, workdir: Path) -> dict:
         pc = time.perf_counter
         while pc() < t0:
             lis.poll(0.01)
-        cpu0, w0 = cpu_seconds(mp_proc.pid), pc()
+        cpu0, w0 = cpu_seconds(proc.pid), pc()
         while sender.is_alive() and pc() < t0 + duration_s + 30:
             lis.poll(0.05)
-        cpu1, w1 = cpu_seconds(mp_proc.pid), pc()
+        cpu1, w1 = cpu_seconds(proc.pid), pc()
         lis.run_for(1.0)
         sender.join(5)
         drops = udp_drops(port)
     finally:
-        stop_process(mp_proc)
+        stop_process(proc)
         lis.close()
     got = lis.counts.get("HIGHRES_IMU", 0)
     sent = len(frames)
@@ -260,6 +300,19 @@ def bench_mavproxy(rate_hz: float, duration_s: float, workdir: Path) -> dict:
 def run_bench(args) -> dict:
     rates = [float(x) for x in args.rates.split(",") if x]
     out = {"machine": {"cpus": os.cpu_count(), "load_avg_start": os.getloadavg()}, "gateway": [], "ok": True}
+    if args.soak:
+        with tempfile.TemporaryDirectory(prefix="rocketalign-soak-") as tmp:
+            # the alignment completes half-way (sensor time from the first sample)
+            print(f"soak: HIGHRES_IMU at 1000 Hz for {args.soak:g} s, alignment completes at "
+                  f"{WARMUP_S + args.soak / 2:g} s ...", flush=True)
+            res = bench_gateway(1000.0, args.soak, Path(tmp), align_s=WARMUP_S + args.soak / 2)
+            out["soak"] = res
+            print("  " + format_gateway(res), flush=True)
+            print(f"  latency p99.9 {res['latency_ms_p999']:.2f} ms; worst 30 s windows "
+                  f"{', '.join(f'{x:.1f}' for x in res['latency_ms_max_per_30s'])} ms; at completion "
+                  f"{res['latency_ms_max_at_completion']} ms; phase at the end: {res['phase_end']}", flush=True)
+        out["machine"]["load_avg_end"] = os.getloadavg()
+        return out
     with tempfile.TemporaryDirectory(prefix="rocketalign-bench-") as tmp:
         work = Path(tmp)
         for r in rates:
@@ -269,13 +322,23 @@ def run_bench(args) -> dict:
             print("  " + format_gateway(res), flush=True)
         if args.mavproxy != "off":
             print(f"MAVProxy forwarding {rates[0]:g} Hz for {args.duration:g} s ...", flush=True)
-            res = bench_mavproxy(rates[0], args.duration, work)
-            out["mavproxy"] = res
-            print("  " + json.dumps(res), flush=True)
-            g1 = out["gateway"][0]
-            if "cpu_us_per_message" in res:
-                print(f"  CPU per message: gateway {g1['cpu_us_per_message']:.1f} µs (decode + align + outputs), "
-                      f"MAVProxy {res['cpu_us_per_message']:.1f} µs (decode + forward)", flush=True)
+            out["mavproxy"] = bench_mavproxy(rates[0], args.duration, work)
+            print("  " + json.dumps(out["mavproxy"]), flush=True)
+            print(f"mavlink-router forwarding {rates[0]:g} Hz for {args.duration:g} s ...", flush=True)
+            out["mavlink_router"] = bench_router(rates[0], args.duration, work)
+            print("  " + json.dumps(out["mavlink_router"]), flush=True)
+            print("  " + format_comparison(out), flush=True)
+    if args.flood:
+        from .flood import run_flood
+
+        print(f"double flood: {args.flood:g} random datagrams/s at the IMU port and at a GCS udpin port, "
+              f"1 kHz IMU ...", flush=True)
+        res = run_flood(flood_hz=args.flood, flood_s=max(args.duration, 5.0))
+        out["flood"] = res
+        print(f"  attitude at the GCS {res['attitude_hz_mean']:.1f}/s (worst second {res['attitude_hz_worst_second']}), "
+              f"IMU lost {res['imu_lost']} of {res['imu_sent']}, restarts {res['restarts']}, "
+              f"gateway CPU {res['gateway_cpu_percent']:.0f}%, dropped unread at the GCS port "
+              f"{res['gcs_link'].get('over_budget_dropped')}", flush=True)
     if args.fuzz:
         print(f"fuzz: {args.fuzz} inputs ({args.fuzz_engine}) in {args.fuzz_workers} processes ...", flush=True)
         from .fuzz import bench_fuzz
@@ -287,6 +350,19 @@ def run_bench(args) -> dict:
         out["ok"] &= not res["errors"]
     out["machine"]["load_avg_end"] = os.getloadavg()
     return out
+
+
+def format_comparison(out: dict) -> str:
+    """CPU per message at the first rate, from one run: gateway, MAVProxy, mavlink-router, and ratios."""
+    g = out["gateway"][0]["cpu_us_per_message"]
+    parts = [f"CPU per message at {out['gateway'][0]['rate_hz']:g} Hz: gateway {g:.1f} µs (decode + align + outputs)"]
+    for key, name in (("mavproxy", "MAVProxy"), ("mavlink_router", "mavlink-router")):
+        r = out.get(key, {})
+        if "cpu_us_per_message" in r:
+            parts.append(f"{name} {r['cpu_us_per_message']:.1f} µs (gateway/{name} = {g / r['cpu_us_per_message']:.2f})")
+        else:
+            parts.append(f"{name} skipped: {r.get('skipped', 'not run')}")
+    return "; ".join(parts)
 
 
 def format_gateway(r: dict) -> str:
