@@ -33,7 +33,7 @@ from .mavlink.vehicle import InputView, Vehicle, VehicleState
 from .streams import OutputSchedule
 
 SERVICE_S = 0.05
-PUSH_MAX_AGE_S = 0.02
+PUSH_MAX_AGE_S = 0.05
 INPUT_POLL_S = 0.02  # at most the attitude period: the listen window reads the IMUs anyway
 SEVERITY = {"EMERGENCY": 0, "ALERT": 1, "CRITICAL": 2, "ERROR": 3, "WARNING": 4, "NOTICE": 5, "INFO": 6, "DEBUG": 7}
 MAX_DATAGRAM = 1400
@@ -92,7 +92,6 @@ class Gateway:
         self.sel = selectors.DefaultSelector()
         self.sel_quiet = selectors.DefaultSelector()
         self._next_input_poll = 0.0
-        self._listening = False
         self._core_waiting = False  # samples pushed into the aligner but not processed yet
         hb = lambda: self.vehicle.stream(self.ml.MAVLINK_MSG_ID_HEARTBEAT, self.vehicle_state())[0]  # noqa: E731
         self.inputs = Inputs(imu_specs if imu_specs is not None else s.imu, self.config, (self.packer, signing, tap, tap, hb),
@@ -397,12 +396,11 @@ class Gateway:
         self._emit_due(now, fresh)
         if self._core_waiting:  # what the outputs pushed: processed now that they are out
             self.flush_input()
-        # the core's work for the samples so far is done once, on entering the listen window
-        # (off the latency path); the few samples in the window go in with the output itself
-        soon = sched.attitude_soon(now)
-        if inp.pending and (now - inp.pending_since >= PUSH_MAX_AGE_S or (soon and not self._listening)):
+        # samples wait for the next output (which carries the attitude over them without the
+        # core's work, and has that work done right after it): one push per output. Without
+        # outputs they go in at PUSH_MAX_AGE_S, never just before an attitude is due.
+        if inp.pending and now - inp.pending_since >= PUSH_MAX_AGE_S and not sched.attitude_soon(now):
             self.flush_input()
-        self._listening = soon
         if now >= self._next_service:
             self._service(now)
 
