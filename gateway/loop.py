@@ -34,7 +34,11 @@ from .streams import OutputSchedule
 
 SERVICE_S = 0.05
 PUSH_MAX_AGE_S = 0.05
-INPUT_POLL_S = 0.02  # at most the attitude period: the listen window reads the IMUs anyway
+# the core processes what the outputs pushed once this many samples wait (its cost is mostly per
+# call); below the aligner's inbox size, so that an output's push never triggers the work itself
+CORE_BATCH_SAMPLES = 64
+CORE_BATCH_MAX_S = 0.1  # ... or once the oldest of them waited this long (one epoch at 10 Hz)
+INPUT_POLL_S = 0.02  # between listen windows; with the attitude at >= 50 Hz the windows do all the reading
 SEVERITY = {"EMERGENCY": 0, "ALERT": 1, "CRITICAL": 2, "ERROR": 3, "WARNING": 4, "NOTICE": 5, "INFO": 6, "DEBUG": 7}
 MAX_DATAGRAM = 1400
 # Work on a ground-station link is bounded (a flood must not starve the IMU and the outputs):
@@ -92,7 +96,8 @@ class Gateway:
         self.sel = selectors.DefaultSelector()
         self.sel_quiet = selectors.DefaultSelector()
         self._next_input_poll = 0.0
-        self._core_waiting = False  # samples pushed into the aligner but not processed yet
+        self._core_waiting = 0  # samples pushed into the aligner but not processed yet
+        self._core_waiting_since = 0.0
         hb = lambda: self.vehicle.stream(self.ml.MAVLINK_MSG_ID_HEARTBEAT, self.vehicle_state())[0]  # noqa: E731
         self.inputs = Inputs(imu_specs if imu_specs is not None else s.imu, self.config, (self.packer, signing, tap, tap, hb),
                              self.sel, (self.sel, self.sel_quiet), self.report, lambda: self.settings.imu_timeout_s)
@@ -165,8 +170,9 @@ class Gateway:
     def vehicle_state(self) -> VehicleState:
         """What the vehicle may read now (see VehicleState)."""
         inp = self.inputs
+        sol = self.solution()  # (phase and counters from it: reading the aligner's would process)
         return VehicleState(
-            phase=self.aligner.phase, core=self.aligner.counters, ever_had_samples=inp.ever_had_samples,
+            phase=sol.phase, core=sol.counters, ever_had_samples=inp.ever_had_samples,
             input_fresh=inp.fresh(), params_pending=self.params_pending, signing=self.signing is not None,
             settings=self.settings, params=self.pending, mounting=self.mounting, last_gyro=inp.last_gyro,
             active=inp.active, intervals=self.schedule.intervals, start_ns=self.start_ns, solution=self.solution,
@@ -273,8 +279,10 @@ class Gateway:
             return
         self._sol = None
         try:
+            if not self._core_waiting:
+                self._core_waiting_since = time.monotonic()
             self.aligner.push(b)
-            self._core_waiting = True
+            self._core_waiting += len(b)
         except Exception as e:
             self._core_failed(e)
 
@@ -283,7 +291,7 @@ class Gateway:
         self._push_input()
         if not self._core_waiting:
             return
-        self._core_waiting = False
+        self._core_waiting = 0
         try:
             self.aligner.flush()
         except Exception as e:
@@ -389,13 +397,16 @@ class Gateway:
         for i in gcs_ready:  # the IMU first: a ground station's traffic never delays a sample
             self._read_gcs(i)
         now = time.monotonic()
-        if not listen and now >= self._next_input_poll:
+        if listen:  # the IMU sockets are watched (and read) now: the next poll can wait
+            self._next_input_poll = now + INPUT_POLL_S
+        elif now >= self._next_input_poll:
             self._next_input_poll = now + INPUT_POLL_S
             for i in inp.fd_sources:
                 fresh |= self._fed(inp.read_source(i))
         self._emit_due(now, fresh)
-        if self._core_waiting:  # what the outputs pushed: processed now that they are out
-            self.flush_input()
+        if self._core_waiting and (self._core_waiting >= CORE_BATCH_SAMPLES
+                                   or now - self._core_waiting_since >= CORE_BATCH_MAX_S):
+            self.flush_input()  # what the outputs pushed, now that they are out
         # samples wait for the next output (which carries the attitude over them without the
         # core's work, and has that work done right after it): one push per output. Without
         # outputs they go in at PUSH_MAX_AGE_S, never just before an attitude is due.
