@@ -33,11 +33,7 @@ from .mavlink.vehicle import InputView, Vehicle, VehicleState
 from .streams import OutputSchedule
 
 SERVICE_S = 0.05
-PUSH_MAX_AGE_S = 0.05
-# the core processes what the outputs pushed once this many samples wait (its cost is mostly per
-# call); below the aligner's inbox size, so that an output's push never triggers the work itself
-CORE_BATCH_SAMPLES = 64
-CORE_BATCH_MAX_S = 0.1  # ... or once the oldest of them waited this long (one epoch at 10 Hz)
+PUSH_MAX_AGE_S = 0.02
 INPUT_POLL_S = 0.02  # between listen windows; with the attitude at >= 50 Hz the windows do all the reading
 SEVERITY = {"EMERGENCY": 0, "ALERT": 1, "CRITICAL": 2, "ERROR": 3, "WARNING": 4, "NOTICE": 5, "INFO": 6, "DEBUG": 7}
 MAX_DATAGRAM = 1400
@@ -96,8 +92,8 @@ class Gateway:
         self.sel = selectors.DefaultSelector()
         self.sel_quiet = selectors.DefaultSelector()
         self._next_input_poll = 0.0
+        self._listening = False
         self._core_waiting = 0  # samples pushed into the aligner but not processed yet
-        self._core_waiting_since = 0.0
         hb = lambda: self.vehicle.stream(self.ml.MAVLINK_MSG_ID_HEARTBEAT, self.vehicle_state())[0]  # noqa: E731
         self.inputs = Inputs(imu_specs if imu_specs is not None else s.imu, self.config, (self.packer, signing, tap, tap, hb),
                              self.sel, (self.sel, self.sel_quiet), self.report, lambda: self.settings.imu_timeout_s)
@@ -279,8 +275,6 @@ class Gateway:
             return
         self._sol = None
         try:
-            if not self._core_waiting:
-                self._core_waiting_since = time.monotonic()
             self.aligner.push(b)
             self._core_waiting += len(b)
         except Exception as e:
@@ -404,14 +398,16 @@ class Gateway:
             for i in inp.fd_sources:
                 fresh |= self._fed(inp.read_source(i))
         self._emit_due(now, fresh)
-        if self._core_waiting and (self._core_waiting >= CORE_BATCH_SAMPLES
-                                   or now - self._core_waiting_since >= CORE_BATCH_MAX_S):
+        if self._core_waiting:
             self.flush_input()  # what the outputs pushed, now that they are out
-        # samples wait for the next output (which carries the attitude over them without the
-        # core's work, and has that work done right after it): one push per output. Without
-        # outputs they go in at PUSH_MAX_AGE_S, never just before an attitude is due.
-        if inp.pending and now - inp.pending_since >= PUSH_MAX_AGE_S and not sched.attitude_soon(now):
+        # the core's work for the samples so far is done on entering the listen window, before
+        # the output is due (so the output is the core's own solution); the few samples of the
+        # window go in with the output, carried without the core's work (solution_now), and are
+        # processed right after it. Without outputs samples go in at PUSH_MAX_AGE_S.
+        soon = sched.attitude_soon(now)
+        if inp.pending and (now - inp.pending_since >= PUSH_MAX_AGE_S or (soon and not self._listening)):
             self.flush_input()
+        self._listening = soon
         if now >= self._next_service:
             self._service(now)
 
