@@ -576,7 +576,9 @@ class Aligner:
         self._inbox, self._inbox_n = [], 0  # hidden from this call's flush, kept for the next
         try:
             self._pend_t, self._pend_g = np.concatenate([pend_t, t]), np.concatenate([pend_g, g])
-            return self.solution(latest=True)
+            sol = self.solution(latest=True)
+            sol.counters["samples_in"] -= n  # (the counters, like the estimates, as processed so far)
+            return sol
         finally:
             self._pend_t, self._pend_g = pend_t, pend_g
             self._inbox, self._inbox_n = box, n

@@ -261,6 +261,7 @@ def test_solution_now_carries_without_processing_and_leaves_the_samples_waiting(
         assert al._counters["epochs"] == epochs and al._inbox_n == 7  # nothing processed
         want = ref.solution(latest=True)
         assert now.time_s == want.time_s == ch.t[k + 6]
+        assert now.counters["samples_in"] == want.counters["samples_in"] - 7  # counted as processed
         d = ang(now.c_b_n, want.c_b_n)
         if ref._counters["epochs"] == epochs:
             assert d < math.radians(0.01 / 3600)
