@@ -32,9 +32,15 @@ from .streams import OutputSchedule
 
 SERVICE_S = 0.05
 PUSH_MAX_AGE_S = 0.02
-INPUT_POLL_S = 0.01
+INPUT_POLL_S = 0.02  # between listen windows; with the attitude at >= 50 Hz the windows do all the reading
 SEVERITY = {"EMERGENCY": 0, "ALERT": 1, "CRITICAL": 2, "ERROR": 3, "WARNING": 4, "NOTICE": 5, "INFO": 6, "DEBUG": 7}
 MAX_DATAGRAM = 1400
+# Work on a ground-station link is bounded (a flood must not starve the IMU and the outputs):
+# at most this many datagrams per second are decoded, in bursts up to GCS_BURST; what waits
+# beyond that is dropped unread and counted (the link's over_budget_dropped). A ground station
+# sends tens of messages a second, a parameter download a few hundred.
+GCS_DATAGRAMS_PER_S = 2000.0
+GCS_BURST = 256.0
 
 
 @dataclass
@@ -46,6 +52,8 @@ class GcsLink:
     rejected: dict = field(default_factory=dict)
     streams: Optional[StreamDecoders] = None
     reported_rejected: int = 0
+    tokens: float = GCS_BURST  # datagrams it may still decode now (refilled GCS_DATAGRAMS_PER_S)
+    tokens_t: float = 0.0
 
 
 class Gateway:
@@ -82,7 +90,10 @@ class Gateway:
         self.sel = selectors.DefaultSelector()
         self.sel_quiet = selectors.DefaultSelector()
         self._next_input_poll = 0.0
-        self.inputs = Inputs(imu_specs if imu_specs is not None else s.imu, self.config, (self.packer, signing, tap, tap),
+        self._listening = False
+        self._core_waiting = 0  # samples pushed into the aligner but not processed yet
+        hb = lambda: self.vehicle.stream(self.ml.MAVLINK_MSG_ID_HEARTBEAT, self.vehicle_state())[0]  # noqa: E731
+        self.inputs = Inputs(imu_specs if imu_specs is not None else s.imu, self.config, (self.packer, signing, tap, tap, hb),
                              self.sel, (self.sel, self.sel_quiet), self.report, lambda: self.settings.imu_timeout_s)
         self.gcs = []
         for i, spec in enumerate(gcs_specs if gcs_specs is not None else s.gcs):
@@ -137,9 +148,12 @@ class Gateway:
             g.link.send(data)
 
     def solution(self):
-        self.flush_input()
+        """The solution carried to the newest sample, for an output now: the samples waiting are
+        pushed but not processed (Aligner.solution_now), so no epoch work (filters, phase
+        changes and their recomputes) holds the output up; it runs right after the output."""
+        self._push_input()
         if self._sol is None:
-            self._sol = self.aligner.solution(latest=True)
+            self._sol = self.aligner.solution_now()
         return self._sol
 
     def _inputs_view(self) -> list:
@@ -150,8 +164,9 @@ class Gateway:
     def vehicle_state(self) -> VehicleState:
         """What the vehicle may read now (see VehicleState)."""
         inp = self.inputs
+        sol = self.solution()  # (phase and counters from it: reading the aligner's would process)
         return VehicleState(
-            phase=self.aligner.phase, core=self.aligner.counters, ever_had_samples=inp.ever_had_samples,
+            phase=sol.phase, core=sol.counters, ever_had_samples=inp.ever_had_samples,
             input_fresh=inp.fresh(), params_pending=self.params_pending, signing=self.signing is not None,
             settings=self.settings, params=self.pending, mounting=self.mounting,
             site=(self.config.align.lat_deg, self.config.align.lon_deg, self.config.align.height_m), last_gyro=inp.last_gyro,
@@ -261,24 +276,51 @@ class Gateway:
                 self.flush_input()
         return fresh
 
-    def flush_input(self) -> None:
-        """Push the samples received so far into the aligner (before any output uses it)."""
+    def _push_input(self) -> None:
+        """Hand the samples received so far to the aligner (not processed yet)."""
         b = self.inputs.take()
         if b is None:
             return
+        self._sol = None
         try:
             self.aligner.push(b)
-            self.aligner.flush()  # do the core's work now, off the latency-critical path
-        except Exception as e:  # never expected; if the core fails, start clean rather than stop
-            self.core_errors += 1
-            self.report("ERROR", f"internal error in the alignment: {type(e).__name__}: {e}", limit=False)
-            self.restart_alignment("internal error")
+            self._core_waiting += len(b)
+        except Exception as e:
+            self._core_failed(e)
+
+    def flush_input(self) -> None:
+        """Push the samples received so far into the aligner and do the core's work for them."""
+        self._push_input()
+        if not self._core_waiting:
+            return
+        self._core_waiting = 0
+        try:
+            self.aligner.flush()
+        except Exception as e:
+            self._core_failed(e)
         self._sol = None
         self._handle_core_events()
 
+    def _core_failed(self, e: Exception) -> None:
+        # never expected; if the core fails, start clean rather than stop
+        self.core_errors += 1
+        self.report("ERROR", f"internal error in the alignment: {type(e).__name__}: {e}", limit=False)
+        self.restart_alignment("internal error")
+
     def _read_gcs(self, i: int) -> None:
         g = self.gcs[i]
-        self._handle_gcs(g.streams.read(g.link))
+        link = g.link
+        if hasattr(link, "recv_budget"):  # a datagram link: bounded work, the excess dropped unread
+            now = time.monotonic()
+            g.tokens = min(GCS_BURST, g.tokens + (now - g.tokens_t) * GCS_DATAGRAMS_PER_S)
+            g.tokens_t = now
+            link.recv_budget = int(g.tokens)
+            before = link.counters["chunks_in"]
+            msgs = g.streams.read(link)
+            g.tokens -= link.counters["chunks_in"] - before
+        else:
+            msgs = g.streams.read(link)
+        self._handle_gcs(msgs)
         n = g.counters["signing_rejected"] + g.counters["mavlink1"] + g.counters["unknown_ids"]
         if n > g.reported_rejected:
             kinds = ", ".join(f"{k} {v}" for k, v in sorted(g.rejected.items()))
@@ -347,22 +389,35 @@ class Gateway:
         if not listen:  # wake for the next input poll, or when it is time to listen
             t = min(t, max(self._next_input_poll - now, 0.0), max(sched.listen_at() - now, 0.0))
         fresh = False
+        gcs_ready = []
         for key, _ in (self.sel if listen else self.sel_quiet).select(t):
             kind, i = key.data
             if kind == "src":
                 fresh |= self._fed(inp.read_source(i))
             elif kind == "gcs":
-                self._read_gcs(i)
+                gcs_ready.append(i)
             else:
                 fresh |= self._fed(inp.drain_pump())
+        for i in gcs_ready:  # the IMU first: a ground station's traffic never delays a sample
+            self._read_gcs(i)
         now = time.monotonic()
-        if not listen and now >= self._next_input_poll:
+        if listen:  # the IMU sockets are watched (and read) now: the next poll can wait
+            self._next_input_poll = now + INPUT_POLL_S
+        elif now >= self._next_input_poll:
             self._next_input_poll = now + INPUT_POLL_S
             for i in inp.fd_sources:
                 fresh |= self._fed(inp.read_source(i))
         self._emit_due(now, fresh)
-        if inp.pending and (now - inp.pending_since >= PUSH_MAX_AGE_S or sched.attitude_soon(now)):
+        if self._core_waiting:
+            self.flush_input()  # what the outputs pushed, now that they are out
+        # the core's work for the samples so far is done on entering the listen window, before
+        # the output is due (so the output is the core's own solution); the few samples of the
+        # window go in with the output, carried without the core's work (solution_now), and are
+        # processed right after it. Without outputs samples go in at PUSH_MAX_AGE_S.
+        soon = sched.attitude_soon(now)
+        if inp.pending and (now - inp.pending_since >= PUSH_MAX_AGE_S or (soon and not self._listening)):
             self.flush_input()
+        self._listening = soon
         if now >= self._next_service:
             self._service(now)
 
