@@ -62,6 +62,13 @@ class Scenario(SettingsMixin):
     t0_s: float = 0.0
 
     def validate(self) -> None:
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            # a NaN attitude or site would simulate NaN data that every check downstream reads as garbage
+            if f.type in ("float", "int") and (isinstance(v, bool) or not np.isfinite(float(v))):
+                raise ValueError(f"scenario.{f.name} must be a finite number, got {v!r}")
+        if self.sway_phase_rad is not None and (len(self.sway_phase_rad) != 3 or not np.all(np.isfinite(self.sway_phase_rad))):
+            raise ValueError(f"scenario.sway_phase_rad must be three finite numbers, got {self.sway_phase_rad!r}")
         for name in ("sway_amp_deg", "sway_period_s", "lever_arm_m", "gyro_drift_dph", "accel_bias_ug"):
             v = getattr(self, name)
             if len(v) != 3 or not np.all(np.isfinite(v)):

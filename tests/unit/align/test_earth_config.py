@@ -6,6 +6,7 @@ import pytest
 from rocketalign.align import earth
 from rocketalign.align.config import AlignConfig
 from rocketalign.config import Config
+from rocketalign.sim.scenario import Scenario
 
 
 def test_normal_gravity_reference_values():
@@ -42,6 +43,16 @@ def test_align_config_validation():
         AlignConfig(lat_deg=float("nan")).validate()
     with pytest.raises(ValueError, match="unknown"):
         AlignConfig.from_dict({"lat_deg": 10.0, "latitude": 3})
+
+
+def test_scenario_refuses_non_finite_values_naming_the_key():
+    Scenario().validate()
+    for key in ("yaw0_deg", "pitch0_deg", "roll0_deg", "lat_deg", "gravity_anomaly_ug"):
+        for bad in (float("nan"), float("inf")):
+            with pytest.raises(ValueError, match=f"scenario.{key} must be a finite number"):
+                Scenario.from_dict({key: bad})
+    with pytest.raises(ValueError, match="sway_phase_rad"):
+        Scenario(sway_phase_rad=(0.0, float("nan"), 0.0)).validate()
 
 
 def test_config_file_round_trip(tmp_path):

@@ -101,6 +101,7 @@ draw_seed = 3
     ("seed = 2\n", "unknown campaign keys"),
     ("seeds = 0\n", "at least 1"),
     ("[scenario]\nduration_s = -1.0\n", "duration_s must be positive"),
+    ("[sweep]\n\"scenario.yaw0_deg\" = [0.0, nan]\n", "yaw0_deg must be a finite number"),
     ("[sweep]\n\"scenario.yaw0_deg\" = []\n", "non-empty list"),
     ("[sweep]\n\"scenario.yaw0_deg\" = [\"north\"]\n", "expected a number"),
     ("[sweep]\n\"scenario.lat_deg\" = [10.0, 95.0]\n", "lat_deg"),
