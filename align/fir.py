@@ -23,6 +23,7 @@ heading floor in i_b0). The filter runs on 0.1 s velocity increments (10 Hz): at
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -79,7 +80,18 @@ def design_kaiser_lowpass(fs_hz: float, f_pass_hz: float, f_stop_hz: float, atte
     ----------
     The paper, eq. (10)-(14) (Kaiser window, beta and order from the attenuation and the
     transition width); scipy.signal.kaiserord and firwin, which implement them.
+
+    Notes
+    -----
+    The design costs ~40 ms (the attenuation check) and every aligner, and its recomputation,
+    asks for the same one: designs are cached on the (float) arguments and shared, so their
+    taps are read-only.
     """
+    return _design_cached(float(fs_hz), float(f_pass_hz), float(f_stop_hz), float(atten_db))
+
+
+@functools.lru_cache(maxsize=32)
+def _design_cached(fs_hz: float, f_pass_hz: float, f_stop_hz: float, atten_db: float) -> FirDesign:
     nyq = fs_hz / 2.0
     if not (0.0 < f_pass_hz < f_stop_hz < nyq):
         raise ValueError(f"need 0 < f_pass ({f_pass_hz}) < f_stop ({f_stop_hz}) < fs/2 ({nyq}) [Hz]")
@@ -92,9 +104,13 @@ def design_kaiser_lowpass(fs_hz: float, f_pass_hz: float, f_stop_hz: float, atte
         taps = signal.firwin(numtaps, cutoff, window=("kaiser", beta), fs=fs_hz)
         d = FirDesign(taps, fs_hz, f_pass_hz, f_stop_hz, atten_db, beta)
         if d.stopband_atten_db() >= atten_db:
+            taps.flags.writeable = False  # shared by every caller of the cache
             return d
         numtaps += 2
     raise RuntimeError("Kaiser design did not reach the requested attenuation")  # pragma: no cover
+
+
+design_kaiser_lowpass.cache_clear = _design_cached.cache_clear  # for benchmarks timing the design itself
 
 
 class StreamingFir:

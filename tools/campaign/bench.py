@@ -53,6 +53,7 @@ def cost(n: int = 3) -> dict:
         t3 = time.perf_counter()
         kinematics(data.t, sc, imu.phases)
         t4 = time.perf_counter()
+        design_kaiser_lowpass.cache_clear()  # the design itself (a run gets it from the cache)
         design_kaiser_lowpass(cfg.epoch_hz, cfg.fir_pass_hz, cfg.fir_stop_hz, cfg.fir_atten_db)
         t5 = time.perf_counter()
         simulate_and_align(sc, cfg, seed)
@@ -64,7 +65,7 @@ def cost(n: int = 3) -> dict:
         parts["fir_design"].append(t5 - t4)
         parts["row_total"].append(t6 - t5)
     out = {k: float(np.median(v)) for k, v in parts.items()}
-    # the row also recomputes the paper's drift-compensated i_b0 solution (a second FIR design)
+    # the row also recomputes the paper's drift-compensated i_b0 solution (its FIR design comes from the cache)
     out["row_extras"] = out["row_total"] - out["simulate"] - out["aligner_setup"] - out["align_push"]
     return out
 
@@ -108,9 +109,9 @@ def memory(work: Path, runs: int, duration: float) -> dict:
     import psutil
 
     f = work / "memory.toml"
-    # the FIR prefilter is off: its design costs ~45 ms per run today, 6x a 10 s run's work,
-    # and what is measured here is the driver, which does not depend on the runs' cost
-    f.write_text(_paper_toml(runs, duration, 'fir_frame = "off"\n'))
+    # the default pipeline (the FIR design, ~40 ms, is cached per worker process, no longer
+    # 5x a 10 s run's work); what is measured is the driver, which does not depend on the runs' cost
+    f.write_text(_paper_toml(runs, duration))
     exe = Path(sys.executable).parent / "rocketalign"
     cmd = [str(exe), "campaign", str(f), "--out", str(work / "memory"), "--no-progress"]
     t0 = time.perf_counter()
@@ -162,7 +163,7 @@ def run(args) -> dict:
 def _lines(name, r) -> str:
     if name == "cost":
         return ("run cost (900 s paper run, median of 3): simulate {simulate:.3f} s (kinematics {simulate_kinematics:.3f}), "
-                "aligner set-up {aligner_setup:.3f} s (one FIR design {fir_design:.3f} s), alignment {align_push:.3f} s, "
+                "aligner set-up {aligner_setup:.3f} s (one FIR design, uncached {fir_design:.3f} s), alignment {align_push:.3f} s, "
                 "row extras {row_extras:.3f} s; whole row {row_total:.3f} s").format(**r)
     if name == "scaling":
         a, b = r["workers_1"], r["workers_2"]

@@ -44,6 +44,16 @@ def test_kaiser_fir_meets_sway_attenuation_and_is_linear_phase():
     assert np.all(d40.response_db(sway_hz) <= -40.0) and d40.numtaps < d.numtaps
 
 
+def test_the_fir_design_is_cached_shared_read_only_and_the_same_as_a_fresh_one():
+    d = design_kaiser_lowpass(10.0, 0.01, 0.14, 60.0)
+    assert design_kaiser_lowpass(10, 0.01, 0.14, 60) is d  # int or float arguments: one design
+    with pytest.raises(ValueError):
+        d.taps[0] = 0.0  # shared by every aligner: nobody may change it
+    design_kaiser_lowpass.cache_clear()
+    fresh = design_kaiser_lowpass(10.0, 0.01, 0.14, 60.0)
+    assert fresh is not d and np.array_equal(fresh.taps, d.taps) and fresh.beta == d.beta
+
+
 def test_streaming_fir_is_block_size_independent_and_delays_by_design():
     d = design_kaiser_lowpass(10.0, 0.01, 0.14, 60.0)
     x = np.random.default_rng(0).normal(size=(3000, 3))
