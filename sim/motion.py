@@ -53,24 +53,30 @@ def sway_euler(t, sc: Scenario, phases):
 
 
 def body_rate_from_euler(e, ed, edd):
-    """omega_nb^b and its derivative for C_b^n = Rz(y) Rx(p) Ry(r); inputs (n, 3) [p, r, y]."""
+    """omega_nb^b and its derivative for C_b^n = Rz(y) Rx(p) Ry(r); inputs (n, 3) [p, r, y].
+
+    omega = y' a + p' b + r' e_y with a = Ry^T Rx^T e_z = (-sr cp, sp, cr cp) and
+    b = Ry^T e_x = (cr, 0, sr); omega' adds y' a' + p' b'. Written per component (the zero
+    and unit entries of a, b, e_y left out, the remaining terms summed in the same order as the
+    vector form, so the result is the same to the bit; tested) because the simulator calls it
+    on every sample.
+    """
     p, r = e[:, 0], e[:, 1]
     pd, rd, yd = ed[:, 0], ed[:, 1], ed[:, 2]
     pdd, rdd, ydd = edd[:, 0], edd[:, 1], edd[:, 2]
     sp, cp, sr, cr = np.sin(p), np.cos(p), np.sin(r), np.cos(r)
-    a = np.stack([-sr * cp, sp, cr * cp], -1)  # Ry^T Rx^T e_z
-    b = np.stack([cr, np.zeros_like(cr), sr], -1)  # Ry^T e_x
-    ey = np.array([0.0, 1.0, 0.0])
-    a_dot = np.stack([-cr * rd * cp + sr * sp * pd, cp * pd, -sr * rd * cp - cr * sp * pd], -1)
-    b_dot = np.stack([-sr * rd, np.zeros_like(rd), cr * rd], -1)
-    w = yd[:, None] * a + pd[:, None] * b + rd[:, None] * ey
-    w_dot = (
-        ydd[:, None] * a
-        + yd[:, None] * a_dot
-        + pdd[:, None] * b
-        + pd[:, None] * b_dot
-        + rdd[:, None] * ey
-    )
+    a0, a2 = -sr * cp, cr * cp
+    a_dot0 = -cr * rd * cp + sr * sp * pd
+    a_dot1 = cp * pd
+    a_dot2 = -sr * rd * cp - cr * sp * pd
+    w = np.empty(e.shape)
+    w[:, 0] = yd * a0 + pd * cr
+    w[:, 1] = yd * sp + rd
+    w[:, 2] = yd * a2 + pd * sr
+    w_dot = np.empty(e.shape)
+    w_dot[:, 0] = ydd * a0 + yd * a_dot0 + pdd * cr + pd * (-sr * rd)
+    w_dot[:, 1] = ydd * sp + yd * a_dot1 + rdd
+    w_dot[:, 2] = ydd * a2 + yd * a_dot2 + pdd * sr + pd * (cr * rd)
     return w, w_dot
 
 

@@ -19,6 +19,9 @@ from rocketalign.align.rotations import (
     quat_from_rotvec,
     quat_mul,
     quat_to_dcm,
+    rot_x,
+    rot_y,
+    rot_z,
     rotvec_from_dcm,
     rotvec_from_quat,
 )
@@ -46,6 +49,14 @@ def test_rotation_vector_exact_and_small_angle():
     assert np.allclose(quat_to_dcm(quat_from_rotvec(rv)), Rotation.from_rotvec(rv).as_matrix(), atol=1e-15)
     assert np.allclose(rotvec_from_quat(quat_from_rotvec(rv)), rv, atol=1e-15)
     assert np.allclose(rotvec_from_dcm(dcm_from_rotvec(rv[:2])), rv[:2], rtol=1e-9, atol=1e-16)
+
+
+def test_the_closed_form_dcm_is_the_product_of_the_elementary_rotations():
+    att = rng.uniform(-np.pi, np.pi, (2000, 3))
+    prod = rot_z(att[:, 2]) @ rot_x(att[:, 0]) @ rot_y(att[:, 1])
+    assert np.abs(dcm_from_euler(att) - prod).max() <= 4.5e-16  # 2 ulp of 1
+    assert dcm_from_euler(att.reshape(40, 50, 3)).shape == (40, 50, 3, 3)
+    assert np.array_equal(dcm_from_euler(att[7]), dcm_from_euler(att)[7])
 
 
 def test_psins_euler_convention():

@@ -10,7 +10,7 @@ from scipy.integrate import quad
 from rocketalign.align import coarse, earth
 from rocketalign.align.units import DPH, UG
 from rocketalign.sim.imu import SimulatedImu, simulate
-from rocketalign.sim.motion import kinematics
+from rocketalign.sim.motion import body_rate_from_euler, kinematics
 from rocketalign.sim.scenario import preset
 
 SC = preset("paper")
@@ -37,6 +37,22 @@ def test_angular_rate_against_finite_differences():
     # angular acceleration
     wd_fd = (kinematics(t + h, SC, PH).omega_ib_b - kinematics(t - h, SC, PH).omega_ib_b) / (2 * h)
     assert np.allclose(wd_fd, kin.omega_ib_b_dot, atol=1e-10)
+
+
+def test_body_rate_per_component_is_the_vector_form_to_the_bit():
+    rng = np.random.default_rng(5)
+    e, ed, edd = rng.uniform(-3, 3, (500, 3)), rng.normal(size=(500, 3)), rng.normal(size=(500, 3))
+    p, r, pd, rd, yd = e[:, 0], e[:, 1], ed[:, 0], ed[:, 1], ed[:, 2]
+    sp, cp, sr, cr = np.sin(p), np.cos(p), np.sin(r), np.cos(r)
+    a = np.stack([-sr * cp, sp, cr * cp], -1)  # Ry^T Rx^T e_z
+    b = np.stack([cr, np.zeros_like(cr), sr], -1)  # Ry^T e_x
+    ey = np.array([0.0, 1.0, 0.0])
+    a_dot = np.stack([-cr * rd * cp + sr * sp * pd, cp * pd, -sr * rd * cp - cr * sp * pd], -1)
+    b_dot = np.stack([-sr * rd, np.zeros_like(rd), cr * rd], -1)
+    w = yd[:, None] * a + pd[:, None] * b + rd[:, None] * ey
+    w_dot = (edd[:, 2:3] * a + yd[:, None] * a_dot + edd[:, 0:1] * b + pd[:, None] * b_dot + edd[:, 1:2] * ey)
+    w1, w_dot1 = body_rate_from_euler(e, ed, edd)
+    assert np.array_equal(w1, w) and np.array_equal(w_dot1, w_dot)
 
 
 def test_specific_force_against_finite_differences_of_inertial_position():
