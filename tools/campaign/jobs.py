@@ -22,9 +22,8 @@ LOG_COLUMNS = ["run_id", "run_index", "log", "format", "log_sha256", "phase", "e
 
 
 def campaign_schema(c: Campaign) -> pa.Schema:
-    first = c.run(0)["params"]
     fields = [("run_id", pa.string())] + [(k, pa.int64()) for k in SIM_COLUMNS_HEAD[1:]]
-    fields += [(k, results.arrow_type(first[k])) for k in c.param_keys]
+    fields += [(k, results.arrow_type(c.param_example(k))) for k in c.param_keys]
     fields += [("phase", pa.string()), ("error", pa.string())]
     fields += [(k, pa.float64()) for k in runs.SIM_FLOAT_COLUMNS] + [(k, pa.int64()) for k in runs.SIM_INT_COLUMNS]
     fields += [("worker", pa.string()), ("code_version", pa.string())]

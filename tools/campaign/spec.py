@@ -13,8 +13,12 @@ its index, so a campaign of 10^6 runs is never a list in memory.
     "scenario.yaw0_deg" = [0.0, 30.0]
     [[sweep.grade]]                    # a linked axis: each value sets several keys together
     label = "tactical"
-    "scenario.gyro_drift_dph" = [0.1, 0.1, 0.1]
-    "align.kf_gyro_drift_sigma0_dph" = 0.2
+    "scenario.preset" = "tactical"     # the scenario preset of this point (sim/scenario.py PRESETS)
+    "align.grade" = "tactical"         # AlignConfig.for_grade: the filter's model of this IMU grade
+    "align.kf_gyro_drift_sigma0_dph" = 2.0
+    [sweep]
+    case = "robustness"                # a linked axis from a table in the code: the robustness
+                                       # command's cases (tools/paper/robustness.py CASES)
     [draw]                             # dotted key -> distribution
     "scenario.lat_deg" = { dist = "uniform", low = 0.0, high = 60.0 }
     "align.lever_arm_m" = { dist = "normal", mean = [0.7, 0.7, 40.0], std = [0.01, 0.01, 0.05] }
@@ -23,6 +27,13 @@ its index, so a campaign of 10^6 runs is never a list in memory.
 Order of runs: grid point (last sweep key fastest), then sample, then seed. The aligner is
 told the scenario's true site and lever arm (``align_config_for``) unless ``[align]`` or an
 ``align.`` sweep/draw key sets them: that is how a model mismatch is swept.
+
+Two keys name a preset rather than a field, and apply first, as ``--scenario`` and ``--grade``
+do on the command line: ``scenario.preset`` (instead of the top-level ``preset``), then
+``[scenario]`` and the ``scenario.`` keys; ``align.grade`` (also ``grade`` in ``[align]``)
+gives ``AlignConfig.for_grade``, then ``[align]`` and the ``align.`` keys. A linked axis from
+a table in the code may leave a key unset for some of its values (an empty cell in the
+results): that value keeps the base's setting, or the truth for the site and lever arm.
 """
 
 from __future__ import annotations
@@ -38,7 +49,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ...align.config import AlignConfig
+from ...align.config import SENSOR_GRADES, AlignConfig
 from ...sim.scenario import PRESETS, Scenario
 from ..cli.common import align_config_for
 
@@ -47,6 +58,15 @@ TABLES = {"scenario": Scenario, "align": AlignConfig}
 #: the alignment settings that default to the scenario's truth (a mismatch is an explicit key)
 TOLD_TRUTH = ("lat_deg", "lon_deg", "height_m", "lever_arm_m")
 DISTRIBUTIONS = {"uniform": ("low", "high"), "normal": ("mean", "std"), "choice": ("values",)}
+#: keys that name a preset, not a field: key -> its known values
+PRESET_KEYS = {"scenario.preset": lambda: sorted(PRESETS), "align.grade": lambda: sorted(SENSOR_GRADES)}
+
+
+def _case_tables() -> dict:
+    """Linked axes defined in the code, by the name a campaign file gives them (``case = NAME``)."""
+    from ..paper import robustness
+
+    return {"robustness": robustness.campaign_cases}
 
 
 def _field_types(cls) -> dict:
@@ -57,9 +77,13 @@ def normalise_value(key: str, value):
     """A parameter value in its field's type (TOML ints in float fields become floats, vectors
     become lists of floats), so that equal settings hash and store alike."""
     table, name = split_key(key)
-    ftype = _field_types(TABLES[table])[name]
     if value is None:
-        return None
+        return None  # left unset (a linked axis from the code)
+    if key in PRESET_KEYS:
+        if value not in PRESET_KEYS[key]():
+            raise ValueError(f"{key}: expected one of {PRESET_KEYS[key]()}, got {value!r}")
+        return value
+    ftype = _field_types(TABLES[table])[name]
     if "tuple" in ftype:
         if not isinstance(value, (list, tuple)):
             raise ValueError(f"{key}: expected a list of numbers, got {value!r}")
@@ -87,6 +111,8 @@ def split_key(key: str):
     table, _, name = key.partition(".")
     if table not in TABLES or not name:
         raise ValueError(f"parameter {key!r}: expected 'scenario.NAME' or 'align.NAME'")
+    if key in PRESET_KEYS:
+        return table, name
     if name not in _field_types(TABLES[table]):
         known = sorted(_field_types(TABLES[table]))
         raise ValueError(f"parameter {key!r}: {TABLES[table].__name__} has no setting {name!r}; known: {known}")
@@ -165,9 +191,17 @@ class Campaign:
             tab = d.get(t, {})
             if not isinstance(tab, dict):
                 raise ValueError(f"[{t}] must be a table")
+            if t == "scenario" and "preset" in tab:
+                raise ValueError("[scenario] preset: the base scenario preset is the top-level 'preset' key "
+                                 "(scenario.preset is for a sweep or a draw)")
             tables[t] = {k: normalise_value(f"{t}.{k}", v) for k, v in tab.items()}
         sweep = {}
         for k, vals in d.get("sweep", {}).items():
+            if isinstance(vals, str) and "." not in k:  # a linked axis defined in the code
+                tables_ = _case_tables()
+                if vals not in tables_:
+                    raise ValueError(f"sweep {k!r} = {vals!r}: no such case table; known: {sorted(tables_)}")
+                vals = tables_[vals]()
             if not isinstance(vals, list) or not vals:
                 raise ValueError(f"sweep {k!r}: expected a non-empty list of values")
             if "." in k:
@@ -256,6 +290,15 @@ class Campaign:
             keys += [k] if "." in k else [k, *(x for x in vals[0] if x != "label")]
         return keys + [d.key for d in self.draws]
 
+    def param_example(self, key: str):
+        """A value of parameter ``key`` that is set (its column's type): the first grid point
+        that sets it, or the first run's draw."""
+        for p in range(self.n_points):
+            v = self.point_params(p).get(key)
+            if v is not None:
+                return v
+        return self.run(0)["params"][key]
+
     def base_hash(self) -> str:
         """What every run shares; part of each run_id."""
         return short_hash({"preset": self.preset, "scenario": self.scenario, "align": self.align,
@@ -300,16 +343,18 @@ class Campaign:
         sc_d = dict(self.scenario)
         al_d = dict(self.align)
         for k, v in params.items():
-            if "." not in k:
-                continue  # a linked axis' label
+            if "." not in k or v is None:
+                continue  # a linked axis' label, or a key this value leaves unset
             t, name = split_key(k)
             (sc_d if t == "scenario" else al_d)[name] = v
-        sc = dataclasses.replace(PRESETS[self.preset], **{k: _tup(v) for k, v in sc_d.items()})
+        sc = dataclasses.replace(PRESETS[sc_d.pop("preset", self.preset)], **{k: _tup(v) for k, v in sc_d.items()})
         sc.validate()
+        grade = al_d.pop("grade", None)
+        base = AlignConfig() if grade is None else AlignConfig().for_grade(grade)
         if "alignment_duration_s" in al_d and "coarse_duration_s" not in al_d:
             # as the align/replay commands do for --duration: a short alignment has a short coarse phase
-            al_d["coarse_duration_s"] = min(AlignConfig.coarse_duration_s, al_d["alignment_duration_s"])
-        al = AlignConfig.from_dict(al_d)
+            al_d["coarse_duration_s"] = min(base.coarse_duration_s, al_d["alignment_duration_s"])
+        al = base.replace(**{k: _tup(v) for k, v in al_d.items()})
         told = align_config_for(sc, base=al)
         # explicit site or lever arm: the aligner is told that, not the truth (a mismatch)
         al = told.replace(**{k: _tup(al_d[k]) for k in TOLD_TRUTH if k in al_d})

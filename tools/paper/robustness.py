@@ -11,14 +11,28 @@ import numpy as np
 from ...align.aligner import Aligner
 from ...align.rotations import attitude_error
 from ...sim.imu import SimulatedImu
-from ...sim.scenario import preset
+from ...sim.scenario import PRESETS, preset
 from . import report
 from ..cli.common import align_config_for
 
 ARCSEC = math.pi / 180 / 3600
 DURATIONS = (60.0, 120.0, 200.0, 300.0, 600.0, 900.0)
 
-#: name -> (preset, scenario overrides, what the aligner is told instead of the truth)
+def _rot10(r):
+    """The lever arm turned by 10° about the body x axis (a direction error)."""
+    a = math.radians(10.0)
+    c, s = math.cos(a), math.sin(a)
+    return (r[0], c * r[1] - s * r[2], s * r[1] + c * r[2])
+
+
+#: the true lever arm of every preset (sim/scenario.py), which the lever-arm cases get wrong
+_ARM = PRESETS["paper"].lever_arm_m
+assert all(sc.lever_arm_m == _ARM for name, sc in PRESETS.items() if name != "still")
+
+#: name -> (preset, scenario overrides, what the aligner is told instead of the truth; "grade"
+#: is AlignConfig.for_grade). The one definition of the cases: ``rocketalign robustness`` runs
+#: them, and the campaign file robustness.toml reads them (``case = "robustness"``, through
+#: :func:`campaign_cases`). Plain values only, so that both resolve a case alike.
 CASES = {
     "nominal": ("paper", {}, {}),
     "z accel bias 2 mg": ("paper", {"accel_bias_ug": (10.0, 10.0, 2000.0)}, {}),
@@ -28,7 +42,7 @@ CASES = {
     "height 0 told 2 km": ("paper", {}, {"height_m": 2000.0}),
     "lever arm told +15 %": ("paper", {}, {"lever_arm_m": (0.805, 0.805, 46.0)}),
     "lever arm told -15 %": ("paper", {}, {"lever_arm_m": (0.595, 0.595, 34.0)}),
-    "lever arm told 10° off": ("paper", {}, {"lever_arm_m": "rot10"}),
+    "lever arm told 10° off": ("paper", {}, {"lever_arm_m": _rot10(_ARM)}),
     "lever arm not given": ("paper", {}, {"lever_arm_m": (0.0, 0.0, 0.0)}),
     "latitude 0°": ("paper", {"lat_deg": 0.0}, {}),
     "latitude 70°": ("paper", {"lat_deg": 70.0}, {}),
@@ -40,16 +54,27 @@ CASES = {
         "vibration",
         {"accel_bias_ug": (10.0, 10.0, 2000.0), "gravity_anomaly_ug": 200.0, "lat_deg": 60.0,
          "pitch0_deg": 3.0, "roll0_deg": 4.0},
-        {"lever_arm_m": "all"},
+        {"lever_arm_m": tuple(1.15 * x for x in _rot10(_ARM))},  # 15 % long and 10° off
     ),
 }
 
 
-def _rot10(r):
-    """The lever arm turned by 10° about the body x axis (a direction error)."""
-    a = math.radians(10.0)
-    c, s = math.cos(a), math.sin(a)
-    return (r[0], c * r[1] - s * r[2], s * r[1] + c * r[2])
+def campaign_cases() -> list:
+    """CASES as the values of a campaign's linked sweep axis: each a table of its label and
+    dotted keys (``scenario.preset``, ``scenario.*``, ``align.*``, ``align.grade``), every
+    value with the same keys, None where a case leaves a key to the base or the truth."""
+    rows = []
+    for name, (base, sc_over, told) in CASES.items():
+        row = {"label": name, "scenario.preset": base}
+        row.update((f"scenario.{k}", _plain(v)) for k, v in sc_over.items())
+        row.update((f"align.{k}", _plain(v)) for k, v in told.items())
+        rows.append(row)
+    keys = list(dict.fromkeys(k for r in rows for k in r))
+    return [{k: r.get(k) for k in keys} for r in rows]
+
+
+def _plain(v):
+    return list(v) if isinstance(v, tuple) else v
 
 
 def told_config(sc, told: dict, duration_s: float):
@@ -57,11 +82,6 @@ def told_config(sc, told: dict, duration_s: float):
     over = dict(told)
     if "grade" in over:
         cfg = cfg.for_grade(over.pop("grade"))
-    la = over.get("lever_arm_m")
-    if la == "rot10":
-        over["lever_arm_m"] = _rot10(sc.lever_arm_m)
-    elif la == "all":  # 15 % long and 10° off
-        over["lever_arm_m"] = tuple(1.15 * x for x in _rot10(sc.lever_arm_m))
     over["alignment_duration_s"] = duration_s
     over["coarse_duration_s"] = min(cfg.coarse_duration_s, duration_s)
     return cfg.replace(**over)
