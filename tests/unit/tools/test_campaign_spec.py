@@ -6,7 +6,11 @@ import tomllib
 
 import pytest
 
+from rocketalign.align.config import SENSOR_GRADES, AlignConfig
+from rocketalign.sim.scenario import preset
 from rocketalign.tools.campaign.spec import Campaign
+from rocketalign.tools.cli.common import align_config_for
+from rocketalign.tools.paper import robustness as rb
 from rocketalign.tools.cli.cmd_campaign import SHIPPED, campaign_path
 
 ISSUE_EXAMPLE = """
@@ -129,22 +133,56 @@ def test_the_shipped_campaign_files_load():
     assert paper.seeds == tuple(range(1, 9)) and paper.sweep["scenario.yaw0_deg"] == [30.0, 0.0, 90.0]
 
 
-def test_a_linked_axis_sets_its_keys_together_and_names_the_point_by_label():
+def test_the_sensor_grade_campaign_is_the_core_grade_model_as_align_grade_uses_it():
     c = Campaign.load(campaign_path("sensor-grade"))
-    assert c.param_keys[:2] == ["scenario.yaw0_deg", "grade"]
-    assert "scenario.gyro_drift_dph" in c.param_keys and "align.kf_gyro_drift_sigma0_dph" in c.param_keys
-    labels = {}
+    assert c.param_keys == ["scenario.yaw0_deg", "grade", "scenario.preset", "align.grade"]
+    seen = set()
     for p in range(c.n_points):
         params = c.point_params(p)
         sc, al = c.resolve(params)
-        labels[params["grade"]] = (sc.gyro_drift_dph, al.kf_gyro_drift_sigma0_dph)
-    assert labels["tactical 0.1°/h, 100µg"] == ((0.1, 0.1, 0.1), 0.2)
-    rob = Campaign.load(campaign_path("robustness"))
-    cases = {rob.point_params(p)["case"]: rob.resolve(rob.point_params(p)) for p in range(rob.n_points)}
-    sc, al = cases["no lever arm told"]
+        g = params["align.grade"]
+        seen.add(g)
+        # the simulated IMU is the preset of that grade, the filter the core's model of it
+        assert sc == preset(params["scenario.preset"], yaw0_deg=params["scenario.yaw0_deg"])
+        assert al == align_config_for(sc, AlignConfig().for_grade(g))
+    assert seen == set(SENSOR_GRADES)
+    tac = next(c.resolve(c.point_params(p)) for p in range(c.n_points) if c.point_params(p)["align.grade"] == "tactical")
+    assert tac[0].gyro_drift_dph == (1.0, -1.0, 1.0) and tac[1].kf_gyro_drift_sigma0_dph == 2.0
+
+
+def test_the_robustness_campaign_resolves_every_case_as_the_robustness_command_does():
+    c = Campaign.load(campaign_path("robustness"))
+    assert c.n_points == len(rb.CASES) * 2 * len(rb.DURATIONS)
+    assert [v["label"] for v in c.sweep["case"]] == list(rb.CASES)
+    for p in range(c.n_points):
+        params = c.point_params(p)
+        base, sc_over, told = rb.CASES[params["case"]]
+        dur, yaw = params["scenario.duration_s"], params["scenario.yaw0_deg"]
+        sc, al = c.resolve(params)
+        sc_rb = preset(base, yaw0_deg=yaw, **sc_over)
+        assert sc == sc_rb.replace(duration_s=dur)  # the command cuts one 900 s record, the campaign simulates dur
+        assert al == rb.told_config(sc_rb, told, dur)
+    cases = {c.point_params(p)["case"]: c.resolve(c.point_params(p)) for p in range(c.n_points)}
+    sc, al = cases["lever arm not given"]
     assert sc.lever_arm_m == (0.7, 0.7, 40.0) and al.lever_arm_m == (0.0, 0.0, 0.0)
-    sc, al = cases["latitude told 0.5° off"]
-    assert (sc.lat_deg, al.lat_deg) == (32.0, 32.5)
+    sc, al = cases["height 2 km told 0"]
+    assert (sc.height_m, al.height_m) == (2000.0, 0.0)
+    sc, al = cases["latitude 70°"]
+    assert sc.lat_deg == al.lat_deg == 70.0  # a case that leaves the told site alone: the truth
+
+
+def test_preset_keys_are_checked_and_a_linked_axis_from_the_code_must_exist(tmp_path):
+    with pytest.raises(ValueError, match="align.grade: expected one of"):
+        load(tmp_path, '[sweep]\n"align.grade" = ["strategic"]\n')
+    with pytest.raises(ValueError, match="scenario.preset: expected one of"):
+        load(tmp_path, '[sweep]\n"scenario.preset" = ["moon"]\n')
+    with pytest.raises(ValueError, match="top-level 'preset'"):
+        load(tmp_path, '[scenario]\npreset = "mems"\n')
+    with pytest.raises(ValueError, match="no such case table"):
+        load(tmp_path, '[sweep]\ncase = "robustnes"\n')
+    c = load(tmp_path, '[align]\ngrade = "mems"\nkf_gyro_drift_sigma0_dph = 30.0\n')
+    _, al = c.resolve(c.point_params(0))  # the grade first, then the keys written beside it
+    assert al.kf_gyro_drift_sigma0_dph == 30.0 and al.kf_accel_bias_sigma0_ug == SENSOR_GRADES["mems"]["kf_accel_bias_sigma0_ug"]
 
 
 @pytest.mark.parametrize("sweep, match", [
