@@ -47,7 +47,9 @@ SIM_FLOAT_COLUMNS = (
     + ["floor_pitch_arcsec", "floor_roll_arcsec", "floor_heading_arcmin", "floor_east_drift_dph"]
     + ["duration_s", "time_s", "wall_s"]
 )
-SIM_INT_COLUMNS = ("samples", "restarts", "samples_rejected")
+# heading_observable: 1 unless the heading's sigma exceeded heading_sigma_limit_deg and the
+# aligner declared it not observable (a tactical or MEMS gyro's east drift floor is degrees)
+SIM_INT_COLUMNS = ("samples", "restarts", "samples_rejected", "heading_observable")
 
 #: result columns of a replayed log
 LOG_FLOAT_COLUMNS = (
@@ -178,7 +180,8 @@ def simulate_and_align(sc, al_cfg, seed: int) -> dict:
     c = sol.counters
     out.update(duration_s=float(sc.duration_s), time_s=float(sol.time_s),
                samples=int(c["samples_in"]), restarts=int(sol.restarts),
-               samples_rejected=int(c["samples_in"] - c["samples_accepted"]), phase=sol.phase)
+               samples_rejected=int(c["samples_in"] - c["samples_accepted"]),
+               heading_observable=int(bool(sol.heading_observable)), phase=sol.phase)
     return {k: (float(v) if k in SIM_FLOAT_COLUMNS else v) for k, v in out.items()}
 
 

@@ -108,7 +108,8 @@ def campaign_summary(out) -> dict:
     camp = _campaign_of(m)
     sweep, draws = m["sweep_keys"], m["draw_keys"]
     cols = ["point", "error", *(c for c, _, _ in ERRORS),
-            *(c for pair in CONSISTENCY for c in pair[:2]), *(c for c, _, _ in FLOORS), "wall_s"]
+            *(c for pair in CONSISTENCY for c in pair[:2]), *(c for c, _, _ in FLOORS), "wall_s",
+            "heading_observable"]
     arr = read_columns(out, cols)
     point = arr["point"]
     err = np.asarray([bool(e) for e in arr["error"]])
@@ -126,6 +127,7 @@ def campaign_summary(out) -> dict:
             "errors": {c: stats(arr[c][ok]) for c, _, _ in ERRORS},
             "consistency_2sigma": {lab: within_2sigma(arr[e][ok], arr[s][ok]) for e, s, lab in CONSISTENCY},
             "floors": {lab: _num(float(np.nanmean(arr[c][ok]))) if ok.any() else None for c, lab, _ in FLOORS},
+            "heading_not_observable": int((arr["heading_observable"][ok] == 0).sum()),
         }
         points.append(entry)
     ok = ~err
@@ -151,12 +153,13 @@ def campaign_markdown(s: dict) -> str:
         "Errors per sweep point: RMS / 95th percentile of |error| / worst |error|, successful runs only. "
         "Consistency: share of runs whose error lies within the reported 2σ "
         f"(a consistent filter gives {100 * s['two_sigma_share_expected']:.1f} %). Floors: the stationary-base "
-        "limits for the scenario's sensor errors (DESIGN.md), mean over the point's runs.",
+        "limits for the scenario's sensor errors (DESIGN.md), mean over the point's runs. Heading not obs.: "
+        "runs whose heading sigma exceeded the limit (heading_sigma_limit_deg), declared not observable.",
         "",
     ]
     keys = s["sweep_keys"]
     head = [*(k for k in keys), "runs", "failed", "pitch [″]", "roll [″]", "heading [′]", "coarse heading [′]",
-            "2σ tilt E/N", "2σ azimuth", "2σ drift N", "floors p/r/h"]
+            "2σ tilt E/N", "2σ azimuth", "2σ drift N", "heading not obs.", "floors p/r/h"]
     lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for p in s["points"]:
         e, c, f = p["errors"], p["consistency_2sigma"], p["floors"]
@@ -172,7 +175,7 @@ def campaign_markdown(s: dict) -> str:
         row = [*(fmt_value(p["params"][k]) for k in keys), str(p["runs"]), str(p["failed"]),
                trio("final_pitch_err_arcsec"), trio("final_roll_err_arcsec"), trio("final_heading_err_arcmin", 3),
                trio("coarse_heading_err_arcmin"), f"{share('tilt E')} / {share('tilt N')}", share("azimuth"),
-               share("drift N"), f"{_f(f['pitch'])} / {_f(f['roll'])} / {_f(f['heading'], 3)}"]
+               share("drift N"), str(p["heading_not_observable"]), f"{_f(f['pitch'])} / {_f(f['roll'])} / {_f(f['heading'], 3)}"]
         lines.append("| " + " | ".join(row) + " |")
     if s["failure_reasons"]:
         lines += ["", "Failures by reason:", ""]

@@ -52,6 +52,16 @@ def test_rows_hold_errors_against_truth_within_bounds_and_the_floors(campaign, s
         assert r["gyro_drift_err_x_dph"] == pytest.approx(r["gyro_drift_x_dph"] - 0.01)
         assert r["sigma_azimuth_arcmin"] > 0 and r["duration_s"] == 20.0 and r["worker"]
         assert r["scenario.yaw0_deg"] in (0.0, 30.0) and r["scenario.lever_arm_m"] == [0.7, 0.7, 40.0]
+        assert r["heading_observable"] == 1  # the paper's gyro: heading sigma well inside 5°
+
+
+def test_a_mems_heading_is_declared_not_observable_in_its_row():
+    """A MEMS gyro's east-drift floor is degrees of heading: the row says so (sigma > 5°)."""
+    c = Campaign.from_dict({**SHORT, "sweep": {"grade": [
+        {"label": "mems", "scenario.preset": "mems", "align.grade": "mems"}]}}, name="mems")
+    sc, al = c.resolve(c.point_params(0))
+    row = runs.simulate_and_align(sc, al, 1)
+    assert row["heading_observable"] == 0 and row["sigma_azimuth_arcmin"] > 5 * 60
 
 
 def test_a_run_that_raises_is_a_row_with_its_reason(sim_rows):
@@ -126,6 +136,7 @@ def test_summary_per_point_with_plots(tmp_path, campaign, sim_rows):
         assert e["rms"] == pytest.approx(float(np.sqrt(np.mean(np.square(mine)))))
         assert e["worst"] == pytest.approx(max(abs(x) for x in mine))
         assert p["floors"]["roll"] == pytest.approx(2.06, abs=0.02)
+        assert p["heading_not_observable"] == 0
     assert json.loads((out / "summary.json").read_text())["failed"] == 1
     md = (out / "summary.md").read_text()
     assert "| scenario.yaw0_deg | scenario.lever_arm_m |" in md and "| 30 | (0.7, 0.7, 40) |" in md
