@@ -109,9 +109,10 @@ def memory(work: Path, runs: int, duration: float) -> dict:
     import psutil
 
     f = work / "memory.toml"
-    # the default pipeline (the FIR design, ~40 ms, is cached per worker process, no longer
-    # 5x a 10 s run's work); what is measured is the driver, which does not depend on the runs' cost
-    f.write_text(_paper_toml(runs, duration))
+    # what is measured is the driver, which does not depend on the runs' cost; the FIR prefilter
+    # stays off as when the README's figure was taken (with the design cached it adds ~2 ms to
+    # a 10 s run, before the cache it was 5x the run's work)
+    f.write_text(_paper_toml(runs, duration, 'fir_frame = "off"\n'))
     exe = Path(sys.executable).parent / "rocketalign"
     cmd = [str(exe), "campaign", str(f), "--out", str(work / "memory"), "--no-progress"]
     t0 = time.perf_counter()
