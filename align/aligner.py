@@ -473,13 +473,15 @@ class Aligner:
         return c, sig
 
     def solution_now(self) -> Solution:
-        """:meth:`solution` ``(latest=True)`` without processing the samples waiting in the inbox:
-        the estimates of the last processed epoch edge, carried with the gyros to the newest
-        sample pushed. No epoch work (filters, the phase changes and their recomputes) runs
-        here, so a low-latency output is not held up by it; the next :meth:`flush` (or any
-        reader) processes the waiting samples as usual. The carry uses only the waiting rows
-        that pass the cheap checks (finite, within full scale, later than the last one, no gap):
-        an output, never the alignment, is what it serves."""
+        """:meth:`solution` ``(latest=True)``, equal to it bit for bit, without processing the
+        samples waiting in the inbox when no epoch edge lies among them: the estimates of the
+        last processed edge, carried with the gyros to the newest sample pushed. Then no epoch
+        work (filters, phase changes, recomputes) runs here and a low-latency output is not held
+        up by it; the next :meth:`flush` (or any reader) processes the waiting samples as usual.
+        When an edge does wait, it is processed first: carrying past it would lag by that edge's
+        update (up to 0.7" of heading during the coarse phase, measured), and an output never
+        differs from what the alignment holds. The carry uses only the waiting rows that pass
+        the cheap checks (finite, within full scale, later than the last one, no gap)."""
         box, n = self._inbox, self._inbox_n
         if not box or self.t0 is None:
             return self.solution(latest=True)
@@ -498,6 +500,9 @@ class Aligner:
         gap = np.nonzero(step > cfg.max_gap_s)[0]
         if gap.size:  # (a gap will restart the alignment: carry no further than it)
             t, g = t[:gap[0]], g[:gap[0]]
+        k_done = self.ib0.k if self._nav is None else self._nav_k
+        if t.size and t[-1] >= self.t0 + (k_done + 1) * self.dt_epoch:  # (_integrate's own rule)
+            return self.solution(latest=True)  # an epoch edge waits: process it (see above)
         pend_t, pend_g = self._pend_t, self._pend_g
         self._inbox, self._inbox_n = [], 0  # hidden from this call's flush, kept for the next
         try:

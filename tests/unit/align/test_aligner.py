@@ -245,35 +245,35 @@ def test_pushed_buffers_may_be_reused_by_the_caller(run):
 
 
 def test_solution_now_carries_without_processing_and_leaves_the_samples_waiting(run):
-    """solution_now(): the attitude at the newest pushed sample with no epoch work (the inbox
-    stays for the next flush). Where no epoch edge waits it is solution(latest=True) exactly;
-    across an edge it lags by that edge's update of the estimate (within 3 sigma). NaN and
-    backward rows are left out of the carry, and the alignment is the same as without it."""
+    """solution_now(): the attitude at the newest pushed sample. Where no epoch edge waits,
+    with no epoch work (the inbox stays for the next flush) and equal to solution(latest=True);
+    where one waits, it is processed first, so the output is exact there too. NaN and backward
+    rows are left out of the carry, and the alignment is the same as without it."""
     imu, ch = run
     n0 = int(130.0 * SC.rate_hz)  # in the fine phase
     ref, al = Aligner(cfg_short()), Aligner(cfg_short())
     for a in (ref, al):
         a.push(ImuBatch(ch.t[:n0], ch.gyro[:n0], ch.accel[:n0]))
         a.flush()
-    same = 0
+    same = crossed = 0
     for k in range(n0, n0 + 300, 7):  # 7 samples a time: some pushes cross an epoch edge, some not
         b = ImuBatch(ch.t[k:k + 7], ch.gyro[k:k + 7], ch.accel[k:k + 7])
         epochs = ref._counters["epochs"]
         ref.push(b)
         al.push(b)
         now = al.solution_now()
-        assert al._counters["epochs"] == epochs and al._inbox_n == 7  # nothing processed
         want = ref.solution(latest=True)
         assert now.time_s == want.time_s == ch.t[k + 6]
-        assert now.counters["samples_in"] == want.counters["samples_in"] - 7  # counted as processed
-        d = ang(now.c_b_n, want.c_b_n)
-        if ref._counters["epochs"] == epochs:
-            assert d < math.radians(0.01 / 3600)
+        assert ang(now.c_b_n, want.c_b_n) < math.radians(0.01 / 3600)
+        if ref._counters["epochs"] == epochs:  # no edge waited: nothing processed
+            assert al._counters["epochs"] == epochs and al._inbox_n == 7
+            assert now.counters["samples_in"] == want.counters["samples_in"] - 7  # counted as processed
             same += 1
-        else:  # (each axis of the nav-frame difference within 3 sigma of that axis)
-            assert (np.abs(rotvec_from_dcm(now.c_b_n @ want.c_b_n.T)) <= 3.0 * want.attitude_sigma_rad).all()
+        else:  # an edge waited: processed first, exactly what a reader gets
+            crossed += 1
+            assert al._counters["epochs"] == ref._counters["epochs"]
         al.flush()
-    assert same >= 5
+    assert same >= 5 and crossed >= 5
     # hostile rows in the inbox: the carry skips them, the alignment counts them as always
     k = n0 + 301
     g = ch.gyro[k:k + 5].copy()
