@@ -310,7 +310,7 @@ class Gateway:
     def _read_gcs(self, i: int) -> None:
         g = self.gcs[i]
         link = g.link
-        if hasattr(link, "recv_budget"):  # a datagram link: bounded work, the excess dropped unread
+        if link.datagram:  # bounded work per datagram link, the excess dropped unread (Link.recv_budget)
             now = time.monotonic()
             g.tokens = min(GCS_BURST, g.tokens + (now - g.tokens_t) * GCS_DATAGRAMS_PER_S)
             g.tokens_t = now

@@ -102,6 +102,9 @@ class Link(Closing, ABC):
 
     #: True when every chunk from :meth:`recv` is one whole datagram (frames never span chunks)
     datagram = False
+    #: datagram links only: at most this many datagrams decoded per :meth:`recv` (None: no
+    #: limit); the excess is dropped unread and counted (``over_budget_dropped``)
+    recv_budget = None
 
     def __init__(self, endpoint: Endpoint, settings=None):
         self.endpoint = endpoint
