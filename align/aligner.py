@@ -36,7 +36,8 @@ from typing import Optional
 
 import numpy as np
 
-from . import coarse
+from . import coarse, earth
+from .carry import EdgeEstimate, carry
 from .config import AlignConfig
 from . import stages
 from .rotations import dcm_from_rotvec, quat_from_rotvec, quat_mul, quat_propagate, quat_to_dcm, rotvec_from_dcm
@@ -104,6 +105,8 @@ class Aligner:
         self._hist_dtheta: list = []
         self._hist_dv: list = []
         self._hist_n = 0
+        self._generation = getattr(self, "_generation", -1) + 1  # (a new alignment: new edge estimates)
+        self._edge_cache = None
         if getattr(self, "gate", None) is None:
             self.gate = InputGate(cfg, self._counters, self._event, self.restart, self._take, self.ib0.g)
         else:
@@ -328,80 +331,81 @@ class Aligner:
     def solution(self, latest: bool = False) -> Solution:
         """The current solution. By default it refers to the last epoch edge (deterministic
         whatever the push sizes); ``latest=True`` carries the attitude on to the newest sample
-        with the gyros (for low-latency output)."""
+        with the gyros (for low-latency output). The edge's estimates are computed once per
+        edge (:meth:`edge_estimate`); a carry costs a few 3 x 3 products (:mod:`.carry`)."""
         self._flush()
-        nan3 = np.full(3, np.nan)
-        ib0 = self.ib0
-        counters = dict(self._counters)
         if self.t0 is None:
+            nan3 = np.full(3, np.nan)
             return Solution(
                 phase="waiting", time_s=float("nan"), elapsed_s=0.0, progress=0.0, c_b_n=None,
                 attitude_sigma_rad=nan3, gyro_drift_dph=nan3, gyro_drift_sigma_dph=nan3, accel_bias_ug=nan3,
                 accel_bias_sigma_ug=nan3, coarse_c_b_n=None, coarse_time_s=float("nan"), ib0_c_b_n=None,
-                counters=counters, restarts=self._counters["restarts"], motion=False,
+                counters=dict(self._counters), restarts=self._counters["restarts"], motion=False,
             )
+        est = self.edge_estimate()
+        k = self._nav_k if self._nav is not None else self.ib0.k
+        dth, dt_extra = self._since_last_edge(k) if latest else (None, 0.0)
+        if est is None:  # levelling: tilt from the newest data, not a function of the edge alone
+            return self._levelling_solution(dth, dt_extra)
+        return carry(est, dth, dt_extra, dict(self._counters), self.gate.motion_recent)
+
+    def _edge_key(self):
+        return (self._generation, self.ib0.k, self._nav_k if self._nav is not None else -1, self._phase,
+                self.fine is not None)
+
+    def edge_estimate(self) -> Optional[EdgeEstimate]:
+        """The estimates at the last processed epoch edge (cached until the next edge, phase
+        change or restart); None before the first edge and while the attitude is levelled."""
+        if self.t0 is None:
+            return None
+        key = self._edge_key()
+        if self._edge_cache is None or self._edge_cache[0] != key:
+            self._edge_cache = (key, self._make_edge_estimate())
+        return self._edge_cache[1]
+
+    def _make_edge_estimate(self) -> Optional[EdgeEstimate]:
+        ib0 = self.ib0
+        counters = dict(self._counters)
         k = self._nav_k if self._nav is not None else ib0.k
-        dth, dt_extra = self._since_last_edge(k) if latest else (np.zeros(3), 0.0)
-        t_rel = k * self.dt_epoch + dt_extra
-        t = self.t0 + t_rel
-
-        def carried(q, drift=None):
-            if dt_extra == 0.0:
-                return q
-            d = dth if drift is None else dth - drift * dt_extra
-            return quat_mul(q, quat_from_rotvec(d))
-
+        t_rel = k * self.dt_epoch
+        common = dict(phase=self._phase, time_s=self.t0 + t_rel, elapsed_s=t_rel, counters=counters,
+                      restarts=self._counters["restarts"], motion=self.gate.motion_recent,
+                      coarse_c_b_n=self.coarse_c_b_n)
+        c_e_n = earth.c_e_n(ib0.lat, ib0.lon)
         if self._nav is not None:
             c_ib0_i, q = self._nav
-            c = coarse.attitude_from_ib0(c_ib0_i, quat_to_dcm(carried(q, self._nav_drift)), t_rel, ib0.lat, ib0.lon)
             f = self._final
-            return Solution(
-                phase=self._phase, time_s=t, elapsed_s=t_rel, progress=1.0, c_b_n=c,
-                attitude_sigma_rad=f.attitude_sigma_rad, gyro_drift_dph=f.gyro_drift_dph,
+            base = Solution(
+                progress=1.0, c_b_n=None, attitude_sigma_rad=f.attitude_sigma_rad, gyro_drift_dph=f.gyro_drift_dph,
                 gyro_drift_sigma_dph=f.gyro_drift_sigma_dph, accel_bias_ug=f.accel_bias_ug,
-                accel_bias_sigma_ug=f.accel_bias_sigma_ug, coarse_c_b_n=self.coarse_c_b_n,
-                coarse_time_s=self.coarse_time, ib0_c_b_n=f.ib0_c_b_n, counters=counters,
-                restarts=self._counters["restarts"], motion=self.gate.motion_recent,
+                accel_bias_sigma_ug=f.accel_bias_sigma_ug, coarse_time_s=self.coarse_time, ib0_c_b_n=f.ib0_c_b_n,
                 gyro_drift_cov_dph2=f.gyro_drift_cov_dph2, heading_observable=f.heading_observable,
-                attitude_source="propagated", heading_source=f.heading_source, attitude_good=f.attitude_good,
-            )
-        q = carried(ib0.q)
+                attitude_source="propagated", heading_source=f.heading_source, attitude_good=f.attitude_good, **common)
+            return EdgeEstimate(k, self.t0, t_rel, base, c_e_n, q.copy(), c_ib0_i, drift_rad_s=self._nav_drift.copy())
+        nan3 = np.full(3, np.nan)
+        q = ib0.q.copy()
         c_ib0 = ib0.solve()
+        if c_ib0 is None and self.fine is None:
+            return None  # levelling
         ib0_att = None if c_ib0 is None else ib0.attitude(c_ib0, t_rel, q)
         progress = min(1.0, k / max(self.k_aligned, 1))
         if self.fine is None:
+            # the coarse solution's own sigma: its Cramér-Rao bound and the sensor errors'
+            # floors; its young heading fused with the prior, when there is one
+            sig_c = np.sqrt(np.diag(ib0.misalignment_cov_n() + self._prior_floor_cov(ib0_att)))
             yaw_prior, sig_prior = self._heading_prior()
-            if ib0_att is None:
-                # before the fit: tilt by levelling, heading from the prior
-                sig_h = UNKNOWN_HEADING_SIGMA_RAD if yaw_prior is None else sig_prior
-                c, sig_tilt = ib0.levelling(0.0 if yaw_prior is None else yaw_prior, sig_h, t_rel, q,
-                                            self.gate.nominal_dt_s or self.dt_epoch)
-                if c is None:
-                    sig_c = nan3
-                    src, hsrc = "none", "none"
-                else:
-                    floor = np.sqrt(np.diag(self._prior_floor_cov(c)))
-                    sig_c = np.array([math.hypot(sig_tilt, floor[0]), math.hypot(sig_tilt, floor[1]),
-                                      sig_h])
-                    src, hsrc = "levelling", "unknown" if yaw_prior is None else "nominal"
-            else:
-                # the coarse solution's own sigma: its Cramér-Rao bound and the sensor errors'
-                # floors; its young heading fused with the prior, when there is one
-                c = ib0_att
-                sig_c = np.sqrt(np.diag(ib0.misalignment_cov_n() + self._prior_floor_cov(ib0_att)))
-                src, hsrc = "ib0", "ib0"
-                if yaw_prior is not None:
-                    c, sig_c[2] = fuse_heading(c, float(sig_c[2]), yaw_prior, sig_prior)
-                    hsrc = "ib0+nominal"
+            fuse, hsrc = None, "ib0"
+            if yaw_prior is not None:
+                fuse = (float(sig_c[2]), yaw_prior, sig_prior)
+                sig_c[2] = fuse_heading(ib0_att, *fuse)[1]
+                hsrc = "ib0+nominal"
             heading_ok = bool(sig_c[2] <= math.radians(self.config.heading_sigma_limit_deg))
-            return Solution(
-                phase=self._phase, time_s=t, elapsed_s=t_rel, progress=progress, c_b_n=c,
-                attitude_sigma_rad=sig_c, gyro_drift_dph=nan3, gyro_drift_sigma_dph=nan3, accel_bias_ug=nan3,
-                accel_bias_sigma_ug=nan3, coarse_c_b_n=None, coarse_time_s=float("nan"), ib0_c_b_n=ib0_att,
-                counters=counters, restarts=self._counters["restarts"], motion=self.gate.motion_recent,
-                heading_observable=heading_ok, attitude_source=src, heading_source=hsrc,
-                attitude_good=self._good(c, sig_c, heading_ok),
-            )
+            base = Solution(
+                progress=progress, c_b_n=None, attitude_sigma_rad=sig_c, gyro_drift_dph=nan3,
+                gyro_drift_sigma_dph=nan3, accel_bias_ug=nan3, accel_bias_sigma_ug=nan3,
+                coarse_time_s=float("nan"), ib0_c_b_n=ib0_att, heading_observable=heading_ok, attitude_source="ib0",
+                heading_source=hsrc, attitude_good=self._good(ib0_att, sig_c, heading_ok), **common)
+            return EdgeEstimate(k, self.t0, t_rel, base, c_e_n, q, c_ib0, c_ib0_fit=c_ib0, yaw_prior=fuse)
         c, sig_phi = self.fine.attitude(k, t_rel, q)
         sig_phi = np.maximum(sig_phi, self._floor_sigma(c))
         heading_ok = bool(sig_phi[2] <= math.radians(self.config.heading_sigma_limit_deg))
@@ -415,15 +419,44 @@ class Aligner:
         x = self.fine.kf.x
         p = self.fine.kf.P
         sig = np.sqrt(np.diag(p))
-        acc = np.array([x[5], x[6], np.nan]) / UG
-        acc_s = np.array([sig[5], sig[6], np.nan]) / UG
+        base = Solution(
+            progress=progress, c_b_n=None, attitude_sigma_rad=sig_phi,
+            gyro_drift_dph=x[7:10] / DPH, gyro_drift_sigma_dph=sig[7:10] / DPH,
+            accel_bias_ug=np.array([x[5], x[6], np.nan]) / UG, accel_bias_sigma_ug=np.array([sig[5], sig[6], np.nan]) / UG,
+            coarse_time_s=self.coarse_time, ib0_c_b_n=ib0_att, gyro_drift_cov_dph2=p[7:10, 7:10] / DPH**2,
+            heading_observable=heading_ok, attitude_source="fine", heading_source=hsrc,
+            attitude_good=self._good(c, sig_phi, heading_ok), **common)
+        # the filter's correction (and the fitted heading) as one left factor D in n, eq. (1)
+        c_ib0_i = self.fine.c_ib0_i
+        left = c @ (coarse.attitude_from_ib0(c_ib0_i, quat_to_dcm(q), t_rel, ib0.lat, ib0.lon)).T
+        return EdgeEstimate(k, self.t0, t_rel, base, c_e_n, q, c_ib0_i, c_ib0_fit=c_ib0, left=left)
+
+    def _levelling_solution(self, dth, dt_extra) -> Solution:
+        """Before the i_b0 fit: tilt by levelling, heading from the prior (or unknown)."""
+        ib0 = self.ib0
+        nan3 = np.full(3, np.nan)
+        k = ib0.k
+        t_rel = k * self.dt_epoch + dt_extra
+        q = ib0.q if dt_extra == 0.0 else quat_mul(ib0.q, quat_from_rotvec(dth))
+        yaw_prior, sig_prior = self._heading_prior()
+        sig_h = UNKNOWN_HEADING_SIGMA_RAD if yaw_prior is None else sig_prior
+        c, sig_tilt = ib0.levelling(0.0 if yaw_prior is None else yaw_prior, sig_h, t_rel, q,
+                                    self.gate.nominal_dt_s or self.dt_epoch)
+        if c is None:
+            sig_c = nan3
+            src, hsrc = "none", "none"
+        else:
+            floor = np.sqrt(np.diag(self._prior_floor_cov(c)))
+            sig_c = np.array([math.hypot(sig_tilt, floor[0]), math.hypot(sig_tilt, floor[1]), sig_h])
+            src, hsrc = "levelling", "unknown" if yaw_prior is None else "nominal"
+        heading_ok = bool(sig_c[2] <= math.radians(self.config.heading_sigma_limit_deg))
         return Solution(
-            phase=self._phase, time_s=t, elapsed_s=t_rel, progress=progress, c_b_n=c, attitude_sigma_rad=sig_phi,
-            gyro_drift_dph=x[7:10] / DPH, gyro_drift_sigma_dph=sig[7:10] / DPH, accel_bias_ug=acc,
-            accel_bias_sigma_ug=acc_s, coarse_c_b_n=self.coarse_c_b_n, coarse_time_s=self.coarse_time,
-            ib0_c_b_n=ib0_att, counters=counters, restarts=self._counters["restarts"],
-            motion=self.gate.motion_recent, gyro_drift_cov_dph2=p[7:10, 7:10] / DPH**2, heading_observable=heading_ok,
-            attitude_source="fine", heading_source=hsrc, attitude_good=self._good(c, sig_phi, heading_ok),
+            phase=self._phase, time_s=self.t0 + t_rel, elapsed_s=t_rel, progress=min(1.0, k / max(self.k_aligned, 1)),
+            c_b_n=c, attitude_sigma_rad=sig_c, gyro_drift_dph=nan3, gyro_drift_sigma_dph=nan3, accel_bias_ug=nan3,
+            accel_bias_sigma_ug=nan3, coarse_c_b_n=None, coarse_time_s=float("nan"), ib0_c_b_n=None,
+            counters=dict(self._counters), restarts=self._counters["restarts"], motion=self.gate.motion_recent,
+            heading_observable=heading_ok, attitude_source=src, heading_source=hsrc,
+            attitude_good=self._good(c, sig_c, heading_ok),
         )
 
     def _heading_prior(self):

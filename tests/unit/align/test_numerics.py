@@ -215,7 +215,10 @@ def test_discretization_and_joseph_update():
         term = term @ f / n
         series = series + term
     assert np.allclose(phi, series, rtol=1e-10, atol=1e-14)
-    assert np.all(np.linalg.eigvalsh(qd) >= -1e-30)
+    # positive semi-definite to eigvalsh's own rounding (eps x the largest eigenvalue x n: an
+    # absolute -1e-30 failed on numpy 2.4's LAPACK with -2.6e-30 against eigenvalues of 1e-8)
+    ev = np.linalg.eigvalsh(qd)
+    assert np.all(ev >= -10 * np.finfo(float).eps * ev.max() * qd.shape[0])
     sig = np.array([0.01, 0.01, 1e-4, 1e-4, 1e-2, 1e-4, 1e-4, 1e-7, 1e-7, 1e-7])
     kf = FineAlignmentKf(sig, 1e-3)
     kf.predict(phi, qd)
