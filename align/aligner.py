@@ -78,6 +78,7 @@ class Aligner:
         self._counters = {n: 0 for n in COUNTER_NAMES}
         self._inbox: list = []  # small pushes wait here and are checked as one block
         self._inbox_n = 0
+        self._inbox_last_t = -math.inf  # the newest stamp pushed into the inbox
         self.events: collections.deque = collections.deque(maxlen=256)
         self._new_events: list = []
         self._start()
@@ -131,6 +132,20 @@ class Aligner:
         """Process the samples waiting in the inbox now (readers do it anyway; a gateway calls
         this ahead of a latency-critical output so that only the newest sample is left)."""
         self._flush()
+
+    def edge_waiting(self) -> bool:
+        """True when the samples waiting in the inbox reach the next epoch edge: processing
+        them does the edge's work (filters, phase changes). A scheduling hint for a gateway
+        that does that work between its outputs; the stamps are not checked yet here."""
+        if not self._inbox or self.t0 is None:
+            return bool(self._inbox) and self.t0 is None
+        k_done = self.ib0.k if self._nav is None else self._nav_k
+        return self._inbox_last_t >= self.t0 + (k_done + 1) * self.dt_epoch
+
+    @property
+    def events_waiting(self) -> bool:
+        """Events raised since the last :meth:`drain_events` (without processing the inbox)."""
+        return bool(self._new_events)
 
     def _flush(self):
         if not self._inbox:
@@ -200,6 +215,9 @@ class Aligner:
         # copies: the caller may reuse its buffers before the inbox is processed
         self._inbox.append((b.t.copy(), b.gyro.copy(), b.accel.copy()))
         self._inbox_n += len(b)
+        t_last = float(b.t[-1])
+        if t_last == t_last:  # (NaN: keep the last finite stamp)
+            self._inbox_last_t = t_last
         if self._inbox_n >= self.INBOX_SAMPLES:
             self._flush()
 

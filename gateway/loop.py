@@ -90,7 +90,7 @@ class Gateway:
         self.sel = selectors.DefaultSelector()
         self.sel_quiet = selectors.DefaultSelector()
         self._next_input_poll = 0.0
-        self._listening = False
+        self._window_pushed = False  # the samples read on entering the listen window are in the core
         self._core_waiting = 0  # samples pushed into the aligner but not processed yet
         hb = lambda: self.vehicle.stream(self.ml.MAVLINK_MSG_ID_HEARTBEAT, self.vehicle_state())[0]  # noqa: E731
         self.inputs = Inputs(imu_specs if imu_specs is not None else s.imu, self.config, (self.packer, signing, tap, tap, hb),
@@ -178,18 +178,17 @@ class Gateway:
         if not due:
             return
         state = self.vehicle_state()
-        out = []
-        for st in due:  # (attitude streams first: they go out at once, alone)
-            msgs = self.vehicle.stream(st.msg_id, state)
-            if st.sync:
-                self.broadcast(msgs)
-            else:
-                out.extend(msgs)
+        att, out = [], []
+        for st in due:  # (attitude streams first)
+            (att if st.sync else out).extend(self.vehicle.stream(st.msg_id, state))
+        # the attitudes in one datagram at once, the streams riding along with them
+        # (streams.RIDE_ALONG_MAX_S) in the next: never one send per stream
+        self.broadcast(att)
         self.broadcast(out)
 
     def _timeout(self, now: float) -> float:
         t = min(self._next_service, self.schedule.next_deadline())
-        if self.inputs.pending:
+        if self.inputs.waiting:
             t = min(t, self.inputs.pending_since + PUSH_MAX_AGE_S)
         return min(max(t - now, 0.0), SERVICE_S)
 
@@ -291,14 +290,13 @@ class Gateway:
     def flush_input(self) -> None:
         """Push the samples received so far into the aligner and do the core's work for them."""
         self._push_input()
-        if not self._core_waiting:
-            return
-        self._core_waiting = 0
-        try:
-            self.aligner.flush()
-        except Exception as e:
-            self._core_failed(e)
-        self._sol = None
+        if self._core_waiting:
+            self._core_waiting = 0
+            try:
+                self.aligner.flush()
+            except Exception as e:
+                self._core_failed(e)
+            self._sol = None
         self._handle_core_events()
 
     def _core_failed(self, e: Exception) -> None:
@@ -401,23 +399,30 @@ class Gateway:
         for i in gcs_ready:  # the IMU first: a ground station's traffic never delays a sample
             self._read_gcs(i)
         now = time.monotonic()
-        if listen:  # the IMU sockets are watched (and read) now: the next poll can wait
-            self._next_input_poll = now + INPUT_POLL_S
+        polled = False
+        if listen:  # the IMU sockets are watched (and read) now: the next poll is half-way to the next output
+            self._next_input_poll = now + sched.input_poll_s(INPUT_POLL_S)
         elif now >= self._next_input_poll:
-            self._next_input_poll = now + INPUT_POLL_S
+            self._next_input_poll = now + sched.input_poll_s(INPUT_POLL_S)
+            polled = True
             for i in inp.fd_sources:
                 fresh |= self._fed(inp.read_source(i))
         self._emit_due(now, fresh)
-        if self._core_waiting:
-            self.flush_input()  # what the outputs pushed, now that they are out
-        # the core's work for the samples so far is done on entering the listen window, before
-        # the output is due (so the output is the core's own solution); the few samples of the
-        # window go in with the output, carried without the core's work (solution_now), and are
-        # processed right after it. Without outputs samples go in at PUSH_MAX_AGE_S.
+        # Samples go into the core at each input poll (half-way between outputs), on entering
+        # the listen window, with each output, and at PUSH_MAX_AGE_S at the latest. The core's
+        # own work (the input checks as one block, an epoch edge's filters and phase changes)
+        # runs only when an epoch edge waits among them, and then at once: between outputs, so
+        # an output finds its edge done (only an edge in the listen window's own samples is
+        # done by solution_now), and between edges an output is a carry (align/carry.py).
         soon = sched.attitude_soon(now)
-        if inp.pending and (now - inp.pending_since >= PUSH_MAX_AGE_S or (soon and not self._listening)):
-            self.flush_input()
-        self._listening = soon
+        if inp.waiting and (polled or now - inp.pending_since >= PUSH_MAX_AGE_S or (soon and not self._window_pushed)):
+            self._push_input()
+            self._window_pushed = soon
+        elif not soon:
+            self._window_pushed = False
+        al = self.aligner
+        if (self._core_waiting and al.edge_waiting()) or al.events_waiting:
+            self.flush_input()  # (and the core's events: phase changes, faults, said at once)
         if now >= self._next_service:
             self._service(now)
 

@@ -18,6 +18,11 @@ from .mavlink import dialect
 # by which epoll may round a timeout up, and as few datagrams (wake-ups) as that allows
 PREPUSH_S = 0.0015
 SYNC_WAIT_MAX_S = 0.02  # an attitude waits at most this (or half its period) for a fresh sample
+# With the attitude at >= 20 Hz the other streams ride along with it: one that falls due waits
+# for the next attitude output (at most one attitude period and its wait) and goes in the same
+# datagram. On loopback a send costs the sender the receiver's wake-up (30-70 µs of CPU
+# measured here), so one datagram per output instant, not one per stream, is the cheap way.
+RIDE_ALONG_MAX_S = 0.05
 
 
 @dataclass
@@ -89,16 +94,30 @@ class OutputSchedule:
         for st in self.streams.values():
             st.next_due = min(st.next_due, now)
 
+    def _ride_hold_s(self) -> Optional[float]:
+        """How long a due stream may wait for the next attitude output (RIDE_ALONG_MAX_S), or
+        None when the attitude is slower than that or off."""
+        iv = [st for st in self.streams.values() if st.sync and st.interval is not None]
+        if not iv:
+            return None
+        fastest = min(iv, key=lambda st: st.interval)
+        return fastest.interval + fastest.sync_wait_s() if fastest.interval <= RIDE_ALONG_MAX_S else None
+
     def due(self, now: float, fresh_sample: bool) -> list:
-        """The streams to send now, each advanced to its next slot. An attitude stream that is
-        due waits for the next sample (at most half a period) so that the attitude is fresh."""
+        """The streams to send now (attitude streams first), each advanced to its next slot.
+        An attitude stream that is due waits for the next sample (at most half a period) so
+        that the attitude is fresh; the other streams ride along with the attitude outputs
+        (:data:`RIDE_ALONG_MAX_S`)."""
         out = []
-        for st in self.streams.values():
+        hold = self._ride_hold_s()
+        for st in self.streams.values():  # (the attitude streams come first)
             iv = st.interval
             if iv is None or now < st.next_due:
                 continue
             if st.sync and not fresh_sample and now < st.next_due + st.sync_wait_s():
                 continue
+            if not st.sync and hold is not None and not (out and out[0].sync) and now < st.next_due + hold:
+                continue  # waits for the next attitude output's datagram
             out.append(st)
             st.next_due += iv
             if st.next_due <= now:
@@ -113,6 +132,13 @@ class OutputSchedule:
                 t = min(t, st.next_due - PREPUSH_S)
         return t
 
+    def input_poll_s(self, longest_s: float) -> float:
+        """Between attitude outputs, the IMU sources are read after this long: half an attitude
+        period (so the core's work for the samples so far is done half-way between outputs,
+        not in front of one), ``longest_s`` at most."""
+        iv = [st.interval for st in self.streams.values() if st.sync and st.interval is not None]
+        return min([longest_s] + [0.5 * x for x in iv])
+
     def attitude_soon(self, now: float) -> bool:
         """An attitude output falls due within PREPUSH_S."""
         for st in self.streams.values():
@@ -123,7 +149,8 @@ class OutputSchedule:
     def next_deadline(self) -> float:
         """The earliest time an output may have to go out."""
         t = math.inf
+        hold = self._ride_hold_s() or 0.0
         for st in self.streams.values():
             if st.interval is not None:
-                t = min(t, st.next_due + (st.sync_wait_s() if st.sync else 0.0))
+                t = min(t, st.next_due + (st.sync_wait_s() if st.sync else hold))
         return t

@@ -70,10 +70,10 @@ def test_attitude_first_and_alone_carried_to_the_newest_sample(gateway):
     gw.sent.clear()
     gw._emit_due(time.monotonic(), fresh_sample=True)
     got = received(gw.sent)
-    assert got[0] == ["ATTITUDE_QUATERNION"] and got[1] == ["ATTITUDE"]  # alone, before the rest
-    rest = [t for d in got[2:] for t in d]
+    assert got[0] == ["ATTITUDE_QUATERNION", "ATTITUDE"]  # in one datagram, before the rest is packed
+    rest = [t for d in got[1:] for t in d]
     assert "HEARTBEAT" in rest and "SYS_STATUS" in rest and "ROCKETALIGN_INPUT_STATUS" in rest
-    (q,) = dialect.new_mavlink(255, 190).parse_buffer(gw.sent[0])
+    q, _ = dialect.new_mavlink(255, 190).parse_buffer(gw.sent[0])
     assert q.time_boot_ms == int(round(ch.t[-1] * 1000))
     # nothing is due again until its next slot
     gw.sent.clear()

@@ -72,3 +72,28 @@ def test_when_to_listen_for_the_attitudes_sample():
     s.set_interval(Q, None, 1.0)
     s.set_interval(ATT, None, 1.0)
     assert s.listen_at() == float("inf") and not s.attitude_soon(1.02)
+
+
+def test_other_streams_ride_along_with_the_attitude_output():
+    """With the attitude at 50 Hz a stream that falls due between attitude outputs waits for
+    the next one and goes in its datagram (one send per output instant); with the attitude
+    slow or off it goes out on its own time."""
+    s = schedule(attitude_hz=50.0, heartbeat_hz=1.0)
+    s.due(10.0, True)
+    s.streams[HB].next_due = 10.011  # due half-way between attitude outputs (10.0, 10.02)
+    assert ids(s.due(10.012, True)) == []  # held: no attitude goes now
+    assert s.next_deadline() == pytest.approx(10.02 + 0.01)  # the loop wakes for the attitude, not the hold
+    out = ids(s.due(10.0201, True))
+    assert out[:2] == [Q, ATT] and HB in out
+    assert s.streams[HB].next_due == pytest.approx(11.011)  # its own phase is kept
+    # held at most one attitude period and its wait: never starved by a stalled attitude
+    s.streams[HB].next_due = 10.05
+    s.streams[Q].next_due = s.streams[ATT].next_due = 99.0
+    assert ids(s.due(10.05 + 0.02 + 0.01 - 1e-6, True)) == []
+    assert ids(s.due(10.05 + 0.02 + 0.01, True)) == [HB]
+    # attitude off: nothing to ride with
+    s.set_interval(Q, None, 11.0)
+    s.set_interval(ATT, None, 11.0)
+    s.streams[HB].next_due = 12.0
+    out = ids(s.due(12.0, False))
+    assert HB in out and Q not in out
