@@ -11,6 +11,7 @@ to vehicle axes (both RFU): ``v^veh = C_imu^veh v^imu``.
 from __future__ import annotations
 
 import functools
+import math
 
 import numpy as np
 
@@ -27,6 +28,12 @@ def frd_to_rfu(v):
 
 
 rfu_to_frd = frd_to_rfu  # the swap is an involution: one function, two names for readers
+
+#: the same swap as a column index and a sign per output axis (P_SWAP's nonzero entries):
+#: ``frd_to_rfu(v) == v[..., FRD_TO_RFU_INDEX] * FRD_TO_RFU_SIGN``, for decoders that turn
+#: packed rows of several vectors in one step
+FRD_TO_RFU_INDEX = tuple(int(i) for i in np.argmax(np.abs(P_SWAP), axis=1))
+FRD_TO_RFU_SIGN = tuple(float(P_SWAP[r, c]) for r, c in enumerate(FRD_TO_RFU_INDEX))
 
 
 def mounting_dcm(mounting_deg):
@@ -55,6 +62,10 @@ def mavlink_attitude(c_b_n, mounting_deg=(0.0, 0.0, 0.0)):
     yaw clockwise from north in (-pi, pi]).
     """
     c = P_SWAP @ vehicle_dcm(c_b_n, mounting_deg) @ P_SWAP.T
+    if c.shape == (3, 3):  # one attitude (every output): plain floats, ~10x faster than 0-d arrays
+        (c00, _, _), (c10, _, _), (c20, c21, c22) = c.tolist()
+        return (dcm_to_quat(c), math.atan2(c21, c22), -math.asin(min(1.0, max(-1.0, c20))),
+                math.atan2(c10, c00))
     q = dcm_to_quat(c)
     roll = np.arctan2(c[..., 2, 1], c[..., 2, 2])
     pitch = -np.arcsin(np.clip(c[..., 2, 0], -1.0, 1.0))

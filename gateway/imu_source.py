@@ -77,6 +77,13 @@ class ImuSource(Closing, ABC):
         c = self.counters()
         return {k: c.get(k, 0) for k in COUNTER_NAMES}
 
+    def poll(self) -> int:
+        """Read what has arrived into the source's own buffer without handing it out, and
+        return how many samples that buffer holds now; :meth:`read` hands them out. Lets a
+        loop that wakes per datagram learn that a sample came without building a batch per
+        datagram. -1 (the default): this source does not buffer; use :meth:`read`."""
+        return -1
+
     def fileno(self) -> int:
         """A descriptor to wait on, or -1: a source without one is read by a pump thread
         (python-can buses, whose descriptor changes when they are reopened)."""

@@ -103,7 +103,8 @@ class Inputs:
         # instead of one per datagram keeps the per-call cost of the core off the kHz path
         self.pending: list = []
         self.pending_n = 0
-        self.pending_since = 0.0
+        self.pending_since = 0.0  # monotonic time the oldest waiting sample arrived
+        self._buffered: dict = {}  # source -> samples it holds for us (ImuSource.poll)
         self._reported_decode: dict = {}
         self._next_rate = time.monotonic() + 1.0
 
@@ -113,11 +114,37 @@ class Inputs:
 
     # ------------------------------------------------------------------ reading
     def read_source(self, i: int) -> bool:
-        """Read source ``i`` now; True when samples of the active source arrived."""
+        """Read source ``i`` now; True when samples of the active source arrived. A source
+        that buffers (:meth:`ImuSource.poll`) keeps its samples until :meth:`take` (or a full
+        PUSH_MAX_SAMPLES) collects them: a datagram costs a read and a decode, not a batch."""
         src = self.sources[i]
-        batches = src.read(0.0)
+        n = src.poll()
         self._source_events(i, src)
-        return self.on_batches(i, batches) if batches else False
+        if n < 0:
+            batches = src.read(0.0)
+            return self.on_batches(i, batches) if batches else False
+        prev, self._buffered[i] = self._buffered.get(i, 0), n
+        if n <= prev:
+            return False
+        now = time.monotonic()
+        st = self.states[i]
+        if st.lost:
+            st.lost = False
+            self.report("NOTICE", f"IMU {i} back after {now - st.last:.1f} s", False)
+        st.last = now
+        if i == self.active and not self.pending and not prev:
+            self.pending_since = now
+        if n >= PUSH_MAX_SAMPLES or i != self.active:
+            self._collect(i)  # (a standby source's samples go to its recent buffer now)
+        return i == self.active
+
+    def _collect(self, i: int) -> None:
+        """The samples source ``i`` buffered, as batches, into the pending buffer or, for a
+        standby source, its recent samples."""
+        batches = self.sources[i].read(0.0)
+        if batches:
+            self.on_batches(i, batches)  # (pending_since stays the arrival time, see feed_active)
+        self._buffered[i] = 0
 
     def drain_pump(self) -> bool:
         try:
@@ -164,7 +191,7 @@ class Inputs:
                 b = type(b)(b.t[keep], b.gyro[keep], b.accel[keep])
             if not len(b):
                 continue
-            if not self.pending:
+            if not self.pending and not self._buffered.get(self.active, 0):
                 self.pending_since = time.monotonic()
             self.pending.append(b)
             self.pending_n += len(b)
@@ -175,11 +202,19 @@ class Inputs:
                 self.last_pushed_t = float(b.t[-1])  # follows the source's clock, also across a clock reset
         self.ever_had_samples = True
 
+    @property
+    def waiting(self) -> bool:
+        """Samples of the active source wait for the core (in the buffer or in the source)."""
+        return bool(self.pending) or self._buffered.get(self.active, 0) > 0
+
     def full(self) -> bool:
-        return self.pending_n >= PUSH_MAX_SAMPLES
+        return self.pending_n + self._buffered.get(self.active, 0) >= PUSH_MAX_SAMPLES
 
     def take(self):
         """The samples waiting for the core, as one batch (None if there are none)."""
+        for i, n in list(self._buffered.items()):
+            if n:
+                self._collect(i)
         if not self.pending:
             return None
         batches, self.pending, self.pending_n = self.pending, [], 0

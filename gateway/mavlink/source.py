@@ -22,13 +22,14 @@ transport. All samples decoded from one ``read`` go out as one batch.
 
 from __future__ import annotations
 
+import math
 import time
 from typing import Optional
 
 import numpy as np
 
 from ...align.aligner import ImuBatch
-from ...align.frames import frd_to_rfu
+from ...align.frames import FRD_TO_RFU_INDEX, FRD_TO_RFU_SIGN
 from . import dialect
 from ..imu_source import ImuSource, source_event
 from .codec import LinkPolicy, Packer, StreamDecoders, new_counters
@@ -57,6 +58,12 @@ HIGHRES_IMU_ROW = np.dtype({"names": ["time_usec", "acc", "gyro", "fields_update
                             "formats": ["<u8", ("<f4", 3), ("<f4", 3), "<u2", "u1"],
                             "offsets": [0, 8, 20, 60, 62], "itemsize": 63})
 _PAYLOAD = 10  # MAVLink 2 header length: the payload starts here
+_T_OFF = HIGHRES_IMU_ROW.fields["time_usec"][1]
+_ACC_OFF = HIGHRES_IMU_ROW.fields["acc"][1]
+assert HIGHRES_IMU_ROW.fields["gyro"][1] == _ACC_OFF + 12  # acc then gyro, six float32 in a row
+# columns of the six (acc xyz, gyro xyz, FRD) that give gyro xyz then accel xyz in RFU
+_GA_INDEX = np.array([3 + i for i in FRD_TO_RFU_INDEX] + list(FRD_TO_RFU_INDEX))
+_GA_SIGN = np.array(FRD_TO_RFU_SIGN * 2)
 
 
 class HighresImuDecoder:
@@ -168,25 +175,28 @@ class HighresImuDecoder:
         if self.locked is not None and hdr.srcSystem == self.locked[0] and hdr.srcComponent == self.locked[1]:
             self.note_seq(hdr.seq)
 
+    @property
+    def waiting(self) -> int:
+        """Samples decoded into the block and not taken yet."""
+        return self._n
+
     def take_batch(self) -> Optional[ImuBatch]:
         n = self._n
         if not n:
             return None
         self._n = 0
-        rows = np.frombuffer(self._block, dtype=HIGHRES_IMU_ROW, count=n)
-        ga = np.empty((n, 2, 3))
-        ga[:, 0] = rows["gyro"]
-        ga[:, 1] = rows["acc"]
-        t = rows["time_usec"] * 1e-6
-        del rows  # (the block may grow again only once no array looks into it)
-        ga = frd_to_rfu(ga)  # gyro and accel in one call
-        gyro, accel = ga[:, 0], ga[:, 1]
-        bad = ~np.isfinite(ga).all(axis=2)
+        blk, row = self._block, self._row
+        # strided views of the packed rows (no structured-array field copies): time_usec, and
+        # acc + gyro as six float32 in wire order; FRD -> RFU and to float64 in one step
+        # (frames.FRD_TO_RFU_*), gyro first; the views die here, so the block may grow again
+        t = np.ndarray((n,), "<u8", blk, _T_OFF, (row,)) * 1e-6
+        ga = np.ndarray((n, 6), "<f4", blk, _ACC_OFF, (row, 4))[:, _GA_INDEX] * _GA_SIGN
         self.counters["samples"] += n
-        if bad.any():
-            self.counters["gyro_nonfinite"] += int(bad[:, 0].sum())
-            self.counters["accel_nonfinite"] += int(bad[:, 1].sum())
-        return ImuBatch(t, gyro, accel)
+        if not math.isfinite(float(ga.sum())):
+            bad = ~np.isfinite(ga)
+            self.counters["gyro_nonfinite"] += int(bad[:, :3].any(axis=1).sum())
+            self.counters["accel_nonfinite"] += int(bad[:, 3:].any(axis=1).sum())
+        return ImuBatch(t, ga[:, :3], ga[:, 3:])
 
 
 class MavlinkImuSource(ImuSource):
@@ -240,16 +250,22 @@ class MavlinkImuSource(ImuSource):
     # ------------------------------------------------------------------ input
     def read(self, timeout_s: float = 0.0) -> list:
         self.link.wait(timeout_s)
+        self.poll()
+        batch = self.imu.take_batch()
+        return [] if batch is None else [batch]
+
+    def poll(self) -> int:
+        """Decode what the link has into the decoder's block (the rows wait there as raw
+        payloads: no arrays are built per datagram); the number of samples waiting."""
         now = time.monotonic()
         self.service(now)
         self._tokens = min(OTHER_BURST, self._tokens + (now - self._tokens_t) * OTHER_CHUNKS_PER_S)
         self._tokens_t = now
+        n = self.imu.waiting
         self._read_chunks()
-        batch = self.imu.take_batch()
-        if batch is None:
-            return []
-        self.last_sample_mono = now
-        return [batch]
+        if self.imu.waiting > n:
+            self.last_sample_mono = now
+        return self.imu.waiting
 
     def _read_chunks(self) -> None:
         """Decode what the link has: all of the IMU's own stream, the others within budget."""

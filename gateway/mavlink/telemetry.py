@@ -13,7 +13,7 @@ from typing import Callable, NamedTuple
 import numpy as np
 
 from ... import __version__
-from ...align.frames import frd_to_rfu, mavlink_attitude, mounting_dcm
+from ...align.frames import FRD_TO_RFU_INDEX, FRD_TO_RFU_SIGN, frd_to_rfu, mavlink_attitude, mounting_dcm
 from ...align.units import ARCSEC
 from . import dialect
 from .params import PARAMS, get_value
@@ -162,9 +162,8 @@ class Telemetry:
         g = s.last_gyro
         if g is None:
             return 0.0, 0.0, 0.0
-        w = mounting_dcm(s.mounting) @ np.asarray(g, dtype=float)
-        r = frd_to_rfu(w)
-        return float(r[0]), float(r[1]), float(r[2])
+        x, y, z = (mounting_dcm(s.mounting) @ np.asarray(g, dtype=float)).tolist()
+        return tuple(FRD_TO_RFU_SIGN[i] * (x, y, z)[j] for i, j in enumerate(FRD_TO_RFU_INDEX))  # frd_to_rfu
 
     def _mavlink_attitude(self, s: VehicleState, sol):
         """(q, roll, pitch, yaw, rates) of a solution, computed once for both attitude messages."""
