@@ -80,6 +80,12 @@ def udp_drops(port: int) -> int:
     return total
 
 
+def udp_bound(port: int) -> bool:
+    """Some process has a UDP socket bound to ``port`` (IPv4)."""
+    return any(int(ln.split()[1].rsplit(":", 1)[1], 16) == port
+               for ln in Path("/proc/net/udp").read_text().splitlines()[1:])
+
+
 def make_frames(rate_hz: float, duration_s: float):
     """The paper scenario at ``rate_hz`` as HIGHRES_IMU frames plus a HEARTBEAT each second."""
     from ..sim_imu.mavlink import MavlinkImuStreamer
@@ -274,8 +280,7 @@ def bench_forwarder(command, rate_hz: float, duration_s: float, cwd=None, env=No
                             env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, stdin=subprocess.DEVNULL)
     try:
         end = time.monotonic() + 30
-        while time.monotonic() < end and not any(int(ln.split()[1].rsplit(":", 1)[1], 16) == port
-                                                 for ln in Path("/proc/net/udp").read_text().splitlines()[1:]):
+        while time.monotonic() < end and not udp_bound(port):
             time.sleep(0.1)
         time.sleep(1.0)
         sender, send_times, t0 = _stream(("127.0.0.1", port), frames, hb, rate_hz)
@@ -298,6 +303,50 @@ def bench_forwarder(command, rate_hz: float, duration_s: float, cwd=None, env=No
             "cpu_percent": 100.0 * (cpu1 - cpu0) / (w1 - w0), "cpu_us_per_message": 1e6 * (cpu1 - cpu0) / max(got, 1)}
 
 
+# the floor of any Python process on this machine: one blocking recv per datagram, nothing else
+_FLOOR_CODE = (
+    "import socket, sys\n"
+    "s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM); s.bind(('127.0.0.1', int(sys.argv[1])))\n"
+    "s.settimeout(5.0)\n"
+    "try:\n"
+    "    while True:\n"
+    "        s.recv(2048)\n"
+    "except OSError:\n"
+    "    pass\n"
+)
+
+
+def bench_python_floor(rate_hz: float, duration_s: float) -> dict:
+    """CPU per message of a bare Python receiver (a blocking ``socket.recv`` per datagram) fed
+    by the same sender: what a Python process pays just to wake and read, on this machine now.
+    The issue's targets were set where this was ~8.5 µs; divide by it to compare machines."""
+    import socket
+
+    _, _, frames, hb = make_frames(rate_hz, duration_s)
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    proc = subprocess.Popen([sys.executable, "-c", _FLOOR_CODE, str(port)], stdin=subprocess.DEVNULL)
+    try:
+        end = time.monotonic() + 10
+        while time.monotonic() < end and not udp_bound(port):
+            time.sleep(0.05)
+        time.sleep(0.3)
+        cpu0 = cpu_seconds(proc.pid)
+        sender, send_times, t0 = _stream(("127.0.0.1", port), frames, hb, rate_hz)
+        sender.join(duration_s + 30)
+        time.sleep(0.2)
+        cpu1 = cpu_seconds(proc.pid)
+        drops = udp_drops(port)
+    finally:
+        from ..harness import stop_process
+
+        stop_process(proc)
+    n = len(frames) + len(frames) // int(rate_hz)
+    return {"rate_hz": rate_hz, "datagrams": n, "kernel_drops": drops, "cpu_us_per_message": 1e6 * (cpu1 - cpu0) / n}
+
+
 # ---------------------------------------------------------------------------------- main
 def run_bench(args) -> dict:
     rates = [float(x) for x in args.rates.split(",") if x]
@@ -317,6 +366,9 @@ def run_bench(args) -> dict:
         return out
     with tempfile.TemporaryDirectory(prefix="rocketalign-bench-") as tmp:
         work = Path(tmp)
+        print(f"bare Python recv (the floor on this machine now): {rates[0]:g} Hz for 10 s ...", flush=True)
+        out["python_floor"] = bench_python_floor(rates[0], 10.0)
+        print(f"  {out['python_floor']['cpu_us_per_message']:.1f} µs/message", flush=True)
         for r in rates:
             print(f"gateway: HIGHRES_IMU at {r:g} Hz for {args.duration:g} s ...", flush=True)
             res = bench_gateway(r, args.duration, work)
@@ -358,6 +410,9 @@ def format_comparison(out: dict) -> str:
     """CPU per message at the first rate, from one run: gateway, MAVProxy, mavlink-router, and ratios."""
     g = out["gateway"][0]["cpu_us_per_message"]
     parts = [f"CPU per message at {out['gateway'][0]['rate_hz']:g} Hz: gateway {g:.1f} µs (decode + align + outputs)"]
+    floor = out.get("python_floor", {}).get("cpu_us_per_message")
+    if floor:
+        parts.append(f"bare Python recv {floor:.1f} µs (gateway/bare = {g / floor:.2f})")
     for key, name in (("mavproxy", "MAVProxy"), ("mavlink_router", "mavlink-router")):
         r = out.get(key, {})
         if "cpu_us_per_message" in r:
