@@ -12,7 +12,7 @@ from rocketalign.gateway.mavlink.client import MavlinkClient
 from rocketalign.gateway.mavlink.monitor import ARCSEC, AlignmentMonitor, monitor_from_tlog
 from rocketalign.gateway.logs.tlog import TlogWriter
 from rocketalign.tools.cli.main import main
-from rocketalign.tools.cli.cmd_monitor import build_view
+from rocketalign.tools.monitor.view import build_view
 from rocketalign.tools.monitor.textplot import render_lines
 
 ml = dialect.load()
