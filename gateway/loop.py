@@ -15,7 +15,6 @@ import json
 import os
 import selectors
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Optional
 
@@ -25,8 +24,8 @@ from .imu_source import EVENT_SEVERITY
 from .inputs import Inputs
 from .logs.tlog import TlogWriter
 from .mavlink import dialect
-from .mavlink.codec import LinkPolicy, Packer, StreamDecoders, new_counters
-from .mavlink.link import open_link
+from .ground_stations import GroundStations
+from .mavlink.codec import Packer
 from .mavlink.vehicle import InputView, Vehicle, VehicleState
 from .streams import OutputSchedule
 
@@ -35,27 +34,6 @@ PUSH_MAX_AGE_S = 0.02
 INPUT_POLL_S = 0.02  # between listen windows; with the attitude at >= 50 Hz the windows do all the reading
 SEVERITY = {"EMERGENCY": 0, "ALERT": 1, "CRITICAL": 2, "ERROR": 3, "WARNING": 4, "NOTICE": 5, "INFO": 6, "DEBUG": 7}
 MAX_DATAGRAM = 1400
-# Work on a ground-station link is bounded (a flood must not starve the IMU and the outputs):
-# at most this many datagrams per second are decoded, in bursts up to GCS_BURST; what waits
-# beyond that is dropped unread and counted (the link's over_budget_dropped). A ground station
-# sends tens of messages a second, a parameter download a few hundred.
-GCS_DATAGRAMS_PER_S = 2000.0
-GCS_BURST = 256.0
-
-
-@dataclass
-class GcsLink:
-    spec: str
-    link: object
-    policy: LinkPolicy
-    counters: dict = field(default_factory=new_counters)
-    rejected: dict = field(default_factory=dict)
-    streams: Optional[StreamDecoders] = None
-    reported_rejected: int = 0
-    tokens: float = GCS_BURST  # datagrams it may still decode now (refilled GCS_DATAGRAMS_PER_S)
-    tokens_t: float = 0.0
-
-
 class Gateway:
     """IMU sources (:class:`~.inputs.Inputs`) -> Aligner -> ground stations, in one selector
     loop. The Gateway wires and schedules; the :class:`~.mavlink.vehicle.Vehicle` speaks
@@ -95,15 +73,8 @@ class Gateway:
         hb = lambda: self.vehicle.stream(self.ml.MAVLINK_MSG_ID_HEARTBEAT, self.vehicle_state())[0]  # noqa: E731
         self.inputs = Inputs(imu_specs if imu_specs is not None else s.imu, self.config, (self.packer, signing, tap, tap, hb),
                              self.sel, (self.sel, self.sel_quiet), self.report, lambda: self.settings.imu_timeout_s)
-        self.gcs = []
-        for i, spec in enumerate(gcs_specs if gcs_specs is not None else s.gcs):
-            link = open_link(spec, s)
-            pol = LinkPolicy(signing, s.policy_for(spec, imu=False), s.accept_mavlink1)
-            g = GcsLink(spec, link, pol)
-            g.streams = StreamDecoders(g.counters, pol, tap, g.rejected)
-            self.gcs.append(g)
-            for sel in (self.sel, self.sel_quiet):
-                sel.register(link.fileno(), selectors.EVENT_READ, ("gcs", i))
+        self.gcs = GroundStations(gcs_specs if gcs_specs is not None else s.gcs, s, signing, tap,
+                                  (self.sel, self.sel_quiet), self.report)
         self._tap = tap
         self.schedule = OutputSchedule(self.ml, self.settings)
         self._next_service = 0.0
@@ -144,8 +115,7 @@ class Gateway:
             self._send_all(b"".join(out))
 
     def _send_all(self, data: bytes) -> None:
-        for g in self.gcs:
-            g.link.send(data)
+        self.gcs.send_all(data)
 
     def solution(self):
         """The solution carried to the newest sample, for an output now: the samples waiting are
@@ -306,28 +276,11 @@ class Gateway:
         self.restart_alignment("internal error")
 
     def _read_gcs(self, i: int) -> None:
-        g = self.gcs[i]
-        link = g.link
-        if link.datagram:  # bounded work per datagram link, the excess dropped unread (Link.recv_budget)
-            now = time.monotonic()
-            g.tokens = min(GCS_BURST, g.tokens + (now - g.tokens_t) * GCS_DATAGRAMS_PER_S)
-            g.tokens_t = now
-            link.recv_budget = int(g.tokens)
-            before = link.counters["chunks_in"]
-            msgs = g.streams.read(link)
-            g.tokens -= link.counters["chunks_in"] - before
-        else:
-            msgs = g.streams.read(link)
-        self._handle_gcs(msgs)
-        n = g.counters["signing_rejected"] + g.counters["mavlink1"] + g.counters["unknown_ids"]
-        if n > g.reported_rejected:
-            kinds = ", ".join(f"{k} {v}" for k, v in sorted(g.rejected.items()))
-            self.report("WARNING", f"GCS link {i}: {n} frames rejected ({kinds})")
-            g.reported_rejected = n
+        self._handle_gcs(self.gcs.read(i))
 
     def ingest_gcs(self, i: int, sid, data: bytes, datagram: bool) -> None:
         """Decode bytes of one stream of ground-station link ``i`` and act on the messages."""
-        self._handle_gcs(self.gcs[i].streams.feed(sid, data, datagram))
+        self._handle_gcs(self.gcs.links[i].streams.feed(sid, data, datagram))
 
     def _handle_gcs(self, msgs) -> None:
         for m in msgs:
@@ -345,10 +298,7 @@ class Gateway:
         self._next_service = now + SERVICE_S
         inp = self.inputs
         inp.service(now)
-        for i, g in enumerate(self.gcs):
-            g.link.service(now)
-            for ev in g.link.drain_events():  # a serial device lost or back
-                self.report(EVENT_SEVERITY[ev.kind], f"GCS link {i}: {ev.message}", limit=False)
+        self.gcs.service(now)
         if inp.check_lost(now):
             self._sol = None
         j = inp.failover_candidate(now)
@@ -436,7 +386,7 @@ class Gateway:
 
     def addresses(self) -> dict:
         return {"imu": [getattr(s, "address", s.spec) for s in self.inputs.sources],
-                "gcs": [g.link.address for g in self.gcs]}
+                "gcs": self.gcs.addresses()}
 
     def summary(self) -> dict:
         self.flush_input()
@@ -444,7 +394,7 @@ class Gateway:
         return json_safe({
             "solution": sol.to_dict(),
             "sources": [{"spec": s.spec, **s.counters()} for s in self.inputs.sources],
-            "gcs": [{"spec": g.spec, **g.counters, "rejected": dict(g.rejected), "link": g.link.status()} for g in self.gcs],
+            "gcs": self.gcs.summary(),
             "vehicle": {**self.vehicle.counters, **self.param_counters},
             "statustext": {"sent": self.vehicle.texts.sent, "suppressed": self.vehicle.texts.suppressed},
             "signing": None if self.signing is None else self.signing.status(),
@@ -462,8 +412,7 @@ class Gateway:
 
     def close(self) -> None:
         self.inputs.close()
-        for g in self.gcs:
-            g.link.close()
+        self.gcs.close()
         if self.tlog is not None:
             self.tlog.close()
         if self.signing is not None:
