@@ -29,6 +29,10 @@ class ParamDef:
     choices: Optional[tuple] = None  # the value is the index of one of these
     immediate: bool = False  # else: at the next alignment
     doc: str = ""
+    #: the value that stands for an unset (None) setting: MAVLink parameters are numbers
+    none_value: Optional[float] = None
+    #: the values allowed besides ``none_value`` (lo <= v < hi), checked before the config's own rules
+    value_range: Optional[tuple] = None
 
 
 P = ParamDef
@@ -46,6 +50,10 @@ PARAMS = (
     P("ALN_COARSE_MTH", "align", "coarse_method", choices=COARSE_METHODS, doc="coarse alignment method"),
     P("ALN_AFTER", "align", "after_alignment", choices=AFTER_ALIGNMENT, doc="after alignment: propagate/continue"),
     P("ALN_MAX_GAP_S", "align", "max_gap_s", doc="longer input gaps restart the alignment [s]"),
+    P("ALN_HDG_DEG", "align", "nominal_heading_deg", none_value=-1.0, value_range=(0.0, 360.0),
+      doc="nominal heading of the IMU, clockwise from north, fused with the coarse fit's until the filter "
+          "runs [deg]; -1: none"),
+    P("ALN_HDG_SIG_DEG", "align", "nominal_heading_sigma_deg", doc="1-sigma of the nominal heading [deg]"),
     P("FIR_FRAME", "align", "fir_frame", choices=FIR_FRAMES, doc="frame of the FIR prefilter"),
     P("FIR_PASS_HZ", "align", "fir_pass_hz", doc="FIR pass-band edge [Hz]"),
     P("FIR_STOP_HZ", "align", "fir_stop_hz", doc="FIR stop-band edge [Hz]"),
@@ -83,6 +91,8 @@ def get_value(config, p: ParamDef) -> float:
     v = getattr(getattr(config, p.section), p.field)
     if p.index is not None:
         v = v[p.index]
+    if v is None and p.none_value is not None:
+        return p.none_value
     if p.choices is not None:
         return float(p.choices.index(v))
     return float(v)
@@ -93,12 +103,17 @@ def with_value(config, p: ParamDef, value: float):
     value = float(value)
     if not math.isfinite(value):
         raise ValueError(f"{p.name}: value must be finite")
-    if p.choices is not None:
+    if p.none_value is not None and value == p.none_value:
+        new = None
+    elif p.choices is not None:
         i = int(round(value))
         if i != value or not 0 <= i < len(p.choices):
             raise ValueError(f"{p.name}: choose 0..{len(p.choices) - 1} ({', '.join(p.choices)})")
         new = p.choices[i]
     else:
+        if p.value_range is not None and not p.value_range[0] <= value < p.value_range[1]:
+            none = "" if p.none_value is None else f" or {p.none_value:g} (none)"
+            raise ValueError(f"{p.name}: must be in [{p.value_range[0]:g}, {p.value_range[1]:g}){none}")
         new = as_float32(value)
     cfg = copy.deepcopy(config)
     section = getattr(cfg, p.section)

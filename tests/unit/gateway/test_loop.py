@@ -198,3 +198,26 @@ def test_the_imu_link_gets_the_vehicles_own_heartbeat(tmp_path):
     finally:
         gw.close()
         imu_peer.close()
+
+
+def test_the_nominal_heading_parameter_sets_and_unsets_the_prior(gateway):
+    """ALN_HDG_DEG: a heading in [0, 360) is written to the file and used by the next alignment;
+    -1 is 'none' (the key leaves the file); anything else is refused with the value in force."""
+    gw = gateway
+    gw.config_path.write_text("# ours\n[align]\nlat_deg = 28.6\n")
+
+    def set_hdg(v):
+        gw.sent.clear()
+        gw.ingest_gcs(0, "t", GCS.pack(GCS.mav.param_set_encode(1, 1, b"ALN_HDG_DEG", v, ml.MAV_PARAM_TYPE_REAL32)), True)
+        (pv,) = param_values(gw)
+        return pv.param_value
+
+    assert set_hdg(-1.0) == -1.0  # none by default
+    assert set_hdg(123.5) == 123.5
+    assert Config.load(gw.config_path).align.nominal_heading_deg == 123.5
+    assert gw.pending.align.nominal_heading_deg == 123.5 and gw.params_pending  # at the next alignment
+    assert set_hdg(400.0) == 123.5  # refused: the value in force is the answer
+    said = "".join(texts(gw))  # (a long text goes out in 50-character chunks)
+    assert "ALN_HDG_DEG rejected" in said and "[0, 360)" in said
+    assert set_hdg(-1.0) == -1.0
+    assert "nominal_heading_deg" not in gw.config_path.read_text() and gw.pending.align.nominal_heading_deg is None
