@@ -21,7 +21,9 @@ import re
 import sys
 import tempfile
 import threading
+import time
 from pathlib import Path
+from typing import Optional
 
 from ...align.solution import PHASES  # the core's phases; the dialect's PHASE enum numbers them
 
@@ -129,12 +131,28 @@ def generate(out_py: Path) -> None:
         with os.fdopen(fd, "wb") as f:
             f.write(gen.read_bytes())
         os.replace(part, out_py)  # concurrent first uses race harmlessly: same content
-    for old in out_py.parent.glob(f"{DIALECT_NAME}_*.py"):
-        if old != out_py:  # modules of an older XML or pymavlink (already-running users keep theirs)
-            try:
+    prune(out_py.parent, keep=out_py)
+
+
+#: a cached module no process has loaded for this long is removed (an older XML or pymavlink).
+#: Never at once: two installations with different XML (two checkouts, a venv per branch) share
+#: the cache, and deleting the other's module made each regenerate it, or fail mid-import.
+PRUNE_AFTER_S = 30 * 86400.0
+
+
+def prune(directory: Path, keep: Path, now: Optional[float] = None) -> list:
+    """Remove dialect modules in ``directory`` unused for PRUNE_AFTER_S (``load`` touches the
+    one it uses); returns the paths removed."""
+    now = time.time() if now is None else now
+    gone = []
+    for old in Path(directory).glob(f"{DIALECT_NAME}_*.py"):
+        try:
+            if old != keep and now - old.stat().st_mtime > PRUNE_AFTER_S:
                 old.unlink()
-            except OSError:
-                pass
+                gone.append(old)
+        except OSError:
+            pass
+    return gone
 
 
 def module_path() -> Path:
@@ -161,6 +179,10 @@ def load():
                 path = Path(tempfile.gettempdir()) / f"rocketalign-{os.getuid()}" / path.name
                 if not path.exists():
                     generate(path)
+        try:
+            os.utime(path)  # in use: not pruned (prune)
+        except OSError:
+            pass
         name = "rocketalign_mavlink_" + re.sub(r"\W", "_", path.stem)
         spec = importlib.util.spec_from_file_location(name, path)
         mod = importlib.util.module_from_spec(spec)

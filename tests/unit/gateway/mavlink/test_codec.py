@@ -45,6 +45,21 @@ def test_dialect_generated_from_xml_into_cache_keyed_by_hash(tmp_path, monkeypat
     assert "MAVLINK_MSG_ID_HIGHRES_IMU = 105" in text  # common.xml is included
 
 
+def test_another_installations_dialect_module_is_left_alone_until_long_unused(tmp_path):
+    """Two checkouts with different XML share the cache: generating ours must not delete theirs
+    (each would regenerate, or fail mid-import); a module unused for PRUNE_AFTER_S goes."""
+    ours = tmp_path / f"{dialect.DIALECT_NAME}_aaaa_pymavlink2.py"
+    theirs = tmp_path / f"{dialect.DIALECT_NAME}_bbbb_pymavlink2.py"
+    stale = tmp_path / f"{dialect.DIALECT_NAME}_cccc_pymavlink2.py"
+    for p in (ours, theirs, stale):
+        p.write_text("# generated\n")
+    old = time.time() - dialect.PRUNE_AFTER_S - 60
+    os.utime(stale, (old, old))
+    os.utime(ours, (old, old))  # kept whatever its age: it is the one in use
+    assert dialect.prune(tmp_path, keep=ours) == [stale]
+    assert ours.exists() and theirs.exists() and not stale.exists()
+
+
 def test_dialect_messages_in_the_private_range_and_protocol_version_crc():
     ids = [dialect.message_id(n) for n in (dialect.DRIFT_ESTIMATE, dialect.ALIGN_STATUS, dialect.INPUT_STATUS)]
     assert all(50100 <= i <= 50999 for i in ids)
