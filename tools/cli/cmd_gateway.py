@@ -75,9 +75,20 @@ def status_line(gw) -> str:
             f"in {c['samples_accepted']}/{c['samples_in']} @ {st.rate_hz:.0f} Hz restarts {c['restarts']}")
 
 
+def single_threaded_blas() -> None:
+    """BLAS on one thread in this process: the core's matrices are 10 x 10 and 20 x 20, where
+    OpenBLAS's pool only adds wake-ups (the filter's once-a-second expm stalled the loop for
+    ~15 ms at load 1.5 on 2 cores, measured; with one thread it takes ~0.1 ms)."""
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(limits=1)
+
+
 def cmd_gateway(args):
     from ...gateway.loop import Gateway
     from ...gateway.mavlink.signing import signing_from_settings
+
+    single_threaded_blas()
 
     cfg = load_or_new_config(args.config)
     # one-run overrides: they change what runs, never the config file (a parameter write saves
