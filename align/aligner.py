@@ -31,6 +31,7 @@ Input rules (every outcome counted in ``counters`` and reported as an event):
 from __future__ import annotations
 
 import collections
+import copy
 import math
 from typing import Optional
 
@@ -46,7 +47,7 @@ from .input_gate import InputGate
 from .levelling import UNKNOWN_HEADING_SIGMA_RAD, fuse_heading
 from .solution import PHASES, Event, Solution
 from .stages import ARCSEC, DPH, MIN_COARSE_DATA_S, UG, FineStage, Ib0Stage
-from .strapdown import epoch_increments, rotation_since
+from .strapdown import RotationSince, epoch_increments
 
 __all__ = ["Aligner", "ImuBatch", "Event", "Solution", "align_arrays", "PHASES", "COUNTER_NAMES"]
 
@@ -107,6 +108,8 @@ class Aligner:
         self._hist_n = 0
         self._generation = getattr(self, "_generation", -1) + 1  # (a new alignment: new edge estimates)
         self._edge_cache = None
+        self._rot_pend = None  # (generation, k, rows, RotationSince over _pend from edge k)
+        self._peek = None  # solution_now's checks of the inbox so far (see there)
         if getattr(self, "gate", None) is None:
             self.gate = InputGate(cfg, self._counters, self._event, self.restart, self._take, self.ib0.g)
         else:
@@ -136,6 +139,7 @@ class Aligner:
         if not self._inbox:
             return
         box, self._inbox, self._inbox_n = self._inbox, [], 0
+        self._peek = None
         if len(box) == 1:
             t, g, a = box[0]
         else:
@@ -321,12 +325,19 @@ class Aligner:
         self._nav_k += dtheta.shape[0]
 
     # ------------------------------------------------------------------ output
-    def _since_last_edge(self, k):
-        """Rotation vector and time from real edge k to the newest sample (for latest=True)."""
-        t_edge = self.t0 + k * self.dt_epoch
-        if self._pend_t.size < 2 or self._pend_t[-1] <= t_edge:
-            return np.zeros(3), 0.0
-        return rotation_since(self._pend_t, self._pend_g, t_edge), float(self._pend_t[-1] - t_edge)
+    def _rotation_since_edge(self) -> RotationSince:
+        """The rotation from the last processed edge over the samples processed since
+        (for latest=True). Kept as running sums: each output adds only the samples that
+        arrived since the previous one."""
+        k = self._nav_k if self._nav is not None else self.ib0.k
+        c = self._rot_pend
+        if c is None or c[0] != self._generation or c[1] != k or c[2] > self._pend_t.size:
+            c = (self._generation, k, 0, RotationSince(self.t0 + k * self.dt_epoch))
+        n, rot = c[2], c[3]
+        if self._pend_t.size > n:
+            rot = rot.copy().extend(self._pend_t[n:], self._pend_g[n:])
+        self._rot_pend = (self._generation, k, self._pend_t.size, rot)
+        return rot
 
     def solution(self, latest: bool = False) -> Solution:
         """The current solution. By default it refers to the last epoch edge (deterministic
@@ -342,9 +353,15 @@ class Aligner:
                 accel_bias_sigma_ug=nan3, coarse_c_b_n=None, coarse_time_s=float("nan"), ib0_c_b_n=None,
                 counters=dict(self._counters), restarts=self._counters["restarts"], motion=False,
             )
+        return self._carried(self._rotation_since_edge() if latest else None)
+
+    def _carried(self, rot: Optional[RotationSince]) -> Solution:
+        """The last edge's solution, carried over the rotation ``rot`` (None: at the edge)."""
         est = self.edge_estimate()
-        k = self._nav_k if self._nav is not None else self.ib0.k
-        dth, dt_extra = self._since_last_edge(k) if latest else (None, 0.0)
+        if rot is None or rot.t_last is None:
+            dth, dt_extra = np.zeros(3), 0.0
+        else:
+            dth, dt_extra = rot.rotvec(), rot.t_last - rot.t_from
         if est is None:  # levelling: tilt from the newest data, not a function of the edge alone
             return self._levelling_solution(dth, dt_extra)
         return carry(est, dth, dt_extra, dict(self._counters), self.gate.motion_recent)
@@ -518,34 +535,44 @@ class Aligner:
         box, n = self._inbox, self._inbox_n
         if not box or self.t0 is None:
             return self.solution(latest=True)
-        cfg = self.config
-        t = np.concatenate([b[0] for b in box])
-        g = np.concatenate([b[1] for b in box])
-        with np.errstate(invalid="ignore"):
-            ok = np.isfinite(t) & np.isfinite(g).all(axis=1) & (np.abs(g).max(axis=1) <= cfg.max_rate_rad_s)
-        t, g = t[ok], g[ok]
-        last = self._pend_t[-1] if self._pend_t.size else -math.inf
-        prev = np.maximum.accumulate(np.concatenate([[last], t]))[:-1]
-        later = t > prev
-        t, g, step = t[later], g[later], t[later] - prev[later]
-        if step.size and not math.isfinite(last):
-            step[0] = 0.0
-        gap = np.nonzero(step > cfg.max_gap_s)[0]
-        if gap.size:  # (a gap will restart the alignment: carry no further than it)
-            t, g = t[:gap[0]], g[:gap[0]]
+        # The inbox only grows until the next flush (which drops _peek): the checks and the
+        # carry's sums run over the entries pushed since the last call only. _peek is
+        # (rotation over the processed samples it extends, entries checked, newest stamp
+        # kept, stopped at a gap, rotation carried over the kept rows).
+        base = self._rotation_since_edge()
+        if self._peek is None or self._peek[0] is not base:
+            last = float(self._pend_t[-1]) if self._pend_t.size else -math.inf
+            self._peek = (base, 0, last, False, base)
+        _, done, last, stopped, rot = self._peek
+        if done < len(box) and not stopped:
+            new = box[done:]
+            t = new[0][0] if len(new) == 1 else np.concatenate([b[0] for b in new])
+            g = new[0][1] if len(new) == 1 else np.concatenate([b[1] for b in new])
+            cfg = self.config
+            with np.errstate(invalid="ignore"):
+                ok = np.isfinite(t) & np.isfinite(g).all(axis=1) & (np.abs(g).max(axis=1) <= cfg.max_rate_rad_s)
+            if not ok.all():
+                t, g = t[ok], g[ok]
+            prev = np.maximum.accumulate(np.concatenate([[last], t]))[:-1]
+            later = t > prev
+            if not later.all():
+                t, g, prev = t[later], g[later], prev[later]
+            step = t - prev
+            if step.size and not math.isfinite(last):
+                step[0] = 0.0
+            gap = np.nonzero(step > cfg.max_gap_s)[0]
+            if gap.size:  # (a gap will restart the alignment: carry no further than it)
+                t, g, stopped = t[:gap[0]], g[:gap[0]], True
+            if t.size:
+                rot = rot.copy().extend(t, g)
+                last = float(t[-1])
+        self._peek = (base, len(box), last, stopped, rot)
         k_done = self.ib0.k if self._nav is None else self._nav_k
-        if t.size and t[-1] >= self.t0 + (k_done + 1) * self.dt_epoch:  # (_integrate's own rule)
+        if last >= self.t0 + (k_done + 1) * self.dt_epoch:  # (_integrate's own rule)
             return self.solution(latest=True)  # an epoch edge waits: process it (see above)
-        pend_t, pend_g = self._pend_t, self._pend_g
-        self._inbox, self._inbox_n = [], 0  # hidden from this call's flush, kept for the next
-        try:
-            self._pend_t, self._pend_g = np.concatenate([pend_t, t]), np.concatenate([pend_g, g])
-            sol = self.solution(latest=True)
-            sol.counters["samples_in"] -= n  # (the counters, like the estimates, as processed so far)
-            return sol
-        finally:
-            self._pend_t, self._pend_g = pend_t, pend_g
-            self._inbox, self._inbox_n = box, n
+        sol = self._carried(rot)
+        sol.counters["samples_in"] -= n  # (the counters, like the estimates, as processed so far)
+        return sol
 
     # ------------------------------------------------------------------ paper's final step
     def recompute_ib0_drift_compensated(self, gyro_drift_rad_s=None, method: Optional[str] = None):

@@ -18,7 +18,8 @@ No I/O; arrays in, arrays out.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+import copy
+from dataclasses import dataclass
 from typing import Optional
 
 import numpy as np
@@ -76,5 +77,9 @@ def carry(est: EdgeEstimate, dtheta: Optional[np.ndarray], dt_s: float, counters
     ib0 = est.base.ib0_c_b_n if est.c_ib0_fit is None else c_i_n @ est.c_ib0_fit @ c_b_ib0
     if est.yaw_prior is not None:  # the fit's young heading fused with the prior, as it stands now
         c = fuse_heading(c, *est.yaw_prior)[0]
-    return replace(est.base, time_s=est.t0 + t_rel, elapsed_s=t_rel, c_b_n=c, ib0_c_b_n=ib0,
-                   counters=counters, motion=motion)
+    # a shallow copy with five fields set (dataclasses.replace runs __init__ over every field,
+    # ~4x the cost, on every output; the base's arrays are shared and never written)
+    out = copy.copy(est.base)
+    out.time_s, out.elapsed_s, out.c_b_n, out.ib0_c_b_n = est.t0 + t_rel, t_rel, c, ib0
+    out.counters, out.motion = counters, motion
+    return out

@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .rotations import cross3
+
 
 def lever_arm_centrifugal(omega_ib_b, r_b):
     """Centrifugal term of the lever-arm acceleration, omega x (omega x r).
@@ -35,7 +37,7 @@ def lever_arm_centrifugal(omega_ib_b, r_b):
     """
     omega = np.asarray(omega_ib_b, dtype=float)
     r = np.asarray(r_b, dtype=float)
-    return np.cross(omega, np.cross(omega, r))
+    return cross3(omega, cross3(omega, r))
 
 
 def lever_arm_tangential(omega_dot_b, r_b):
@@ -54,7 +56,7 @@ def lever_arm_tangential(omega_dot_b, r_b):
     ----------
     The paper, eq. (9), second term.
     """
-    return np.cross(np.asarray(omega_dot_b, dtype=float), np.asarray(r_b, dtype=float))
+    return cross3(omega_dot_b, r_b)
 
 
 def lever_arm_velocity(omega_ib_b, r_b):
@@ -76,4 +78,4 @@ def lever_arm_velocity(omega_ib_b, r_b):
     ----------
     The paper, eq. (8)-(9).
     """
-    return np.cross(np.asarray(omega_ib_b, dtype=float), np.asarray(r_b, dtype=float))
+    return cross3(omega_ib_b, r_b)

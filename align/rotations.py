@@ -23,9 +23,21 @@ import numpy as np
 
 
 def cross3(a, b):
-    """a x b of two 3-vectors (np.cross costs ~40 µs on single vectors: this is for the
-    per-output paths)."""
-    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+    """a x b of 3-vectors [..., 3], single or stacked (broadcast). np.cross costs ~25 µs a
+    call in its axis handling whatever the size; this is the same products and differences
+    (bit for bit) for the per-sample and per-epoch paths."""
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    if a.shape == (3,) and b.shape == (3,):  # one pair: plain floats
+        (a0, a1, a2), (b0, b1, b2) = a.tolist(), b.tolist()
+        return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    out[..., 0] = a1 * b2 - a2 * b1
+    out[..., 1] = a2 * b0 - a0 * b2
+    out[..., 2] = a0 * b1 - a1 * b0
+    return out
 
 
 def skew(v):
@@ -54,6 +66,8 @@ def quat_mul(p, q):
     """Hamilton product p * q for quaternions [..., 4] (w first)."""
     p = np.asarray(p, dtype=float)
     q = np.asarray(q, dtype=float)
+    if p.shape == (4,) and q.shape == (4,):  # one pair (every carried output): plain floats
+        return np.array(_hamilton(p.tolist(), q.tolist()))
     return np.stack(_hamilton(np.moveaxis(p, -1, 0), np.moveaxis(q, -1, 0)), -1)
 
 

@@ -412,7 +412,7 @@ class FineStage:
         f = system_matrix(self.lat, self.cfg.height_m, c_b_n, f_n, self.v)
         phi, qd = discretize(f, self.q_psd, self.dt_kf)
         self.kf.predict(phi, qd)
-        self.v = self.v + dv_n.sum(axis=0) + (self.g_n - 2.0 * np.cross(self.w_ie_n, self.v)) * self.dt_kf
+        self.v = self.v + dv_n.sum(axis=0) + (self.g_n - 2.0 * cross3(self.w_ie_n, self.v)) * self.dt_kf
         self.last_innovation, self.last_innovation_cov = self.kf.update(self.v[:2])
         x = self.kf.x
         self.v[:2] -= x[0:2]

@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 
 from .lever_arm import lever_arm_centrifugal, lever_arm_velocity
-from .rotations import dcm_from_rotvec
+from .rotations import cross3, dcm_from_rotvec
 
 LEVER_ARM_MODES = ("none", "centrifugal", "full")
 
@@ -95,10 +95,10 @@ def epoch_increments(t, gyro, accel, edges, lever_arm_m=(0.0, 0.0, 0.0), lever_a
     beta = 0.5 * (ff[:, 1:] + ff[:, :-1]) * dtau
     theta = np.cumsum(alpha, axis=1)
     theta_prev = np.concatenate([np.zeros((k, 1, 3)), theta[:, :-1]], axis=1)
-    coning = np.cumsum(np.cross(theta_prev, alpha), axis=1)[:, -1]
+    coning = np.cumsum(cross3(theta_prev, alpha), axis=1)[:, -1]
     dtheta = theta[:, -1] + 0.5 * coning
     theta_mid = theta_prev + 0.5 * alpha
-    dv = np.cumsum(beta, axis=1)[:, -1] + np.cumsum(np.cross(theta_mid, beta), axis=1)[:, -1]
+    dv = np.cumsum(beta, axis=1)[:, -1] + np.cumsum(cross3(theta_mid, beta), axis=1)[:, -1]
 
     if lever_arm_mode == "full" and np.any(r):
         v_la = lever_arm_velocity(w_edge, r)  # (K+1, 3) at each edge, body axes of that edge
@@ -107,10 +107,68 @@ def epoch_increments(t, gyro, accel, edges, lever_arm_m=(0.0, 0.0, 0.0), lever_a
     return dtheta, dv
 
 
+class RotationSince:
+    """The rotation vector from ``t_from`` to the newest sample, kept up to date as samples
+    arrive: the trapezoid and second-order coning term of :func:`epoch_increments` for a
+    partial epoch,
+
+        theta = sum(alpha_j),   dtheta = theta + 1/2 sum(theta_{j-1} x alpha_j)
+
+    with the first node interpolated at ``t_from``. A low-latency output needs it for every
+    sample block; kept as running sums (each block's terms added in order, after the earlier
+    ones), an output costs the new samples only and the result does not depend on how the
+    samples were cut into blocks (bit for bit).
+    """
+
+    __slots__ = ("t_from", "_t", "_w", "_started", "theta", "coning", "t_last")
+
+    def __init__(self, t_from: float):
+        self.t_from = float(t_from)
+        self._t = None  # last node: time and rate
+        self._w = None
+        self._started = False  # a node at or after t_from exists
+        self.theta = np.zeros(3)
+        self.coning = np.zeros(3)
+        self.t_last = None  # newest sample time past t_from (None: none yet)
+
+    def copy(self) -> "RotationSince":
+        c = RotationSince.__new__(RotationSince)
+        c.t_from, c._t, c._w, c._started = self.t_from, self._t, self._w, self._started
+        c.theta, c.coning, c.t_last = self.theta, self.coning, self.t_last  # (never modified in place)
+        return c
+
+    def extend(self, t, gyro):
+        """Add samples (increasing times, later than those already added) [s], [rad/s]."""
+        if t.size == 0:
+            return self
+        if not self._started:
+            i = int(np.searchsorted(t, self.t_from, side="right"))
+            if i == 0 and self._t is None:
+                raise ValueError("the first sample must be at or before t_from")
+            if i >= t.size:  # still before t_from: only the interpolation's left sample
+                self._t, self._w = float(t[-1]), gyro[-1]
+                return self
+            t_p, w_p = (self._t, self._w) if i == 0 else (float(t[i - 1]), gyro[i - 1])
+            w0 = w_p + (self.t_from - t_p) / (float(t[i]) - t_p) * (gyro[i] - w_p)
+            self._t, self._w, self._started = self.t_from, w0, True
+            t, gyro = t[i:], gyro[i:]
+        tt = np.concatenate(([self._t], t))
+        ww = np.concatenate((self._w[None, :], gyro))
+        alpha = 0.5 * (ww[1:] + ww[:-1]) * np.diff(tt)[:, None]
+        theta = np.cumsum(np.concatenate((self.theta[None, :], alpha)), axis=0)
+        self.coning = np.sum(np.concatenate((self.coning[None, :], cross3(theta[:-1], alpha))), axis=0)
+        self.theta = theta[-1]
+        self._t, self._w = float(t[-1]), gyro[-1]
+        self.t_last = self._t
+        return self
+
+    def rotvec(self):
+        """(3,) rotation vector from the body axes at ``t_from`` to those at the newest sample [rad]."""
+        return self.theta + 0.5 * self.coning
+
+
 def rotation_since(t, gyro, t_from):
-    """Rotation vector from ``t_from`` to the last sample: the trapezoid and second-order
-    coning term of :func:`epoch_increments`, for a partial epoch. Cheap: used for every
-    low-latency output.
+    """Rotation vector from ``t_from`` to the last sample (:class:`RotationSince` in one call).
 
     Parameters
     ----------
@@ -122,14 +180,4 @@ def rotation_since(t, gyro, t_from):
     -------
     (3,) rotation vector from the body axes at ``t_from`` to those at ``t[-1]`` [rad].
     """
-    i = int(np.searchsorted(t, t_from, side="right"))
-    if i >= t.size:
-        return np.zeros(3)
-    w0 = gyro[i - 1] + (t_from - t[i - 1]) / (t[i] - t[i - 1]) * (gyro[i] - gyro[i - 1])
-    tt = np.concatenate(([t_from], t[i:]))
-    ww = np.vstack([w0, gyro[i:]])
-    alpha = 0.5 * (ww[1:] + ww[:-1]) * np.diff(tt)[:, None]
-    theta = np.cumsum(alpha, axis=0)
-    if alpha.shape[0] == 1:
-        return theta[-1]
-    return theta[-1] + 0.5 * np.cross(theta[:-1], alpha[1:]).sum(axis=0)
+    return RotationSince(t_from).extend(np.asarray(t, dtype=float), np.asarray(gyro, dtype=float)).rotvec()
