@@ -45,6 +45,8 @@ class InputGate:
     def accept(self, t, g, a):
         if t.size == 1 and self._one(t, g, a):
             return
+        if self._clean_block(t, g, a):
+            return
         cfg = self.config
         finite = np.isfinite(t) & np.isfinite(g).all(axis=1) & np.isfinite(a).all(axis=1)
         n_nf = int((~finite).sum())
@@ -196,6 +198,26 @@ class InputGate:
         self.last_t = tt
         self._last_row = np.array([gx, gy, gz, ax, ay, az])
         self.sink(t, g, a)
+        return True
+
+    def _clean_block(self, t, g, a) -> bool:
+        """The common case of a block of good samples after good ones (a gateway's every
+        edge): all finite and within full scale, stamps strictly increasing from the last one
+        with no gap beyond max_gap_s. The general path would count nothing, drop nothing and
+        split nothing for it and hand it whole to :meth:`_checked`; this goes there with a
+        few whole-block tests instead of its per-rule reductions. Returns False, touching
+        nothing, for anything unusual (the general path then applies the same rules)."""
+        if self.last_t is None or self._back_run:
+            return False
+        cfg = self.config
+        if not (np.isfinite(t).all() and np.isfinite(g).all() and np.isfinite(a).all()):
+            return False
+        if not (np.abs(g).max() <= cfg.max_rate_rad_s and np.linalg.norm(a, axis=1).max() <= cfg.max_specific_force_mps2):
+            return False
+        dts = np.diff(t, prepend=self.last_t)
+        if not (dts.min() > 0.0 and dts.max() <= cfg.max_gap_s):
+            return False
+        self._checked(t, g, a, dts)
         return True
 
     def _checked(self, t, g, a, dts):
