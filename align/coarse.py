@@ -80,20 +80,20 @@ def position_locus_i(t_s, lat_rad, lon_rad, g):
     return np.stack([x, y, z], -1)
 
 
-def velocity_locus_interval(t_a, t_b, lat_rad, lon_rad, g):
-    """V^i accumulated over [t_a, t_b] (integration started at t_a instead of t0)."""
-    return velocity_locus_i(t_b, lat_rad, lon_rad, g) - velocity_locus_i(t_a, lat_rad, lon_rad, g)
+def velocity_locus_interval(t_a, t_b, lat_rad, lon_rad, g, v_a=None):
+    """V^i accumulated over [t_a, t_b] (integration started at t_a instead of t0).
+    ``v_a``: V^i(t_a), when the caller keeps it (a stream's loci start at a fixed t_a)."""
+    v_a = velocity_locus_i(t_a, lat_rad, lon_rad, g) if v_a is None else v_a
+    return velocity_locus_i(t_b, lat_rad, lon_rad, g) - v_a
 
 
-def position_locus_interval(t_a, t_b, lat_rad, lon_rad, g):
-    """P^i of a velocity integration started at t_a, evaluated at t_b."""
+def position_locus_interval(t_a, t_b, lat_rad, lon_rad, g, v_a=None, p_a=None):
+    """P^i of a velocity integration started at t_a, evaluated at t_b. ``v_a``, ``p_a``:
+    V^i(t_a) and P^i(t_a), when the caller keeps them."""
     t_b = np.asarray(t_b, dtype=float)
-    va = velocity_locus_i(t_a, lat_rad, lon_rad, g)
-    return (
-        position_locus_i(t_b, lat_rad, lon_rad, g)
-        - position_locus_i(t_a, lat_rad, lon_rad, g)
-        - va * (t_b - t_a)[..., None]
-    )
+    v_a = velocity_locus_i(t_a, lat_rad, lon_rad, g) if v_a is None else v_a
+    p_a = position_locus_i(t_a, lat_rad, lon_rad, g) if p_a is None else p_a
+    return position_locus_i(t_b, lat_rad, lon_rad, g) - p_a - v_a * (t_b - t_a)[..., None]
 
 
 def solve_two_epoch(v1_i, v2_i, v1_ib0, v2_ib0, orthonormal: bool = False):

@@ -129,6 +129,15 @@ class StreamingFir:
         x = np.asarray(x, dtype=float).reshape(-1, self.channels)
         if x.shape[0] == 0:
             return x.copy()
+        if x.shape[0] == 1:
+            # one row (a streaming edge): what lfilter's FIR path computes for it, the taps
+            # times the sample (np.convolve of a one-sample signal) plus the state, without
+            # its ~50 µs of argument handling; the same numbers bit for bit
+            full = self.design.taps[:, None] * x
+            full[:-1] += self._zi
+            self._zi = full[1:]
+            self.n_in += 1
+            return full[:1]
         y, self._zi = signal.lfilter(self.design.taps, [1.0], x, axis=0, zi=self._zi)
         self.n_in += x.shape[0]
         return y

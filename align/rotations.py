@@ -99,6 +99,8 @@ def quat_normalize(q):
 def quat_from_rotvec(rv):
     """Quaternion of a rotation vector [..., 3] (rad); exact, safe at zero angle."""
     rv = np.asarray(rv, dtype=float)
+    if rv.shape == (1, 3):  # one epoch (a streaming edge): the plain-float path below
+        return quat_from_rotvec(rv[0])[None, :]
     if rv.shape == (3,):
         x, y, z = rv.tolist()
         a2 = x * x + y * y + z * z
@@ -132,6 +134,8 @@ def rotvec_from_quat(q):
 def quat_to_dcm(q):
     """C_b^n [..., 3, 3] from the attitude quaternion q_nb [..., 4]."""
     q = np.asarray(q, dtype=float)
+    if q.shape == (1, 4):  # one epoch (a streaming edge): the plain-float path below
+        return quat_to_dcm(q[0])[None, :, :]
     if q.shape == (4,):  # one quaternion: plain floats are ~10x faster than stacked arrays
         w, x, y, z = q.tolist()
         return np.array(

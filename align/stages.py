@@ -56,13 +56,26 @@ class Loci:
         if self.j_start is None:
             self.j_start = int(j_idx[0])
             self.j = self.j_start
+            # the loci's start is fixed: V^i and P^i there once, and V^i at the edge reached
+            # (each epoch's start is the previous one's end: computed once, kept)
+            t_a = float(st.edge_time(self.j_start))
+            self._at_start = (coarse.velocity_locus_i(t_a, st.lat, st.lon, st.g),
+                              coarse.position_locus_i(t_a, st.lat, st.lon, st.g))
+            self._vi_reached = (self.j_start, None)
         t_a = float(st.edge_time(self.j_start))
-        vi_end = coarse.velocity_locus_interval(t_a, st.edge_time(j_idx + 1), st.lat, st.lon, st.g)
-        vi_start = coarse.velocity_locus_interval(t_a, st.edge_time(j_idx), st.lat, st.lon, st.g)
+        v_a, p_a = self._at_start
+        t_end = st.edge_time(j_idx + 1)
+        vi_end = coarse.velocity_locus_interval(t_a, t_end, st.lat, st.lon, st.g, v_a)
+        j_r, vi_r = self._vi_reached
+        if vi_r is not None and j_r == int(j_idx[0]):  # (epochs j_idx are consecutive)
+            vi_start = vi_r if j_idx.size == 1 else np.concatenate([vi_r, vi_end[:-1]])
+        else:
+            vi_start = coarse.velocity_locus_interval(t_a, st.edge_time(j_idx), st.lat, st.lon, st.g, v_a)
+        self._vi_reached = (int(j_idx[-1]) + 1, vi_end[-1:])
         v_edges = self.V + np.cumsum(a, axis=0)  # V~^ib0 at edges j+1
         v_prev = np.vstack([self.V[None, :], v_edges[:-1]])
         p_edges = self.P + np.cumsum(0.5 * (v_prev + v_edges) * st.dt, axis=0)
-        pi = coarse.position_locus_interval(t_a, st.edge_time(j_idx + 1), st.lat, st.lon, st.g)
+        pi = coarse.position_locus_interval(t_a, t_end, st.lat, st.lon, st.g, v_a, p_a)
         self.B_g += coarse.wahba_outer(vi_end - vi_start, a)
         r = vi_end - vi_start
         self.M_g += coarse.wahba_outer(r, r)
