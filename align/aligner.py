@@ -108,6 +108,7 @@ class Aligner:
         self._hist_n = 0
         self._generation = getattr(self, "_generation", -1) + 1  # (a new alignment: new edge estimates)
         self._edge_cache = None
+        self._floor_consts = None  # the sensor-error prior variances of _prior_floor_cov
         self._rot_pend = None  # (generation, k, rows, RotationSince over _pend from edge k)
         self._peek = None  # solution_now's checks of the inbox so far (see there)
         if getattr(self, "gate", None) is None:
@@ -424,13 +425,14 @@ class Aligner:
                 heading_source=hsrc, attitude_good=self._good(ib0_att, sig_c, heading_ok), **common)
             return EdgeEstimate(k, self.t0, t_rel, base, c_e_n, q, c_ib0, c_ib0_fit=c_ib0, yaw_prior=fuse)
         c, sig_phi = self.fine.attitude(k, t_rel, q)
-        sig_phi = np.maximum(sig_phi, self._floor_sigma(c))
+        floor = self._prior_floor_cov(c)
+        sig_phi = np.maximum(sig_phi, np.sqrt(np.diag(floor)))
         heading_ok = bool(sig_phi[2] <= math.radians(self.config.heading_sigma_limit_deg))
         # a heading the filter cannot observe is the fit's (the filter's linear model with a
         # heading degrees off only adds its own error to the floor)
         hsrc = "fine"
         if ib0_att is not None and (t_rel < self.config.heading_from_fit_until_s or not heading_ok):
-            c, sig_phi = self._fit_heading(c, sig_phi, ib0_att)
+            c, sig_phi = self._fit_heading(c, sig_phi, ib0_att, float(floor[2, 2]))
             sig_phi = np.maximum(sig_phi, self._floor_sigma(c))
             hsrc = "ib0"
         x = self.fine.kf.x
@@ -493,11 +495,15 @@ class Aligner:
         floors.py with the filter's sensor-error priors), for attitude c."""
         cfg = self.config
         a = stages.bias_to_misalignment(c, self.ib0.lat, self.ib0.g)
-        s_sens = np.array([cfg.kf_accel_bias_sigma0_ug * UG] * 2 + [cfg.kf_gyro_drift_sigma0_dph * DPH] * 3) ** 2
+        if self._floor_consts is None:  # (of the configuration: once per alignment)
+            self._floor_consts = (
+                np.array([cfg.kf_accel_bias_sigma0_ug * UG] * 2 + [cfg.kf_gyro_drift_sigma0_dph * DPH] * 3) ** 2,
+                (cfg.accel_bias_z_sigma_ug * UG) ** 2)
+        s_sens, var_z = self._floor_consts
         # the z bias, through the third column of C_b^n (phi_E = -nabla_N/g, phi_N = nabla_E/g, ...)
         lat, g = self.ib0.lat, self.ib0.g
         a_z = np.array([-c[1, 2], c[0, 2], math.tan(lat) * c[0, 2]]) / g
-        return (a * s_sens) @ a.T + np.outer(a_z, a_z) * (cfg.accel_bias_z_sigma_ug * UG) ** 2
+        return (a * s_sens) @ a.T + np.outer(a_z, a_z) * var_z
 
     def _floor_sigma(self, c):
         """No reported sigma goes below what the unobservable sensor errors leave: on a fixed
@@ -505,15 +511,15 @@ class Aligner:
         heading does, is fooling itself)."""
         return np.sqrt(np.diag(self._prior_floor_cov(c)))
 
-    def _fit_heading(self, c, sig_phi, ib0_att):
+    def _fit_heading(self, c, sig_phi, ib0_att, floor_var):
         """Never output a heading worse than the best one held: on a few minutes of data the
         i_b0 fit's heading beats the filter's slower gyrocompassing (measured: 1.1' against
         1.4' RMS at 200 s, 1.4' against 1.7' at 300 s; the filter wins from ~600 s), so until
         ``heading_from_fit_until_s`` the heading comes from the fit and the tilt from the
         filter. The heading sigma is then the fit's Cramér-Rao bound plus the floor's share
-        of the sensor-error priors (which both solutions carry alike)."""
+        of the sensor-error priors (which both solutions carry alike): ``floor_var``, the
+        heading variance of :meth:`_prior_floor_cov` for c."""
         ib0 = self.ib0
-        floor_var = float(self._prior_floor_cov(c)[2, 2])
         fit_var = float(ib0.misalignment_cov_n()[2, 2])
         # turn the filter's attitude about the vertical onto the fit's heading
         d_up = float(rotvec_from_dcm(ib0_att @ c.T)[2])

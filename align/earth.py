@@ -6,6 +6,7 @@ as in the paper (Zhu & Cheng 2013, section 4).
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -83,16 +84,26 @@ def radii_of_curvature(lat_rad):
 
 
 def c_e_n(lat_rad, lon_rad):
-    """Direction cosine matrix C_e^n (earth ECEF -> ENU), as printed under the paper's eq. (1)."""
+    """Direction cosine matrix C_e^n (earth ECEF -> ENU), as printed under the paper's eq. (1).
+
+    A constant of the site that every epoch edge asks for: computed once per site and
+    shared, so the returned array is read-only."""
+    return _c_e_n(float(lat_rad), float(lon_rad))
+
+
+@functools.lru_cache(maxsize=16)
+def _c_e_n(lat_rad, lon_rad):
     sl, cl = np.sin(lat_rad), np.cos(lat_rad)
     so, co = np.sin(lon_rad), np.cos(lon_rad)
-    return np.array(
+    m = np.array(
         [
             [-so, co, 0.0],
             [-sl * co, -sl * so, cl],
             [cl * co, cl * so, sl],
         ]
     )
+    m.setflags(write=False)
+    return m
 
 
 def c_i_e(dt_s):

@@ -84,9 +84,10 @@ def process_noise_psd(gyro_arw_rad_rts, accel_vrw_mps_rts, accel_bias_rw=0.0, gy
     return q
 
 
-def discretize(f, q_psd, dt):
-    """Phi = expm(F dt) and Q_k by the trapezoidal rule (Phi q Phi^T + q) dt / 2."""
-    phi = expm(f * dt)
+def discretize(f, q_psd, dt, phi=None):
+    """Phi = expm(F dt) and Q_k by the trapezoidal rule (Phi q Phi^T + q) dt / 2, eq. (17).
+    ``phi``: Phi when the caller has it already (e.g. as a power of a shorter step's)."""
+    phi = expm(f * dt) if phi is None else phi
     qc = np.diag(q_psd)
     qd = 0.5 * (phi @ qc @ phi.T + qc) * dt
     return phi, 0.5 * (qd + qd.T)

@@ -122,6 +122,13 @@ def quat_from_rotvec(rv):
 def rotvec_from_quat(q):
     """Rotation vector [..., 3] (rad) of a unit quaternion, angle in [0, pi]."""
     q = np.asarray(q, dtype=float)
+    if q.shape == (4,):  # one quaternion (every epoch edge's heading fit): plain floats
+        w, x, y, z = q.tolist()
+        if w < 0.0:
+            w, x, y, z = -w, -x, -y, -z
+        s = math.sqrt(x * x + y * y + z * z)
+        k = 2.0 / w if s < 1e-12 else 2.0 * math.atan2(s, w) / s
+        return np.array([x * k, y * k, z * k])
     q = np.where(q[..., :1] < 0.0, -q, q)
     v = q[..., 1:]
     s = np.linalg.norm(v, axis=-1)

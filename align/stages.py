@@ -7,6 +7,7 @@ import math
 from typing import Optional
 
 import numpy as np
+from scipy.linalg import expm
 
 from . import coarse, earth
 from .config import AlignConfig
@@ -393,6 +394,7 @@ class FineStage:
         self.last_innovation = np.zeros(2)
         self.last_innovation_cov = np.eye(2)
         self._corr_cache = None
+        self._phi_pow = None  # (n_updates, n, Phi(n dt), Phi(dt)) since the last update
 
     def push(self, j_idx, a, q_s, q_e):
         self._pend_j.append(j_idx)
@@ -450,11 +452,26 @@ class FineStage:
     def _correction_to(self, k):
         x = self.kf.x
         p = self.kf.P
-        dt = (k - self.j_update) * self.dt
-        if self.last_f is None or dt <= 0:
+        n = k - self.j_update
+        if self.last_f is None or n <= 0:
             return x, p
-        phi, qd = discretize(self.last_f, self.q_psd, dt)
+        phi, qd = discretize(self.last_f, self.q_psd, n * self.dt, self._phi_epochs(n))
         return phi @ x, phi @ p @ phi.T + qd
+
+    def _phi_epochs(self, n):
+        """Phi over n epochs since the last update, F held at the update's (eq. (17)). The
+        edges between two updates ask for n, n + 1, ...: Phi((n + 1) dt) = Phi(n dt) Phi(dt),
+        so they cost two expm per update, not one each (the same matrix to rounding, ~1e-15)."""
+        c = self._phi_pow
+        if c is not None and c[0] == self.n_updates and c[1] == n:
+            return c[2]
+        if c is not None and c[0] == self.n_updates and c[1] == n - 1:
+            step = expm(self.last_f * self.dt) if c[3] is None else c[3]
+            phi = c[2] @ step
+        else:
+            phi, step = expm(self.last_f * (n * self.dt)), None
+        self._phi_pow = (self.n_updates, n, phi, step)
+        return phi
 
     def attitude(self, k, t_rel, q):
         """C_b^n at t_rel (attitude q, near real edge k) with the drift accumulated since the
