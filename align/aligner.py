@@ -554,21 +554,7 @@ class Aligner:
             new = box[done:]
             t = new[0][0] if len(new) == 1 else np.concatenate([b[0] for b in new])
             g = new[0][1] if len(new) == 1 else np.concatenate([b[1] for b in new])
-            cfg = self.config
-            with np.errstate(invalid="ignore"):
-                ok = np.isfinite(t) & np.isfinite(g).all(axis=1) & (np.abs(g).max(axis=1) <= cfg.max_rate_rad_s)
-            if not ok.all():
-                t, g = t[ok], g[ok]
-            prev = np.maximum.accumulate(np.concatenate([[last], t]))[:-1]
-            later = t > prev
-            if not later.all():
-                t, g, prev = t[later], g[later], prev[later]
-            step = t - prev
-            if step.size and not math.isfinite(last):
-                step[0] = 0.0
-            gap = np.nonzero(step > cfg.max_gap_s)[0]
-            if gap.size:  # (a gap will restart the alignment: carry no further than it)
-                t, g, stopped = t[:gap[0]], g[:gap[0]], True
+            t, g, stopped = self._peek_rows(t, g, last)
             if t.size:
                 rot = rot.copy().extend(t, g)
                 last = float(t[-1])
@@ -579,6 +565,29 @@ class Aligner:
         sol = self._carried(rot)
         sol.counters["samples_in"] -= n  # (the counters, like the estimates, as processed so far)
         return sol
+
+    def _peek_rows(self, t, g, last):
+        """The rows of a waiting block the carry may use, after the newest stamp ``last``:
+        finite, within full scale, later than every earlier one, up to a gap (then also
+        True: carry no further). A clean block (every step positive and within max_gap_s,
+        every rate within full scale; a NaN or inf fails these comparisons) is used whole."""
+        cfg = self.config
+        if math.isfinite(last):
+            step = np.diff(t, prepend=last)
+            if step.min() > 0.0 and step.max() <= cfg.max_gap_s and np.abs(g).max() <= cfg.max_rate_rad_s:
+                return t, g, False
+        with np.errstate(invalid="ignore"):
+            ok = np.isfinite(t) & np.isfinite(g).all(axis=1) & (np.abs(g).max(axis=1) <= cfg.max_rate_rad_s)
+        t, g = t[ok], g[ok]
+        prev = np.maximum.accumulate(np.concatenate([[last], t]))[:-1]
+        later = t > prev
+        t, g, step = t[later], g[later], t[later] - prev[later]
+        if step.size and not math.isfinite(last):
+            step[0] = 0.0
+        gap = np.nonzero(step > cfg.max_gap_s)[0]
+        if gap.size:  # (a gap will restart the alignment: carry no further than it)
+            return t[:gap[0]], g[:gap[0]], True
+        return t, g, False
 
     # ------------------------------------------------------------------ paper's final step
     def recompute_ib0_drift_compensated(self, gyro_drift_rad_s=None, method: Optional[str] = None):

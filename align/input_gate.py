@@ -210,12 +210,11 @@ class InputGate:
         if self.last_t is None or self._back_run:
             return False
         cfg = self.config
-        if not (np.isfinite(t).all() and np.isfinite(g).all() and np.isfinite(a).all()):
-            return False
-        if not (np.abs(g).max() <= cfg.max_rate_rad_s and np.linalg.norm(a, axis=1).max() <= cfg.max_specific_force_mps2):
-            return False
+        # (a NaN or inf anywhere fails one of these comparisons: no isfinite pass is needed)
         dts = np.diff(t, prepend=self.last_t)
         if not (dts.min() > 0.0 and dts.max() <= cfg.max_gap_s):
+            return False
+        if not (np.abs(g).max() <= cfg.max_rate_rad_s and np.linalg.norm(a, axis=1).max() <= cfg.max_specific_force_mps2):
             return False
         self._checked(t, g, a, dts)
         return True

@@ -115,56 +115,63 @@ class RotationSince:
         theta = sum(alpha_j),   dtheta = theta + 1/2 sum(theta_{j-1} x alpha_j)
 
     with the first node interpolated at ``t_from``. A low-latency output needs it for every
-    sample block; kept as running sums (each block's terms added in order, after the earlier
-    ones), an output costs the new samples only and the result does not depend on how the
-    samples were cut into blocks (bit for bit).
+    block of ~20 samples: kept as running sums, an output costs the new samples only, and
+    the result does not depend on how the samples were cut into blocks (bit for bit). The
+    sums run in plain floats: on a block that small numpy's per-call cost is ~3x the whole
+    loop's (the arithmetic and its order are those of the array formulas above).
     """
 
-    __slots__ = ("t_from", "_t", "_w", "_started", "theta", "coning", "t_last")
+    __slots__ = ("t_from", "_t", "_w", "_started", "_theta", "_coning", "t_last")
 
     def __init__(self, t_from: float):
         self.t_from = float(t_from)
-        self._t = None  # last node: time and rate
+        self._t = None  # last node: time and rate (floats)
         self._w = None
         self._started = False  # a node at or after t_from exists
-        self.theta = np.zeros(3)
-        self.coning = np.zeros(3)
+        self._theta = (0.0, 0.0, 0.0)
+        self._coning = (0.0, 0.0, 0.0)
         self.t_last = None  # newest sample time past t_from (None: none yet)
 
     def copy(self) -> "RotationSince":
         c = RotationSince.__new__(RotationSince)
         c.t_from, c._t, c._w, c._started = self.t_from, self._t, self._w, self._started
-        c.theta, c.coning, c.t_last = self.theta, self.coning, self.t_last  # (never modified in place)
+        c._theta, c._coning, c.t_last = self._theta, self._coning, self.t_last
         return c
 
     def extend(self, t, gyro):
         """Add samples (increasing times, later than those already added) [s], [rad/s]."""
         if t.size == 0:
             return self
+        ts, ws = t.tolist(), gyro.tolist()
         if not self._started:
             i = int(np.searchsorted(t, self.t_from, side="right"))
             if i == 0 and self._t is None:
                 raise ValueError("the first sample must be at or before t_from")
             if i >= t.size:  # still before t_from: only the interpolation's left sample
-                self._t, self._w = float(t[-1]), gyro[-1]
+                self._t, self._w = ts[-1], ws[-1]
                 return self
-            t_p, w_p = (self._t, self._w) if i == 0 else (float(t[i - 1]), gyro[i - 1])
-            w0 = w_p + (self.t_from - t_p) / (float(t[i]) - t_p) * (gyro[i] - w_p)
-            self._t, self._w, self._started = self.t_from, w0, True
-            t, gyro = t[i:], gyro[i:]
-        tt = np.concatenate(([self._t], t))
-        ww = np.concatenate((self._w[None, :], gyro))
-        alpha = 0.5 * (ww[1:] + ww[:-1]) * np.diff(tt)[:, None]
-        theta = np.cumsum(np.concatenate((self.theta[None, :], alpha)), axis=0)
-        self.coning = np.sum(np.concatenate((self.coning[None, :], cross3(theta[:-1], alpha))), axis=0)
-        self.theta = theta[-1]
-        self._t, self._w = float(t[-1]), gyro[-1]
-        self.t_last = self._t
+            t_p, w_p = (self._t, self._w) if i == 0 else (ts[i - 1], ws[i - 1])
+            f = (self.t_from - t_p) / (ts[i] - t_p)
+            self._t, self._w, self._started = self.t_from, [p + f * (q - p) for p, q in zip(w_p, ws[i])], True
+            ts, ws = ts[i:], ws[i:]
+        tp = self._t
+        px, py, pz = self._w
+        thx, thy, thz = self._theta
+        cx, cy, cz = self._coning
+        for tt, (wx, wy, wz) in zip(ts, ws):
+            d = tt - tp
+            ax, ay, az = 0.5 * (wx + px) * d, 0.5 * (wy + py) * d, 0.5 * (wz + pz) * d
+            cx, cy, cz = cx + (thy * az - thz * ay), cy + (thz * ax - thx * az), cz + (thx * ay - thy * ax)
+            thx, thy, thz = thx + ax, thy + ay, thz + az
+            tp, px, py, pz = tt, wx, wy, wz
+        self._t, self._w = tp, (px, py, pz)
+        self._theta, self._coning = (thx, thy, thz), (cx, cy, cz)
+        self.t_last = tp
         return self
 
     def rotvec(self):
         """(3,) rotation vector from the body axes at ``t_from`` to those at the newest sample [rad]."""
-        return self.theta + 0.5 * self.coning
+        return np.array(self._theta) + 0.5 * np.array(self._coning)
 
 
 def rotation_since(t, gyro, t_from):
