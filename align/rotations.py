@@ -31,13 +31,12 @@ def cross3(a, b):
     if a.shape == (3,) and b.shape == (3,):  # one pair: plain floats
         (a0, a1, a2), (b0, b1, b2) = a.tolist(), b.tolist()
         return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
-    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
-    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
-    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    out[..., 0] = a1 * b2 - a2 * b1
-    out[..., 1] = a2 * b0 - a0 * b2
-    out[..., 2] = a0 * b1 - a1 * b0
-    return out
+    # component i is a_{i+1} b_{i+2} - a_{i+2} b_{i+1}: four gathers, three operations
+    return a[..., _NEXT] * b[..., _NEXT2] - a[..., _NEXT2] * b[..., _NEXT]
+
+
+_NEXT = np.array([1, 2, 0])
+_NEXT2 = np.array([2, 0, 1])
 
 
 def skew(v):

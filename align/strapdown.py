@@ -72,9 +72,11 @@ def epoch_increments(t, gyro, accel, edges, lever_arm_m=(0.0, 0.0, 0.0), lever_a
         accel = accel - lever_arm_centrifugal(gyro, r)
 
     m = t.size
+    # rates and forces side by side (m, 6): every step below is the same for both, so
+    # each costs one numpy call instead of two (a gateway integrates one epoch per call)
+    y = np.concatenate([gyro, accel], axis=1)
     eidx = np.clip(np.searchsorted(t, edges, side="right") - 1, 0, m - 2)
-    w_edge = _interp_rows(t, gyro, edges, eidx)
-    f_edge = _interp_rows(t, accel, edges, eidx)
+    y_edge = _interp_rows(t, y, edges, eidx)
 
     # nodes of epoch i: edge i, the samples strictly inside, edge i+1; padded by repeating
     # the closing edge (zero-length sub-intervals contribute exactly zero)
@@ -87,18 +89,19 @@ def epoch_increments(t, gyro, accel, edges, lever_arm_m=(0.0, 0.0, 0.0), lever_a
     sample_pos = lo[:, None] + j - 1
     node = np.where(j == 0, m + np.arange(k)[:, None], np.where(j <= cnt[:, None], sample_pos, m + 1 + np.arange(k)[:, None]))
     tt = np.concatenate([t, edges])[node]
-    ww = np.concatenate([gyro, w_edge])[node]
-    ff = np.concatenate([accel, f_edge])[node]
+    yy = np.concatenate([y, y_edge])[node]
 
     dtau = np.diff(tt, axis=1)[:, :, None]
-    alpha = 0.5 * (ww[:, 1:] + ww[:, :-1]) * dtau
-    beta = 0.5 * (ff[:, 1:] + ff[:, :-1]) * dtau
+    ab = 0.5 * (yy[:, 1:] + yy[:, :-1]) * dtau
+    alpha, beta = ab[..., :3], ab[..., 3:]
     theta = np.cumsum(alpha, axis=1)
     theta_prev = np.concatenate([np.zeros((k, 1, 3)), theta[:, :-1]], axis=1)
-    coning = np.cumsum(cross3(theta_prev, alpha), axis=1)[:, -1]
+    # coning theta_prev x alpha and rotation/sculling theta_mid x beta in one cross product
+    cr = cross3(np.stack([theta_prev, theta_prev + 0.5 * alpha]), np.stack([alpha, beta]))
+    coning, scull = np.cumsum(cr, axis=2)[:, :, -1]
     dtheta = theta[:, -1] + 0.5 * coning
-    theta_mid = theta_prev + 0.5 * alpha
-    dv = np.cumsum(beta, axis=1)[:, -1] + np.cumsum(cross3(theta_mid, beta), axis=1)[:, -1]
+    dv = np.cumsum(beta, axis=1)[:, -1] + scull
+    w_edge = y_edge[:, :3]
 
     if lever_arm_mode == "full" and np.any(r):
         v_la = lever_arm_velocity(w_edge, r)  # (K+1, 3) at each edge, body axes of that edge
