@@ -31,7 +31,6 @@ Input rules (every outcome counted in ``counters`` and reported as an event):
 from __future__ import annotations
 
 import collections
-import copy
 import math
 from typing import Optional
 
@@ -424,7 +423,8 @@ class Aligner:
                 coarse_time_s=float("nan"), ib0_c_b_n=ib0_att, heading_observable=heading_ok, attitude_source="ib0",
                 heading_source=hsrc, attitude_good=self._good(ib0_att, sig_c, heading_ok), **common)
             return EdgeEstimate(k, self.t0, t_rel, base, c_e_n, q, c_ib0, c_ib0_fit=c_ib0, yaw_prior=fuse)
-        c, sig_phi = self.fine.attitude(k, t_rel, q)
+        c_filter = ib0.attitude(self.fine.c_ib0_i, t_rel, q)  # eq. (1) with the filter's C_ib0^i
+        c, sig_phi = self.fine.correct(k, c_filter)
         floor = self._prior_floor_cov(c)
         sig_phi = np.maximum(sig_phi, np.sqrt(np.diag(floor)))
         heading_ok = bool(sig_phi[2] <= math.radians(self.config.heading_sigma_limit_deg))
@@ -435,20 +435,13 @@ class Aligner:
             c, sig_phi = self._fit_heading(c, sig_phi, ib0_att, float(floor[2, 2]))
             sig_phi = np.maximum(sig_phi, self._floor_sigma(c))
             hsrc = "ib0"
-        x = self.fine.kf.x
-        p = self.fine.kf.P
-        sig = np.sqrt(np.diag(p))
         base = Solution(
-            progress=progress, c_b_n=None, attitude_sigma_rad=sig_phi,
-            gyro_drift_dph=x[7:10] / DPH, gyro_drift_sigma_dph=sig[7:10] / DPH,
-            accel_bias_ug=np.array([x[5], x[6], np.nan]) / UG, accel_bias_sigma_ug=np.array([sig[5], sig[6], np.nan]) / UG,
-            coarse_time_s=self.coarse_time, ib0_c_b_n=ib0_att, gyro_drift_cov_dph2=p[7:10, 7:10] / DPH**2,
-            heading_observable=heading_ok, attitude_source="fine", heading_source=hsrc,
-            attitude_good=self._good(c, sig_phi, heading_ok), **common)
+            progress=progress, c_b_n=None, attitude_sigma_rad=sig_phi, coarse_time_s=self.coarse_time,
+            ib0_c_b_n=ib0_att, heading_observable=heading_ok, attitude_source="fine", heading_source=hsrc,
+            attitude_good=self._good(c, sig_phi, heading_ok), **self.fine.sensor_estimates(), **common)
         # the filter's correction (and the fitted heading) as one left factor D in n, eq. (1)
-        c_ib0_i = self.fine.c_ib0_i
-        left = c @ (coarse.attitude_from_ib0(c_ib0_i, quat_to_dcm(q), t_rel, ib0.lat, ib0.lon)).T
-        return EdgeEstimate(k, self.t0, t_rel, base, c_e_n, q, c_ib0_i, c_ib0_fit=c_ib0, left=left)
+        left = c @ c_filter.T
+        return EdgeEstimate(k, self.t0, t_rel, base, c_e_n, q, self.fine.c_ib0_i, c_ib0_fit=c_ib0, left=left)
 
     def _levelling_solution(self, dth, dt_extra) -> Solution:
         """Before the i_b0 fit: tilt by levelling, heading from the prior (or unknown)."""
@@ -572,9 +565,9 @@ class Aligner:
         True: carry no further). A clean block (every step positive and within max_gap_s,
         every rate within full scale; a NaN or inf fails these comparisons) is used whole."""
         cfg = self.config
-        if math.isfinite(last):
-            step = np.diff(t, prepend=last)
-            if step.min() > 0.0 and step.max() <= cfg.max_gap_s and np.abs(g).max() <= cfg.max_rate_rad_s:
+        if math.isfinite(last) and 0.0 < float(t[0]) - last <= cfg.max_gap_s:
+            step = t[1:] - t[:-1]
+            if (not step.size or (step.min() > 0.0 and step.max() <= cfg.max_gap_s)) and np.abs(g).max() <= cfg.max_rate_rad_s:
                 return t, g, False
         with np.errstate(invalid="ignore"):
             ok = np.isfinite(t) & np.isfinite(g).all(axis=1) & (np.abs(g).max(axis=1) <= cfg.max_rate_rad_s)

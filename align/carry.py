@@ -18,7 +18,6 @@ No I/O; arrays in, arrays out.
 
 from __future__ import annotations
 
-import copy
 from dataclasses import dataclass
 from typing import Optional
 
@@ -78,8 +77,10 @@ def carry(est: EdgeEstimate, dtheta: Optional[np.ndarray], dt_s: float, counters
     if est.yaw_prior is not None:  # the fit's young heading fused with the prior, as it stands now
         c = fuse_heading(c, *est.yaw_prior)[0]
     # a shallow copy with five fields set (dataclasses.replace runs __init__ over every field,
-    # ~4x the cost, on every output; the base's arrays are shared and never written)
-    out = copy.copy(est.base)
+    # and copy.copy goes through __reduce_ex__: each several times this, on every output;
+    # the base's arrays are shared and never written)
+    out = object.__new__(Solution)
+    out.__dict__.update(est.base.__dict__)
     out.time_s, out.elapsed_s, out.c_b_n, out.ib0_c_b_n = est.t0 + t_rel, t_rel, c, ib0
     out.counters, out.motion = counters, motion
     return out

@@ -211,7 +211,8 @@ class InputGate:
             return False
         cfg = self.config
         # (a NaN or inf anywhere fails one of these comparisons: no isfinite pass is needed)
-        dts = np.diff(t, prepend=self.last_t)
+        tt = np.concatenate(([self.last_t], t))
+        dts = tt[1:] - tt[:-1]
         if not (dts.min() > 0.0 and dts.max() <= cfg.max_gap_s):
             return False
         if not (np.abs(g).max() <= cfg.max_rate_rad_s and np.linalg.norm(a, axis=1).max() <= cfg.max_specific_force_mps2):

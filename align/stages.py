@@ -322,14 +322,16 @@ def bias_to_misalignment(c_b_n, lat_rad, g):
     """The 3 x 5 matrix A with phi = A [nabla_x, nabla_y, eps_x, eps_y, eps_z]: the
     misalignment that unobservable sensor errors leave in a stationary alignment (the
     floors of :mod:`floors`, linear in the body-axis errors, for any body attitude)."""
-    c = np.asarray(c_b_n, dtype=float)
-    a = np.zeros((3, 5))
+    # (written out in plain floats: every epoch edge's floors need it)
+    (c00, c01, c02), (c10, c11, _), _ = np.asarray(c_b_n, dtype=float).tolist()
     w_cos = earth.OMEGA_IE * math.cos(lat_rad)
-    a[0, 0:2] = -c[1, 0:2] / g  # phi_E = -nabla_N / g
-    a[1, 0:2] = c[0, 0:2] / g  # phi_N = nabla_E / g
-    a[2, 0:2] = math.tan(lat_rad) * c[0, 0:2] / g  # phi_U = tan L nabla_E / g - eps_E / (Omega cos L)
-    a[2, 2:5] = -c[0, :] / w_cos
-    return a
+    tl = math.tan(lat_rad)
+    return np.array([
+        [-c10 / g, -c11 / g, 0.0, 0.0, 0.0],  # phi_E = -nabla_N / g
+        [c00 / g, c01 / g, 0.0, 0.0, 0.0],  # phi_N = nabla_E / g
+        # phi_U = tan L nabla_E / g - eps_E / (Omega cos L)
+        [tl * c00 / g, tl * c01 / g, -c00 / w_cos, -c01 / w_cos, -c02 / w_cos],
+    ])
 
 
 def coarse_prior(cfg: AlignConfig, ib0: "Ib0Stage", c_ib0_i, sigma0):
@@ -395,6 +397,7 @@ class FineStage:
         self.last_innovation_cov = np.eye(2)
         self._corr_cache = None
         self._phi_pow = None  # (n_updates, n, Phi(n dt), Phi(dt)) since the last update
+        self._sens_cache = None
 
     def push(self, j_idx, a, q_s, q_e):
         self._pend_j.append(j_idx)
@@ -476,6 +479,24 @@ class FineStage:
     def attitude(self, k, t_rel, q):
         """C_b^n at t_rel (attitude q, near real edge k) with the drift accumulated since the
         last update removed, and the misalignment 1-sigma."""
+        return self.correct(k, self.ib0.attitude(self.c_ib0_i, t_rel, q))
+
+    def correct(self, k, c):
+        """:meth:`attitude` from the uncorrected C_b^n ``c`` = eq. (1) with C_ib0^i of the
+        filter (for a caller that needs ``c`` as well)."""
         x, p = self.correction_to(k)
-        c = self.ib0.attitude(self.c_ib0_i, t_rel, q)
         return dcm_from_rotvec(x[2:5]) @ c, np.sqrt(np.diag(p)[2:5])
+
+    def sensor_estimates(self) -> dict:
+        """The sensor-error estimates as Solution fields (they change only at an update:
+        kept until the next one; the arrays are shared, not to be written)."""
+        if self._sens_cache is None or self._sens_cache[0] != self.n_updates:
+            x = self.kf.x
+            p = self.kf.P
+            sig = np.sqrt(np.diag(p))
+            self._sens_cache = (self.n_updates, dict(
+                gyro_drift_dph=x[7:10] / DPH, gyro_drift_sigma_dph=sig[7:10] / DPH,
+                accel_bias_ug=np.array([x[5], x[6], np.nan]) / UG,
+                accel_bias_sigma_ug=np.array([sig[5], sig[6], np.nan]) / UG,
+                gyro_drift_cov_dph2=p[7:10, 7:10] / DPH**2))
+        return self._sens_cache[1]
