@@ -3,6 +3,11 @@
 * offline: the 900 s, 100 Hz paper run in one push (target <= 1.0 s wall, >= 900x real time)
 * streaming: the same pushed one sample at a time (target <= 50 µs per sample)
 * memory: a 1-hour 200 Hz stream, chunks from the simulator (target <= 400 MB peak RSS)
+* gateway pattern: 1 kHz samples pushed 20 at a time, each push followed by solution_now()
+  (the gateway's 50 Hz output), per phase: core µs per sample and the median cost of an
+  output that only carries the last edge's estimate and of one that processes an edge
+  (targets <= 12 µs/sample, <= 0.08 ms and <= 0.8 ms; CPU time of the calling thread, so
+  that other load on the machine counts less)
 """
 
 from __future__ import annotations
@@ -60,6 +65,40 @@ def bench_streaming(duration_s=300.0):
             "core_share_at_1kHz_percent": dt / n * 1e3 * 100}
 
 
+def bench_gateway_pattern(duration_s=330.0, aligned_at_s=300.0, rate_hz=1000.0, per_push=20):
+    """The gateway's use of the core: ``per_push`` samples pushed, then ``solution_now()``,
+    on the paper run at ``rate_hz`` aligned after ``aligned_at_s`` (so that every phase,
+    after alignment too, is timed). Per phase (the solution's): µs of core CPU per sample,
+    and the median ms of an output with no epoch edge to process and of one with an edge."""
+    sc = preset("paper", rate_hz=rate_hz, duration_s=duration_s)
+    run = simulate(sc, 1)
+    al = Aligner(align_config_for(sc.replace(duration_s=aligned_at_s)))
+    t, g, a = run.t, run.gyro, run.accel
+    clock = time.thread_time
+    rows = {}
+    for i in range(0, t.size, per_push):
+        j = i + per_push
+        epochs = al._counters["epochs"]
+        c0 = clock()
+        al.push(t[i:j], g[i:j], a[i:j])
+        c1 = clock()
+        sol = al.solution_now()
+        c2 = clock()
+        r = rows.setdefault(sol.phase, ([], [], [0.0, 0]))
+        (r[1] if al._counters["epochs"] != epochs else r[0]).append(c2 - c1)
+        r[2][0] += c2 - c0
+        r[2][1] += j - i if j <= t.size else t.size - i
+    out = {"rate_hz": rate_hz, "samples_per_push": per_push}
+    for phase, (no_edge, edge, (cpu, n)) in rows.items():
+        out[phase] = {
+            "samples": n,
+            "us_per_sample": cpu / n * 1e6,
+            "output_no_edge_median_ms": float(np.median(no_edge)) * 1e3 if no_edge else None,
+            "output_with_edge_median_ms": float(np.median(edge)) * 1e3 if edge else None,
+        }
+    return out
+
+
 def bench_memory(duration_s=3600.0, rate_hz=200.0):
     sc = preset("paper", duration_s=duration_s, rate_hz=rate_hz)
     imu = SimulatedImu(sc, 1)
@@ -97,5 +136,6 @@ def run_all(quick=False):
     return {
         "offline_900s_100Hz": bench_offline(),
         "streaming_one_sample_pushes": bench_streaming(),
+        "gateway_pattern_1kHz_20_per_push": bench_gateway_pattern(),
         "memory": bench_memory_isolated(600.0 if quick else 3600.0),
     }

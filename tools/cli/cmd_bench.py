@@ -8,7 +8,7 @@ from .common import write_json
 
 
 def register(sub):
-    p = sub.add_parser("bench", help="speed and memory of the core: offline run, 1-sample streaming, 1 h at 200 Hz")
+    p = sub.add_parser("bench", help="speed and memory of the core: offline run, 1-sample streaming, the gateway pattern, 1 h at 200 Hz")
     p.add_argument("--json", metavar="OUT.json")
     p.add_argument("--quick", action="store_true", help="shorter memory run (10 min instead of 1 h)")
     p.set_defaults(func=cmd_bench)
