@@ -165,6 +165,7 @@ class Ib0Stage:
         self._lev_until = int(round(MIN_COARSE_DATA_S / dt_epoch)) + self._lev_n
         self._lev_a = np.zeros((0, 3))
         self._lev_w = np.zeros((0, 3))
+        self._lev_cache = None  # (edge, its _levelling_window)
 
     def edge_time(self, k):
         """Seconds since t0 of real edge k."""
@@ -292,11 +293,26 @@ class Ib0Stage:
             return None, float("nan")
         t_rel = float(self.edge_time(self.k)) if t_rel is None else float(t_rel)
         q = self.q if q is None else q
-        t_a, t_b = float(self.edge_time(self.k - n)), float(self.edge_time(self.k))
-        v_i = coarse.velocity_locus_interval(t_a, t_b, self.lat, self.lon, self.g)
-        up_b = quat_to_dcm(q).T @ self._lev_a.sum(axis=0)  # the window's mean, in today's body axes
+        t_a, t_b, v_i, sum_a, sig = self._levelling_window(sample_dt_s)
+        up_b = quat_to_dcm(q).T @ sum_a  # the window's mean, in today's body axes
         up_n = coarse.c_i_n(t_rel, self.lat, self.lon) @ v_i  # its direction in n: vertical but for
         c = levelling_attitude(up_b, up_n, yaw_rad)  # the earth's turn since the mean time
+        # up_n leans from the vertical by Omega cos L (t - t_mean); turning about it by a
+        # heading error d tilts by 2 sin(d/2) times that (rms sqrt(2) for an unknown heading)
+        lean = earth.OMEGA_IE * math.cos(self.lat) * (t_rel - 0.5 * (t_a + t_b))
+        return c, math.hypot(sig, lean * min(heading_sigma, math.sqrt(2.0)))
+
+    def _levelling_window(self, sample_dt_s):
+        """What :meth:`levelling` takes from its window, which changes only at an edge (kept
+        until the next, as every output between edges asks for it): the window's times t_a,
+        t_b, the inertial locus over it, the sum of its i_b0 increments, and the tilt 1-sigma
+        of its noise and sway residue."""
+        key = (self.k, sample_dt_s)
+        if self._lev_cache is not None and self._lev_cache[0] == key:
+            return self._lev_cache[1]
+        n = self._lev_a.shape[0]
+        t_a, t_b = float(self.edge_time(self.k - n)), float(self.edge_time(self.k))
+        v_i = coarse.velocity_locus_interval(t_a, t_b, self.lat, self.lon, self.g)
         r = np.asarray(self.cfg.lever_arm_m, dtype=float)
         frac = self.cfg.lever_arm_sigma_frac if self.cfg.lever_arm_mode == "full" else 1.0
         dv_la = frac * float(np.linalg.norm(cross3(self._lev_w[-1] - self._lev_w[0], r)))
@@ -304,12 +320,10 @@ class Ib0Stage:
             # eq. (9)'s velocity at the two edges, from one gyro sample each: its white noise
             w_noise = math.radians(self.cfg.kf_gyro_arw_deg_rth) / 60.0 / math.sqrt(sample_dt_s)
             dv_la = math.hypot(dv_la, math.sqrt(2.0) * w_noise * float(np.linalg.norm(r)))
-        # up_n leans from the vertical by Omega cos L (t - t_mean); turning about it by a
-        # heading error d tilts by 2 sin(d/2) times that (rms sqrt(2) for an unknown heading)
-        lean = earth.OMEGA_IE * math.cos(self.lat) * (t_rel - 0.5 * (t_a + t_b))
         sig = levelling_tilt_sigma(n * self.dt, self.g, self.cfg.kf_accel_vrw_mps_rth / 60.0, dv_la)
         sig = max(sig, levelling_scatter_sigma(self._lev_a / self.dt, self.g))
-        return c, math.hypot(sig, lean * min(heading_sigma, math.sqrt(2.0)))
+        self._lev_cache = (key, (t_a, t_b, v_i, self._lev_a.sum(axis=0), sig))
+        return self._lev_cache[1]
 
     def attitude(self, c_ib0_i, t_rel=None, q=None):
         """C_b^n at t_rel seconds since t0 (default: the last real edge) from C_ib0^i, eq. (1)."""
