@@ -273,9 +273,9 @@ class Aligner:
         out = self.ib0.push(dtheta, dv)
         if out is not None and self.fine is not None:
             j_idx, a, q_s, q_e = out
-            sel = j_idx >= self.fine.j_update
-            if np.any(sel):
-                self.fine.push(j_idx[sel], a[sel], q_s[sel], q_e[sel])
+            i = max(self.fine.j_update - int(j_idx[0]), 0)  # (consecutive epochs: a slice)
+            if i < j_idx.size:
+                self.fine.push(j_idx[i:], a[i:], q_s[i:], q_e[i:])
         t = self.t0 + self.ib0.k * self.dt_epoch
         if self._phase == "warmup" and self.ib0.data_s >= MIN_COARSE_DATA_S:
             self._set_phase("coarse", t)

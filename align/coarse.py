@@ -136,8 +136,8 @@ def triad(anchor_ref, second_ref, anchor_obs, second_obs):
 
 def wahba_outer(ref_i, obs_ib0, weights=None):
     """Attitude profile matrix B = sum_k w_k ref_k obs_k^T of vector pairs (rows)."""
-    ref_i = np.atleast_2d(ref_i)
-    obs_ib0 = np.atleast_2d(obs_ib0)
+    if getattr(ref_i, "ndim", 0) != 2 or getattr(obs_ib0, "ndim", 0) != 2:
+        ref_i, obs_ib0 = np.atleast_2d(ref_i), np.atleast_2d(obs_ib0)
     if weights is None:
         return ref_i.T @ obs_ib0
     return (ref_i * np.asarray(weights, dtype=float)[:, None]).T @ obs_ib0

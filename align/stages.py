@@ -74,7 +74,7 @@ class Loci:
             vi_start = coarse.velocity_locus_interval(t_a, st.edge_time(j_idx), st.lat, st.lon, st.g, v_a)
         self._vi_reached = (int(j_idx[-1]) + 1, vi_end[-1:])
         v_edges = self.V + np.cumsum(a, axis=0)  # V~^ib0 at edges j+1
-        v_prev = np.vstack([self.V[None, :], v_edges[:-1]])
+        v_prev = np.concatenate([self.V[None, :], v_edges[:-1]])
         p_edges = self.P + np.cumsum(0.5 * (v_prev + v_edges) * st.dt, axis=0)
         pi = coarse.position_locus_interval(t_a, t_end, st.lat, st.lon, st.g, v_a, p_a)
         self.B_g += coarse.wahba_outer(vi_end - vi_start, a)
@@ -86,10 +86,11 @@ class Loci:
         self.V = v_edges[-1].copy()
         self.P = p_edges[-1].copy()
         self.j = int(j_idx[-1]) + 1
-        sel = ((j_idx + 1 - self.j_start) % self._hist_every) == 0
-        if np.any(sel):
-            self.hist_j.extend((j_idx[sel] + 1).tolist())
-            self.hist_V.extend(v_edges[sel].tolist())
+        # every _hist_every-th edge since the start (j_idx are consecutive: a strided slice)
+        first = -(int(j_idx[0]) + 1 - self.j_start) % self._hist_every
+        if first < j_idx.size:
+            self.hist_j.extend((j_idx[first :: self._hist_every] + 1).tolist())
+            self.hist_V.extend(v_edges[first :: self._hist_every].tolist())
 
     def solve(self, method):
         if self.data_s < MIN_COARSE_DATA_S:
@@ -137,6 +138,7 @@ class Ib0Stage:
         self.lon = math.radians(cfg.lon_deg)
         self.g = float(earth.normal_gravity(self.lat, cfg.height_m))
         self.gyro_comp = np.asarray(gyro_comp_rad_s, dtype=float)
+        self._comp = bool(np.any(self.gyro_comp))  # (subtracting zeros changes nothing)
         if cfg.fir_frame == "off":
             self.fir = None
             self.delay = 0
@@ -173,15 +175,22 @@ class Ib0Stage:
 
     def q_at_edges(self, idx):
         idx = np.asarray(idx) - self._qbuf_first
-        if np.any(idx < 0) or np.any(idx >= self._qbuf.shape[0]):
+        if idx.size and (idx.min() < 0 or idx.max() >= self._qbuf.shape[0]):
             raise IndexError("attitude history does not reach that edge")
         return self._qbuf[idx]
+
+    def _q_span(self, j0, n):
+        """C_b^ib0 at the n + 1 consecutive edges j0 .. j0 + n (a view of the history)."""
+        i0 = j0 - self._qbuf_first
+        if i0 < 0 or i0 + n + 1 > self._qbuf.shape[0]:
+            raise IndexError("attitude history does not reach that edge")
+        return self._qbuf[i0 : i0 + n + 1]
 
     def push(self, dtheta, dv):
         kn = dtheta.shape[0]
         if kn == 0:
             return None
-        dq = quat_from_rotvec(dtheta - self.gyro_comp * self.dt)
+        dq = quat_from_rotvec(dtheta - self.gyro_comp * self.dt if self._comp else dtheta)
         q_edges = quat_propagate(self.q, dq)  # real edges k .. k+kn
         q_start = q_edges[:-1]
         self.q = q_edges[-1]
@@ -208,11 +217,13 @@ class Ib0Stage:
             self._lev_a = np.concatenate([self._lev_a, a_raw])[-self._lev_n:]
             self._lev_w = np.concatenate([self._lev_w, dtheta / self.dt])[-self._lev_n:]
         # filtered row i is delayed epoch j_f[i]; valid once the FIR has seen a full window
-        valid = real_idx >= self.warmup_epochs
+        # (rows are consecutive epochs: the valid ones are those from n_skip on)
+        n_skip = max(self.warmup_epochs - k0, 0)
         out = None
-        if np.any(valid):
-            jv, av = j_f[valid], a_f[valid]
-            out = (jv, av, self.q_at_edges(jv), self.q_at_edges(jv + 1))
+        if n_skip < kn:
+            jv, av = j_f[n_skip:], a_f[n_skip:]
+            qv = self._q_span(int(jv[0]), jv.size)
+            out = (jv, av, qv[:-1], qv[1:])
             if self.loci_fir is not None:
                 self.loci_fir.accumulate(jv, av)
         if self.loci_fir is None or self.loci_fir.data_s < MIN_COARSE_DATA_S:
