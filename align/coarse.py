@@ -21,6 +21,8 @@ Times are seconds since t0, the instant the i_b0 frame was frozen. Angles in rad
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from . import earth
@@ -120,10 +122,17 @@ def solve_two_epoch_triad(v1_i, v2_i, v1_ib0, v2_ib0):
 
 
 def _triad_frame(a, b):
-    t1 = a / np.linalg.norm(a)
-    t2 = cross3(a, b)
-    t2 = t2 / np.linalg.norm(t2)
-    return np.stack([t1, t2, cross3(t1, t2)], -1)
+    """Columns t1 = a/|a|, t2 = (a x b)/|a x b|, t1 x t2 of two 3-vectors. In plain floats:
+    levelling asks for two frames at every output of its first seconds, and numpy's per-call
+    cost on 3-vectors is ~20x the arithmetic."""
+    (a0, a1, a2), (b0, b1, b2) = a.tolist(), b.tolist()
+    n = math.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+    x0, x1, x2 = a0 / n, a1 / n, a2 / n
+    y0, y1, y2 = a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
+    n = math.sqrt(y0 * y0 + y1 * y1 + y2 * y2)
+    y0, y1, y2 = y0 / n, y1 / n, y2 / n
+    z0, z1, z2 = x1 * y2 - x2 * y1, x2 * y0 - x0 * y2, x0 * y1 - x1 * y0
+    return np.array([[x0, y0, z0], [x1, y1, z1], [x2, y2, z2]])
 
 
 def triad(anchor_ref, second_ref, anchor_obs, second_obs):
