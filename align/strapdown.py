@@ -82,14 +82,20 @@ def epoch_increments(t, gyro, accel, edges, lever_arm_m=(0.0, 0.0, 0.0), lever_a
     # the closing edge (zero-length sub-intervals contribute exactly zero)
     lo = np.searchsorted(t, edges[:-1], side="right")
     hi = np.searchsorted(t, edges[1:], side="left")
-    cnt = hi - lo
-    width = int(cnt.max()) + 2
-    j = np.arange(width)[None, :]
-    # index into the concatenation [samples ; edges]
-    sample_pos = lo[:, None] + j - 1
-    node = np.where(j == 0, m + np.arange(k)[:, None], np.where(j <= cnt[:, None], sample_pos, m + 1 + np.arange(k)[:, None]))
-    tt = np.concatenate([t, edges])[node]
-    yy = np.concatenate([y, y_edge])[node]
+    if k == 1:  # one epoch (a streaming edge): no padding, the same nodes by concatenation
+        i0, i1 = int(lo[0]), int(hi[0])
+        tt = np.concatenate([edges[:1], t[i0:i1], edges[1:]])[None, :]
+        yy = np.concatenate([y_edge[:1], y[i0:i1], y_edge[1:]])[None, :, :]
+    else:
+        cnt = hi - lo
+        width = int(cnt.max()) + 2
+        j = np.arange(width)[None, :]
+        # index into the concatenation [samples ; edges]
+        sample_pos = lo[:, None] + j - 1
+        node = np.where(j == 0, m + np.arange(k)[:, None],
+                        np.where(j <= cnt[:, None], sample_pos, m + 1 + np.arange(k)[:, None]))
+        tt = np.concatenate([t, edges])[node]
+        yy = np.concatenate([y, y_edge])[node]
 
     dtau = np.diff(tt, axis=1)[:, :, None]
     ab = 0.5 * (yy[:, 1:] + yy[:, :-1]) * dtau
