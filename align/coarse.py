@@ -156,8 +156,16 @@ def solve_wahba(b_matrix):
     """Rotation C minimising sum_k w_k |ref_k - C obs_k|^2 from B (SVD solution of Wahba's
     problem; identical to ``scipy.spatial.transform.Rotation.align_vectors``)."""
     u, _, vt = np.linalg.svd(np.asarray(b_matrix, dtype=float))
-    d = np.sign(np.linalg.det(u) * np.linalg.det(vt))
-    return u @ np.diag([1.0, 1.0, d]) @ vt
+    # C = U diag(1, 1, det U det V) V^T; U and V are orthogonal, so only the determinants'
+    # signs matter (3 x 3 in plain floats: every epoch edge solves this)
+    if _det3(u) * _det3(vt) < 0.0:
+        u[:, 2] = -u[:, 2]
+    return u @ vt
+
+
+def _det3(m):
+    (a, b, c), (d, e, f), (g, h, i) = m.tolist()
+    return a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
 
 
 def attitude_from_ib0(c_ib0_i, c_b_ib0, t_s, lat_rad, lon_rad):
