@@ -180,7 +180,7 @@ class RotationSince:
 
     def rotvec(self):
         """(3,) rotation vector from the body axes at ``t_from`` to those at the newest sample [rad]."""
-        return np.array(self._theta) + 0.5 * np.array(self._coning)
+        return np.array([th + 0.5 * c for th, c in zip(self._theta, self._coning)])
 
 
 def rotation_since(t, gyro, t_from):
