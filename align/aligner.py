@@ -404,7 +404,8 @@ class Aligner:
         c_ib0 = ib0.solve()
         if c_ib0 is None and self.fine is None:
             return None  # levelling
-        ib0_att = None if c_ib0 is None else ib0.attitude(c_ib0, t_rel, q)
+        c_i_n, c_b_ib0 = ib0.attitude_factors(t_rel, q)  # eq. (1)'s factors, for each C_ib0^i below
+        ib0_att = None if c_ib0 is None else c_i_n @ c_ib0 @ c_b_ib0
         progress = min(1.0, k / max(self.k_aligned, 1))
         if self.fine is None:
             # the coarse solution's own sigma: its Cramér-Rao bound and the sensor errors'
@@ -423,7 +424,7 @@ class Aligner:
                 coarse_time_s=float("nan"), ib0_c_b_n=ib0_att, heading_observable=heading_ok, attitude_source="ib0",
                 heading_source=hsrc, attitude_good=self._good(ib0_att, sig_c, heading_ok), **common)
             return EdgeEstimate(k, self.t0, t_rel, base, c_e_n, q, c_ib0, c_ib0_fit=c_ib0, yaw_prior=fuse)
-        c_filter = ib0.attitude(self.fine.c_ib0_i, t_rel, q)  # eq. (1) with the filter's C_ib0^i
+        c_filter = c_i_n @ self.fine.c_ib0_i @ c_b_ib0  # eq. (1) with the filter's C_ib0^i
         c, sig_phi = self.fine.correct(k, c_filter)
         floor = self._prior_floor_cov(c)
         sig_phi = np.maximum(sig_phi, np.sqrt(np.diag(floor)))

@@ -338,9 +338,16 @@ class Ib0Stage:
 
     def attitude(self, c_ib0_i, t_rel=None, q=None):
         """C_b^n at t_rel seconds since t0 (default: the last real edge) from C_ib0^i, eq. (1)."""
+        c_i_n, c_b_ib0 = self.attitude_factors(t_rel, q)
+        return c_i_n @ c_ib0_i @ c_b_ib0
+
+    def attitude_factors(self, t_rel=None, q=None):
+        """(C_i^n(t_rel), C_b^ib0) of eq. (1), C_b^n = C_i^n C_ib0^i C_b^ib0, for a caller that
+        builds the attitude of several C_ib0^i at one instant (the same products as
+        :func:`.coarse.attitude_from_ib0`, in its order)."""
         t_rel = float(self.edge_time(self.k)) if t_rel is None else float(t_rel)
         q = self.q if q is None else q
-        return coarse.attitude_from_ib0(c_ib0_i, quat_to_dcm(q), t_rel, self.lat, self.lon)
+        return coarse.c_i_n(t_rel, self.lat, self.lon), quat_to_dcm(q)
 
 
 def bias_to_misalignment(c_b_n, lat_rad, g):
@@ -423,6 +430,7 @@ class FineStage:
         self._corr_cache = None
         self._phi_pow = None  # (n_updates, n, Phi(n dt), Phi(dt)) since the last update
         self._sens_cache = None
+        self._state_cache = None
 
     def push(self, j_idx, a, q_s, q_e):
         self._pend_j.append(j_idx)
@@ -477,9 +485,15 @@ class FineStage:
         self._corr_cache = (key, self._correction_to(k))
         return self._corr_cache[1]
 
+    def state(self):
+        """(x, P) of the filter in SI units (they change only at an update: kept until the
+        next one; not to be written)."""
+        if self._state_cache is None or self._state_cache[0] != self.n_updates:
+            self._state_cache = (self.n_updates, self.kf.x, self.kf.P)
+        return self._state_cache[1], self._state_cache[2]
+
     def _correction_to(self, k):
-        x = self.kf.x
-        p = self.kf.P
+        x, p = self.state()
         n = k - self.j_update
         if self.last_f is None or n <= 0:
             return x, p
@@ -516,8 +530,7 @@ class FineStage:
         """The sensor-error estimates as Solution fields (they change only at an update:
         kept until the next one; the arrays are shared, not to be written)."""
         if self._sens_cache is None or self._sens_cache[0] != self.n_updates:
-            x = self.kf.x
-            p = self.kf.P
+            x, p = self.state()
             sig = np.sqrt(np.diag(p))
             self._sens_cache = (self.n_updates, dict(
                 gyro_drift_dph=x[7:10] / DPH, gyro_drift_sigma_dph=sig[7:10] / DPH,
