@@ -215,13 +215,15 @@ class InputGate:
         dts = tt[1:] - tt[:-1]
         if not (dts.min() > 0.0 and dts.max() <= cfg.max_gap_s):
             return False
-        if not (np.abs(g).max() <= cfg.max_rate_rad_s and np.linalg.norm(a, axis=1).max() <= cfg.max_specific_force_mps2):
+        rate, force = np.abs(g).max(axis=1), np.linalg.norm(a, axis=1)
+        if not (rate.max() <= cfg.max_rate_rad_s and force.max() <= cfg.max_specific_force_mps2):
             return False
-        self._checked(t, g, a, dts)
+        self._checked(t, g, a, dts, rate, force)
         return True
 
-    def _checked(self, t, g, a, dts):
-        """Ordered, gap-checked samples: count, flag motion, and pass them on."""
+    def _checked(self, t, g, a, dts, rate=None, force=None):
+        """Ordered, gap-checked samples: count, flag motion, and pass them on. ``rate``,
+        ``force``: each row's largest |rate| and |specific force|, when the caller has them."""
         cfg = self.config
         n = t.size
         self.counters["samples_accepted"] += n
@@ -231,9 +233,9 @@ class InputGate:
         if pos.size:
             self._account_intervals(pos, t)
         with np.errstate(invalid="ignore"):
-            motion = (np.abs(g).max(axis=1) > cfg.motion_rate_rad_s) | (
-                np.abs(np.linalg.norm(a, axis=1) - self.g) > cfg.motion_accel_dev_mps2
-            )
+            rate = np.abs(g).max(axis=1) if rate is None else rate
+            force = np.linalg.norm(a, axis=1) if force is None else force
+            motion = (rate > cfg.motion_rate_rad_s) | (np.abs(force - self.g) > cfg.motion_accel_dev_mps2)
         if motion.any():
             self.counters["motion_samples"] += int(motion.sum())
             if not self.motion_recent:
