@@ -121,6 +121,10 @@ def c_i_e(dt_s):
     ----------
     The paper, eq. (1).
     """
+    if isinstance(dt_s, float):  # one instant (every output): plain floats, no 0-d array
+        a = OMEGA_IE * dt_s
+        c, s = math.cos(a), math.sin(a)
+        return np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
     a = OMEGA_IE * np.asarray(dt_s, dtype=float)
     if a.ndim == 0:
         c, s = math.cos(a), math.sin(a)
