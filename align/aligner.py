@@ -46,7 +46,7 @@ from .input_gate import InputGate
 from .levelling import UNKNOWN_HEADING_SIGMA_RAD, fuse_heading
 from .solution import PHASES, Event, Solution
 from .stages import ARCSEC, DPH, MIN_COARSE_DATA_S, UG, FineStage, Ib0Stage
-from .strapdown import epoch_increments, rotation_since
+from .strapdown import RotationSince, epoch_increments
 
 __all__ = ["Aligner", "ImuBatch", "Event", "Solution", "align_arrays", "PHASES", "COUNTER_NAMES"]
 
@@ -108,6 +108,9 @@ class Aligner:
         self._hist_n = 0
         self._generation = getattr(self, "_generation", -1) + 1  # (a new alignment: new edge estimates)
         self._edge_cache = None
+        self._floor_consts = None  # the sensor-error prior variances of _prior_floor_cov
+        self._rot_pend = None  # (generation, k, rows, RotationSince over _pend from edge k)
+        self._peek = None  # solution_now's checks of the inbox so far (see there)
         if getattr(self, "gate", None) is None:
             self.gate = InputGate(cfg, self._counters, self._event, self.restart, self._take, self.ib0.g)
         else:
@@ -151,6 +154,7 @@ class Aligner:
         if not self._inbox:
             return
         box, self._inbox, self._inbox_n = self._inbox, [], 0
+        self._peek = None
         if len(box) == 1:
             t, g, a = box[0]
         else:
@@ -287,9 +291,9 @@ class Aligner:
         out = self.ib0.push(dtheta, dv)
         if out is not None and self.fine is not None:
             j_idx, a, q_s, q_e = out
-            sel = j_idx >= self.fine.j_update
-            if np.any(sel):
-                self.fine.push(j_idx[sel], a[sel], q_s[sel], q_e[sel])
+            i = max(self.fine.j_update - int(j_idx[0]), 0)  # (consecutive epochs: a slice)
+            if i < j_idx.size:
+                self.fine.push(j_idx[i:], a[i:], q_s[i:], q_e[i:])
         t = self.t0 + self.ib0.k * self.dt_epoch
         if self._phase == "warmup" and self.ib0.data_s >= MIN_COARSE_DATA_S:
             self._set_phase("coarse", t)
@@ -339,12 +343,19 @@ class Aligner:
         self._nav_k += dtheta.shape[0]
 
     # ------------------------------------------------------------------ output
-    def _since_last_edge(self, k):
-        """Rotation vector and time from real edge k to the newest sample (for latest=True)."""
-        t_edge = self.t0 + k * self.dt_epoch
-        if self._pend_t.size < 2 or self._pend_t[-1] <= t_edge:
-            return np.zeros(3), 0.0
-        return rotation_since(self._pend_t, self._pend_g, t_edge), float(self._pend_t[-1] - t_edge)
+    def _rotation_since_edge(self) -> RotationSince:
+        """The rotation from the last processed edge over the samples processed since
+        (for latest=True). Kept as running sums: each output adds only the samples that
+        arrived since the previous one."""
+        k = self._nav_k if self._nav is not None else self.ib0.k
+        c = self._rot_pend
+        if c is None or c[0] != self._generation or c[1] != k or c[2] > self._pend_t.size:
+            c = (self._generation, k, 0, RotationSince(self.t0 + k * self.dt_epoch))
+        n, rot = c[2], c[3]
+        if self._pend_t.size > n:
+            rot = rot.copy().extend(self._pend_t[n:], self._pend_g[n:])
+        self._rot_pend = (self._generation, k, self._pend_t.size, rot)
+        return rot
 
     def solution(self, latest: bool = False) -> Solution:
         """The current solution. By default it refers to the last epoch edge (deterministic
@@ -360,9 +371,15 @@ class Aligner:
                 accel_bias_sigma_ug=nan3, coarse_c_b_n=None, coarse_time_s=float("nan"), ib0_c_b_n=None,
                 counters=dict(self._counters), restarts=self._counters["restarts"], motion=False,
             )
+        return self._carried(self._rotation_since_edge() if latest else None)
+
+    def _carried(self, rot: Optional[RotationSince]) -> Solution:
+        """The last edge's solution, carried over the rotation ``rot`` (None: at the edge)."""
         est = self.edge_estimate()
-        k = self._nav_k if self._nav is not None else self.ib0.k
-        dth, dt_extra = self._since_last_edge(k) if latest else (None, 0.0)
+        if rot is None or rot.t_last is None:
+            dth, dt_extra = np.zeros(3), 0.0
+        else:
+            dth, dt_extra = rot.rotvec(), rot.t_last - rot.t_from
         if est is None:  # levelling: tilt from the newest data, not a function of the edge alone
             return self._levelling_solution(dth, dt_extra)
         return carry(est, dth, dt_extra, dict(self._counters), self.gate.motion_recent)
@@ -405,7 +422,8 @@ class Aligner:
         c_ib0 = ib0.solve()
         if c_ib0 is None and self.fine is None:
             return None  # levelling
-        ib0_att = None if c_ib0 is None else ib0.attitude(c_ib0, t_rel, q)
+        c_i_n, c_b_ib0 = ib0.attitude_factors(t_rel, q)  # eq. (1)'s factors, for each C_ib0^i below
+        ib0_att = None if c_ib0 is None else c_i_n @ c_ib0 @ c_b_ib0
         progress = min(1.0, k / max(self.k_aligned, 1))
         if self.fine is None:
             # the coarse solution's own sigma: its Cramér-Rao bound and the sensor errors'
@@ -424,30 +442,25 @@ class Aligner:
                 coarse_time_s=float("nan"), ib0_c_b_n=ib0_att, heading_observable=heading_ok, attitude_source="ib0",
                 heading_source=hsrc, attitude_good=self._good(ib0_att, sig_c, heading_ok), **common)
             return EdgeEstimate(k, self.t0, t_rel, base, c_e_n, q, c_ib0, c_ib0_fit=c_ib0, yaw_prior=fuse)
-        c, sig_phi = self.fine.attitude(k, t_rel, q)
-        sig_phi = np.maximum(sig_phi, self._floor_sigma(c))
+        c_filter = c_i_n @ self.fine.c_ib0_i @ c_b_ib0  # eq. (1) with the filter's C_ib0^i
+        c, sig_phi = self.fine.correct(k, c_filter)
+        floor = self._prior_floor_cov(c)
+        sig_phi = np.maximum(sig_phi, np.sqrt(np.diag(floor)))
         heading_ok = bool(sig_phi[2] <= math.radians(self.config.heading_sigma_limit_deg))
         # a heading the filter cannot observe is the fit's (the filter's linear model with a
         # heading degrees off only adds its own error to the floor)
         hsrc = "fine"
         if ib0_att is not None and (t_rel < self.config.heading_from_fit_until_s or not heading_ok):
-            c, sig_phi = self._fit_heading(c, sig_phi, ib0_att)
+            c, sig_phi = self._fit_heading(c, sig_phi, ib0_att, float(floor[2, 2]))
             sig_phi = np.maximum(sig_phi, self._floor_sigma(c))
             hsrc = "ib0"
-        x = self.fine.kf.x
-        p = self.fine.kf.P
-        sig = np.sqrt(np.diag(p))
         base = Solution(
-            progress=progress, c_b_n=None, attitude_sigma_rad=sig_phi,
-            gyro_drift_dph=x[7:10] / DPH, gyro_drift_sigma_dph=sig[7:10] / DPH,
-            accel_bias_ug=np.array([x[5], x[6], np.nan]) / UG, accel_bias_sigma_ug=np.array([sig[5], sig[6], np.nan]) / UG,
-            coarse_time_s=self.coarse_time, ib0_c_b_n=ib0_att, gyro_drift_cov_dph2=p[7:10, 7:10] / DPH**2,
-            heading_observable=heading_ok, attitude_source="fine", heading_source=hsrc,
-            attitude_good=self._good(c, sig_phi, heading_ok), **common)
+            progress=progress, c_b_n=None, attitude_sigma_rad=sig_phi, coarse_time_s=self.coarse_time,
+            ib0_c_b_n=ib0_att, heading_observable=heading_ok, attitude_source="fine", heading_source=hsrc,
+            attitude_good=self._good(c, sig_phi, heading_ok), **self.fine.sensor_estimates(), **common)
         # the filter's correction (and the fitted heading) as one left factor D in n, eq. (1)
-        c_ib0_i = self.fine.c_ib0_i
-        left = c @ (coarse.attitude_from_ib0(c_ib0_i, quat_to_dcm(q), t_rel, ib0.lat, ib0.lon)).T
-        return EdgeEstimate(k, self.t0, t_rel, base, c_e_n, q, c_ib0_i, c_ib0_fit=c_ib0, left=left)
+        left = c @ c_filter.T
+        return EdgeEstimate(k, self.t0, t_rel, base, c_e_n, q, self.fine.c_ib0_i, c_ib0_fit=c_ib0, left=left)
 
     def _levelling_solution(self, dth, dt_extra) -> Solution:
         """Before the i_b0 fit: tilt by levelling, heading from the prior (or unknown)."""
@@ -494,11 +507,15 @@ class Aligner:
         floors.py with the filter's sensor-error priors), for attitude c."""
         cfg = self.config
         a = stages.bias_to_misalignment(c, self.ib0.lat, self.ib0.g)
-        s_sens = np.array([cfg.kf_accel_bias_sigma0_ug * UG] * 2 + [cfg.kf_gyro_drift_sigma0_dph * DPH] * 3) ** 2
+        if self._floor_consts is None:  # (of the configuration: once per alignment)
+            self._floor_consts = (
+                np.array([cfg.kf_accel_bias_sigma0_ug * UG] * 2 + [cfg.kf_gyro_drift_sigma0_dph * DPH] * 3) ** 2,
+                (cfg.accel_bias_z_sigma_ug * UG) ** 2)
+        s_sens, var_z = self._floor_consts
         # the z bias, through the third column of C_b^n (phi_E = -nabla_N/g, phi_N = nabla_E/g, ...)
         lat, g = self.ib0.lat, self.ib0.g
         a_z = np.array([-c[1, 2], c[0, 2], math.tan(lat) * c[0, 2]]) / g
-        return (a * s_sens) @ a.T + np.outer(a_z, a_z) * (cfg.accel_bias_z_sigma_ug * UG) ** 2
+        return (a * s_sens) @ a.T + np.outer(a_z, a_z) * var_z
 
     def _floor_sigma(self, c):
         """No reported sigma goes below what the unobservable sensor errors leave: on a fixed
@@ -506,15 +523,15 @@ class Aligner:
         heading does, is fooling itself)."""
         return np.sqrt(np.diag(self._prior_floor_cov(c)))
 
-    def _fit_heading(self, c, sig_phi, ib0_att):
+    def _fit_heading(self, c, sig_phi, ib0_att, floor_var):
         """Never output a heading worse than the best one held: on a few minutes of data the
         i_b0 fit's heading beats the filter's slower gyrocompassing (measured: 1.1' against
         1.4' RMS at 200 s, 1.4' against 1.7' at 300 s; the filter wins from ~600 s), so until
         ``heading_from_fit_until_s`` the heading comes from the fit and the tilt from the
         filter. The heading sigma is then the fit's Cramér-Rao bound plus the floor's share
-        of the sensor-error priors (which both solutions carry alike)."""
+        of the sensor-error priors (which both solutions carry alike): ``floor_var``, the
+        heading variance of :meth:`_prior_floor_cov` for c."""
         ib0 = self.ib0
-        floor_var = float(self._prior_floor_cov(c)[2, 2])
         fit_var = float(ib0.misalignment_cov_n()[2, 2])
         # turn the filter's attitude about the vertical onto the fit's heading
         d_up = float(rotvec_from_dcm(ib0_att @ c.T)[2])
@@ -536,13 +553,44 @@ class Aligner:
         box, n = self._inbox, self._inbox_n
         if not box or self.t0 is None:
             return self.solution(latest=True)
+        # The inbox only grows until the next flush (which drops _peek): the checks and the
+        # carry's sums run over the entries pushed since the last call only. _peek is
+        # (rotation over the processed samples it extends, entries checked, newest stamp
+        # kept, stopped at a gap, rotation carried over the kept rows).
+        base = self._rotation_since_edge()
+        if self._peek is None or self._peek[0] is not base:
+            last = float(self._pend_t[-1]) if self._pend_t.size else -math.inf
+            self._peek = (base, 0, last, False, base)
+        _, done, last, stopped, rot = self._peek
+        if done < len(box) and not stopped:
+            new = box[done:]
+            t = new[0][0] if len(new) == 1 else np.concatenate([b[0] for b in new])
+            g = new[0][1] if len(new) == 1 else np.concatenate([b[1] for b in new])
+            t, g, stopped = self._peek_rows(t, g, last)
+            if t.size:
+                rot = rot.copy().extend(t, g)
+                last = float(t[-1])
+        self._peek = (base, len(box), last, stopped, rot)
+        k_done = self.ib0.k if self._nav is None else self._nav_k
+        if last >= self.t0 + (k_done + 1) * self.dt_epoch:  # (_integrate's own rule)
+            return self.solution(latest=True)  # an epoch edge waits: process it (see above)
+        sol = self._carried(rot)
+        sol.counters["samples_in"] -= n  # (the counters, like the estimates, as processed so far)
+        return sol
+
+    def _peek_rows(self, t, g, last):
+        """The rows of a waiting block the carry may use, after the newest stamp ``last``:
+        finite, within full scale, later than every earlier one, up to a gap (then also
+        True: carry no further). A clean block (every step positive and within max_gap_s,
+        every rate within full scale; a NaN or inf fails these comparisons) is used whole."""
         cfg = self.config
-        t = np.concatenate([b[0] for b in box])
-        g = np.concatenate([b[1] for b in box])
+        if math.isfinite(last) and 0.0 < float(t[0]) - last <= cfg.max_gap_s:
+            step = t[1:] - t[:-1]
+            if (not step.size or (step.min() > 0.0 and step.max() <= cfg.max_gap_s)) and np.abs(g).max() <= cfg.max_rate_rad_s:
+                return t, g, False
         with np.errstate(invalid="ignore"):
             ok = np.isfinite(t) & np.isfinite(g).all(axis=1) & (np.abs(g).max(axis=1) <= cfg.max_rate_rad_s)
         t, g = t[ok], g[ok]
-        last = self._pend_t[-1] if self._pend_t.size else -math.inf
         prev = np.maximum.accumulate(np.concatenate([[last], t]))[:-1]
         later = t > prev
         t, g, step = t[later], g[later], t[later] - prev[later]
@@ -550,20 +598,8 @@ class Aligner:
             step[0] = 0.0
         gap = np.nonzero(step > cfg.max_gap_s)[0]
         if gap.size:  # (a gap will restart the alignment: carry no further than it)
-            t, g = t[:gap[0]], g[:gap[0]]
-        k_done = self.ib0.k if self._nav is None else self._nav_k
-        if t.size and t[-1] >= self.t0 + (k_done + 1) * self.dt_epoch:  # (_integrate's own rule)
-            return self.solution(latest=True)  # an epoch edge waits: process it (see above)
-        pend_t, pend_g = self._pend_t, self._pend_g
-        self._inbox, self._inbox_n = [], 0  # hidden from this call's flush, kept for the next
-        try:
-            self._pend_t, self._pend_g = np.concatenate([pend_t, t]), np.concatenate([pend_g, g])
-            sol = self.solution(latest=True)
-            sol.counters["samples_in"] -= n  # (the counters, like the estimates, as processed so far)
-            return sol
-        finally:
-            self._pend_t, self._pend_g = pend_t, pend_g
-            self._inbox, self._inbox_n = box, n
+            return t[:gap[0]], g[:gap[0]], True
+        return t, g, False
 
     # ------------------------------------------------------------------ paper's final step
     def recompute_ib0_drift_compensated(self, gyro_drift_rad_s=None, method: Optional[str] = None):

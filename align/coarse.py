@@ -21,6 +21,8 @@ Times are seconds since t0, the instant the i_b0 frame was frozen. Angles in rad
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from . import earth
@@ -80,20 +82,20 @@ def position_locus_i(t_s, lat_rad, lon_rad, g):
     return np.stack([x, y, z], -1)
 
 
-def velocity_locus_interval(t_a, t_b, lat_rad, lon_rad, g):
-    """V^i accumulated over [t_a, t_b] (integration started at t_a instead of t0)."""
-    return velocity_locus_i(t_b, lat_rad, lon_rad, g) - velocity_locus_i(t_a, lat_rad, lon_rad, g)
+def velocity_locus_interval(t_a, t_b, lat_rad, lon_rad, g, v_a=None):
+    """V^i accumulated over [t_a, t_b] (integration started at t_a instead of t0).
+    ``v_a``: V^i(t_a), when the caller keeps it (a stream's loci start at a fixed t_a)."""
+    v_a = velocity_locus_i(t_a, lat_rad, lon_rad, g) if v_a is None else v_a
+    return velocity_locus_i(t_b, lat_rad, lon_rad, g) - v_a
 
 
-def position_locus_interval(t_a, t_b, lat_rad, lon_rad, g):
-    """P^i of a velocity integration started at t_a, evaluated at t_b."""
+def position_locus_interval(t_a, t_b, lat_rad, lon_rad, g, v_a=None, p_a=None):
+    """P^i of a velocity integration started at t_a, evaluated at t_b. ``v_a``, ``p_a``:
+    V^i(t_a) and P^i(t_a), when the caller keeps them."""
     t_b = np.asarray(t_b, dtype=float)
-    va = velocity_locus_i(t_a, lat_rad, lon_rad, g)
-    return (
-        position_locus_i(t_b, lat_rad, lon_rad, g)
-        - position_locus_i(t_a, lat_rad, lon_rad, g)
-        - va * (t_b - t_a)[..., None]
-    )
+    v_a = velocity_locus_i(t_a, lat_rad, lon_rad, g) if v_a is None else v_a
+    p_a = position_locus_i(t_a, lat_rad, lon_rad, g) if p_a is None else p_a
+    return position_locus_i(t_b, lat_rad, lon_rad, g) - p_a - v_a * (t_b - t_a)[..., None]
 
 
 def solve_two_epoch(v1_i, v2_i, v1_ib0, v2_ib0, orthonormal: bool = False):
@@ -120,10 +122,17 @@ def solve_two_epoch_triad(v1_i, v2_i, v1_ib0, v2_ib0):
 
 
 def _triad_frame(a, b):
-    t1 = a / np.linalg.norm(a)
-    t2 = cross3(a, b)
-    t2 = t2 / np.linalg.norm(t2)
-    return np.stack([t1, t2, cross3(t1, t2)], -1)
+    """Columns t1 = a/|a|, t2 = (a x b)/|a x b|, t1 x t2 of two 3-vectors. In plain floats:
+    levelling asks for two frames at every output of its first seconds, and numpy's per-call
+    cost on 3-vectors is ~20x the arithmetic."""
+    (a0, a1, a2), (b0, b1, b2) = a.tolist(), b.tolist()
+    n = math.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+    x0, x1, x2 = a0 / n, a1 / n, a2 / n
+    y0, y1, y2 = a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
+    n = math.sqrt(y0 * y0 + y1 * y1 + y2 * y2)
+    y0, y1, y2 = y0 / n, y1 / n, y2 / n
+    z0, z1, z2 = x1 * y2 - x2 * y1, x2 * y0 - x0 * y2, x0 * y1 - x1 * y0
+    return np.array([[x0, y0, z0], [x1, y1, z1], [x2, y2, z2]])
 
 
 def triad(anchor_ref, second_ref, anchor_obs, second_obs):
@@ -136,8 +145,8 @@ def triad(anchor_ref, second_ref, anchor_obs, second_obs):
 
 def wahba_outer(ref_i, obs_ib0, weights=None):
     """Attitude profile matrix B = sum_k w_k ref_k obs_k^T of vector pairs (rows)."""
-    ref_i = np.atleast_2d(ref_i)
-    obs_ib0 = np.atleast_2d(obs_ib0)
+    if getattr(ref_i, "ndim", 0) != 2 or getattr(obs_ib0, "ndim", 0) != 2:
+        ref_i, obs_ib0 = np.atleast_2d(ref_i), np.atleast_2d(obs_ib0)
     if weights is None:
         return ref_i.T @ obs_ib0
     return (ref_i * np.asarray(weights, dtype=float)[:, None]).T @ obs_ib0
@@ -147,8 +156,16 @@ def solve_wahba(b_matrix):
     """Rotation C minimising sum_k w_k |ref_k - C obs_k|^2 from B (SVD solution of Wahba's
     problem; identical to ``scipy.spatial.transform.Rotation.align_vectors``)."""
     u, _, vt = np.linalg.svd(np.asarray(b_matrix, dtype=float))
-    d = np.sign(np.linalg.det(u) * np.linalg.det(vt))
-    return u @ np.diag([1.0, 1.0, d]) @ vt
+    # C = U diag(1, 1, det U det V) V^T; U and V are orthogonal, so only the determinants'
+    # signs matter (3 x 3 in plain floats: every epoch edge solves this)
+    if _det3(u) * _det3(vt) < 0.0:
+        u[:, 2] = -u[:, 2]
+    return u @ vt
+
+
+def _det3(m):
+    (a, b, c), (d, e, f), (g, h, i) = m.tolist()
+    return a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
 
 
 def attitude_from_ib0(c_ib0_i, c_b_ib0, t_s, lat_rad, lon_rad):

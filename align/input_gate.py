@@ -45,6 +45,8 @@ class InputGate:
     def accept(self, t, g, a):
         if t.size == 1 and self._one(t, g, a):
             return
+        if self._clean_block(t, g, a):
+            return
         cfg = self.config
         finite = np.isfinite(t) & np.isfinite(g).all(axis=1) & np.isfinite(a).all(axis=1)
         n_nf = int((~finite).sum())
@@ -198,8 +200,30 @@ class InputGate:
         self.sink(t, g, a)
         return True
 
-    def _checked(self, t, g, a, dts):
-        """Ordered, gap-checked samples: count, flag motion, and pass them on."""
+    def _clean_block(self, t, g, a) -> bool:
+        """The common case of a block of good samples after good ones (a gateway's every
+        edge): all finite and within full scale, stamps strictly increasing from the last one
+        with no gap beyond max_gap_s. The general path would count nothing, drop nothing and
+        split nothing for it and hand it whole to :meth:`_checked`; this goes there with a
+        few whole-block tests instead of its per-rule reductions. Returns False, touching
+        nothing, for anything unusual (the general path then applies the same rules)."""
+        if self.last_t is None or self._back_run:
+            return False
+        cfg = self.config
+        # (a NaN or inf anywhere fails one of these comparisons: no isfinite pass is needed)
+        tt = np.concatenate(([self.last_t], t))
+        dts = tt[1:] - tt[:-1]
+        if not (dts.min() > 0.0 and dts.max() <= cfg.max_gap_s):
+            return False
+        rate, force = np.abs(g).max(axis=1), np.linalg.norm(a, axis=1)
+        if not (rate.max() <= cfg.max_rate_rad_s and force.max() <= cfg.max_specific_force_mps2):
+            return False
+        self._checked(t, g, a, dts, rate, force)
+        return True
+
+    def _checked(self, t, g, a, dts, rate=None, force=None):
+        """Ordered, gap-checked samples: count, flag motion, and pass them on. ``rate``,
+        ``force``: each row's largest |rate| and |specific force|, when the caller has them."""
         cfg = self.config
         n = t.size
         self.counters["samples_accepted"] += n
@@ -209,9 +233,9 @@ class InputGate:
         if pos.size:
             self._account_intervals(pos, t)
         with np.errstate(invalid="ignore"):
-            motion = (np.abs(g).max(axis=1) > cfg.motion_rate_rad_s) | (
-                np.abs(np.linalg.norm(a, axis=1) - self.g) > cfg.motion_accel_dev_mps2
-            )
+            rate = np.abs(g).max(axis=1) if rate is None else rate
+            force = np.linalg.norm(a, axis=1) if force is None else force
+            motion = (rate > cfg.motion_rate_rad_s) | (np.abs(force - self.g) > cfg.motion_accel_dev_mps2)
         if motion.any():
             self.counters["motion_samples"] += int(motion.sum())
             if not self.motion_recent:

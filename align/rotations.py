@@ -23,9 +23,20 @@ import numpy as np
 
 
 def cross3(a, b):
-    """a x b of two 3-vectors (np.cross costs ~40 µs on single vectors: this is for the
-    per-output paths)."""
-    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+    """a x b of 3-vectors [..., 3], single or stacked (broadcast). np.cross costs ~25 µs a
+    call in its axis handling whatever the size; this is the same products and differences
+    (bit for bit) for the per-sample and per-epoch paths."""
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    if a.shape == (3,) and b.shape == (3,):  # one pair: plain floats
+        (a0, a1, a2), (b0, b1, b2) = a.tolist(), b.tolist()
+        return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+    # component i is a_{i+1} b_{i+2} - a_{i+2} b_{i+1}: four gathers, three operations
+    return a[..., _NEXT] * b[..., _NEXT2] - a[..., _NEXT2] * b[..., _NEXT]
+
+
+_NEXT = np.array([1, 2, 0])
+_NEXT2 = np.array([2, 0, 1])
 
 
 def skew(v):
@@ -54,6 +65,8 @@ def quat_mul(p, q):
     """Hamilton product p * q for quaternions [..., 4] (w first)."""
     p = np.asarray(p, dtype=float)
     q = np.asarray(q, dtype=float)
+    if p.shape == (4,) and q.shape == (4,):  # one pair (every carried output): plain floats
+        return np.array(_hamilton(p.tolist(), q.tolist()))
     return np.stack(_hamilton(np.moveaxis(p, -1, 0), np.moveaxis(q, -1, 0)), -1)
 
 
@@ -85,6 +98,8 @@ def quat_normalize(q):
 def quat_from_rotvec(rv):
     """Quaternion of a rotation vector [..., 3] (rad); exact, safe at zero angle."""
     rv = np.asarray(rv, dtype=float)
+    if rv.shape == (1, 3):  # one epoch (a streaming edge): the plain-float path below
+        return quat_from_rotvec(rv[0])[None, :]
     if rv.shape == (3,):
         x, y, z = rv.tolist()
         a2 = x * x + y * y + z * z
@@ -106,6 +121,13 @@ def quat_from_rotvec(rv):
 def rotvec_from_quat(q):
     """Rotation vector [..., 3] (rad) of a unit quaternion, angle in [0, pi]."""
     q = np.asarray(q, dtype=float)
+    if q.shape == (4,):  # one quaternion (every epoch edge's heading fit): plain floats
+        w, x, y, z = q.tolist()
+        if w < 0.0:
+            w, x, y, z = -w, -x, -y, -z
+        s = math.sqrt(x * x + y * y + z * z)
+        k = 2.0 / w if s < 1e-12 else 2.0 * math.atan2(s, w) / s
+        return np.array([x * k, y * k, z * k])
     q = np.where(q[..., :1] < 0.0, -q, q)
     v = q[..., 1:]
     s = np.linalg.norm(v, axis=-1)
@@ -118,6 +140,8 @@ def rotvec_from_quat(q):
 def quat_to_dcm(q):
     """C_b^n [..., 3, 3] from the attitude quaternion q_nb [..., 4]."""
     q = np.asarray(q, dtype=float)
+    if q.shape == (1, 4):  # one epoch (a streaming edge): the plain-float path below
+        return quat_to_dcm(q[0])[None, :, :]
     if q.shape == (4,):  # one quaternion: plain floats are ~10x faster than stacked arrays
         w, x, y, z = q.tolist()
         return np.array(

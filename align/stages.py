@@ -7,6 +7,7 @@ import math
 from typing import Optional
 
 import numpy as np
+from scipy.linalg import expm
 
 from . import coarse, earth
 from .config import AlignConfig
@@ -56,13 +57,26 @@ class Loci:
         if self.j_start is None:
             self.j_start = int(j_idx[0])
             self.j = self.j_start
+            # the loci's start is fixed: V^i and P^i there once, and V^i at the edge reached
+            # (each epoch's start is the previous one's end: computed once, kept)
+            t_a = float(st.edge_time(self.j_start))
+            self._at_start = (coarse.velocity_locus_i(t_a, st.lat, st.lon, st.g),
+                              coarse.position_locus_i(t_a, st.lat, st.lon, st.g))
+            self._vi_reached = (self.j_start, None)
         t_a = float(st.edge_time(self.j_start))
-        vi_end = coarse.velocity_locus_interval(t_a, st.edge_time(j_idx + 1), st.lat, st.lon, st.g)
-        vi_start = coarse.velocity_locus_interval(t_a, st.edge_time(j_idx), st.lat, st.lon, st.g)
+        v_a, p_a = self._at_start
+        t_end = st.edge_time(j_idx + 1)
+        vi_end = coarse.velocity_locus_interval(t_a, t_end, st.lat, st.lon, st.g, v_a)
+        j_r, vi_r = self._vi_reached
+        if vi_r is not None and j_r == int(j_idx[0]):  # (epochs j_idx are consecutive)
+            vi_start = vi_r if j_idx.size == 1 else np.concatenate([vi_r, vi_end[:-1]])
+        else:
+            vi_start = coarse.velocity_locus_interval(t_a, st.edge_time(j_idx), st.lat, st.lon, st.g, v_a)
+        self._vi_reached = (int(j_idx[-1]) + 1, vi_end[-1:])
         v_edges = self.V + np.cumsum(a, axis=0)  # V~^ib0 at edges j+1
-        v_prev = np.vstack([self.V[None, :], v_edges[:-1]])
+        v_prev = np.concatenate([self.V[None, :], v_edges[:-1]])
         p_edges = self.P + np.cumsum(0.5 * (v_prev + v_edges) * st.dt, axis=0)
-        pi = coarse.position_locus_interval(t_a, st.edge_time(j_idx + 1), st.lat, st.lon, st.g)
+        pi = coarse.position_locus_interval(t_a, t_end, st.lat, st.lon, st.g, v_a, p_a)
         self.B_g += coarse.wahba_outer(vi_end - vi_start, a)
         r = vi_end - vi_start
         self.M_g += coarse.wahba_outer(r, r)
@@ -72,10 +86,11 @@ class Loci:
         self.V = v_edges[-1].copy()
         self.P = p_edges[-1].copy()
         self.j = int(j_idx[-1]) + 1
-        sel = ((j_idx + 1 - self.j_start) % self._hist_every) == 0
-        if np.any(sel):
-            self.hist_j.extend((j_idx[sel] + 1).tolist())
-            self.hist_V.extend(v_edges[sel].tolist())
+        # every _hist_every-th edge since the start (j_idx are consecutive: a strided slice)
+        first = -(int(j_idx[0]) + 1 - self.j_start) % self._hist_every
+        if first < j_idx.size:
+            self.hist_j.extend((j_idx[first :: self._hist_every] + 1).tolist())
+            self.hist_V.extend(v_edges[first :: self._hist_every].tolist())
 
     def solve(self, method):
         if self.data_s < MIN_COARSE_DATA_S:
@@ -123,6 +138,7 @@ class Ib0Stage:
         self.lon = math.radians(cfg.lon_deg)
         self.g = float(earth.normal_gravity(self.lat, cfg.height_m))
         self.gyro_comp = np.asarray(gyro_comp_rad_s, dtype=float)
+        self._comp = bool(np.any(self.gyro_comp))  # (subtracting zeros changes nothing)
         if cfg.fir_frame == "off":
             self.fir = None
             self.delay = 0
@@ -151,6 +167,7 @@ class Ib0Stage:
         self._lev_until = int(round(MIN_COARSE_DATA_S / dt_epoch)) + self._lev_n
         self._lev_a = np.zeros((0, 3))
         self._lev_w = np.zeros((0, 3))
+        self._lev_cache = None  # (edge, its _levelling_window)
 
     def edge_time(self, k):
         """Seconds since t0 of real edge k."""
@@ -158,15 +175,22 @@ class Ib0Stage:
 
     def q_at_edges(self, idx):
         idx = np.asarray(idx) - self._qbuf_first
-        if np.any(idx < 0) or np.any(idx >= self._qbuf.shape[0]):
+        if idx.size and (idx.min() < 0 or idx.max() >= self._qbuf.shape[0]):
             raise IndexError("attitude history does not reach that edge")
         return self._qbuf[idx]
+
+    def _q_span(self, j0, n):
+        """C_b^ib0 at the n + 1 consecutive edges j0 .. j0 + n (a view of the history)."""
+        i0 = j0 - self._qbuf_first
+        if i0 < 0 or i0 + n + 1 > self._qbuf.shape[0]:
+            raise IndexError("attitude history does not reach that edge")
+        return self._qbuf[i0 : i0 + n + 1]
 
     def push(self, dtheta, dv):
         kn = dtheta.shape[0]
         if kn == 0:
             return None
-        dq = quat_from_rotvec(dtheta - self.gyro_comp * self.dt)
+        dq = quat_from_rotvec(dtheta - self.gyro_comp * self.dt if self._comp else dtheta)
         q_edges = quat_propagate(self.q, dq)  # real edges k .. k+kn
         q_start = q_edges[:-1]
         self.q = q_edges[-1]
@@ -193,11 +217,13 @@ class Ib0Stage:
             self._lev_a = np.concatenate([self._lev_a, a_raw])[-self._lev_n:]
             self._lev_w = np.concatenate([self._lev_w, dtheta / self.dt])[-self._lev_n:]
         # filtered row i is delayed epoch j_f[i]; valid once the FIR has seen a full window
-        valid = real_idx >= self.warmup_epochs
+        # (rows are consecutive epochs: the valid ones are those from n_skip on)
+        n_skip = max(self.warmup_epochs - k0, 0)
         out = None
-        if np.any(valid):
-            jv, av = j_f[valid], a_f[valid]
-            out = (jv, av, self.q_at_edges(jv), self.q_at_edges(jv + 1))
+        if n_skip < kn:
+            jv, av = j_f[n_skip:], a_f[n_skip:]
+            qv = self._q_span(int(jv[0]), jv.size)
+            out = (jv, av, qv[:-1], qv[1:])
             if self.loci_fir is not None:
                 self.loci_fir.accumulate(jv, av)
         if self.loci_fir is None or self.loci_fir.data_s < MIN_COARSE_DATA_S:
@@ -278,11 +304,26 @@ class Ib0Stage:
             return None, float("nan")
         t_rel = float(self.edge_time(self.k)) if t_rel is None else float(t_rel)
         q = self.q if q is None else q
-        t_a, t_b = float(self.edge_time(self.k - n)), float(self.edge_time(self.k))
-        v_i = coarse.velocity_locus_interval(t_a, t_b, self.lat, self.lon, self.g)
-        up_b = quat_to_dcm(q).T @ self._lev_a.sum(axis=0)  # the window's mean, in today's body axes
+        t_a, t_b, v_i, sum_a, sig = self._levelling_window(sample_dt_s)
+        up_b = quat_to_dcm(q).T @ sum_a  # the window's mean, in today's body axes
         up_n = coarse.c_i_n(t_rel, self.lat, self.lon) @ v_i  # its direction in n: vertical but for
         c = levelling_attitude(up_b, up_n, yaw_rad)  # the earth's turn since the mean time
+        # up_n leans from the vertical by Omega cos L (t - t_mean); turning about it by a
+        # heading error d tilts by 2 sin(d/2) times that (rms sqrt(2) for an unknown heading)
+        lean = earth.OMEGA_IE * math.cos(self.lat) * (t_rel - 0.5 * (t_a + t_b))
+        return c, math.hypot(sig, lean * min(heading_sigma, math.sqrt(2.0)))
+
+    def _levelling_window(self, sample_dt_s):
+        """What :meth:`levelling` takes from its window, which changes only at an edge (kept
+        until the next, as every output between edges asks for it): the window's times t_a,
+        t_b, the inertial locus over it, the sum of its i_b0 increments, and the tilt 1-sigma
+        of its noise and sway residue."""
+        key = (self.k, sample_dt_s)
+        if self._lev_cache is not None and self._lev_cache[0] == key:
+            return self._lev_cache[1]
+        n = self._lev_a.shape[0]
+        t_a, t_b = float(self.edge_time(self.k - n)), float(self.edge_time(self.k))
+        v_i = coarse.velocity_locus_interval(t_a, t_b, self.lat, self.lon, self.g)
         r = np.asarray(self.cfg.lever_arm_m, dtype=float)
         frac = self.cfg.lever_arm_sigma_frac if self.cfg.lever_arm_mode == "full" else 1.0
         dv_la = frac * float(np.linalg.norm(cross3(self._lev_w[-1] - self._lev_w[0], r)))
@@ -290,32 +331,39 @@ class Ib0Stage:
             # eq. (9)'s velocity at the two edges, from one gyro sample each: its white noise
             w_noise = math.radians(self.cfg.kf_gyro_arw_deg_rth) / 60.0 / math.sqrt(sample_dt_s)
             dv_la = math.hypot(dv_la, math.sqrt(2.0) * w_noise * float(np.linalg.norm(r)))
-        # up_n leans from the vertical by Omega cos L (t - t_mean); turning about it by a
-        # heading error d tilts by 2 sin(d/2) times that (rms sqrt(2) for an unknown heading)
-        lean = earth.OMEGA_IE * math.cos(self.lat) * (t_rel - 0.5 * (t_a + t_b))
         sig = levelling_tilt_sigma(n * self.dt, self.g, self.cfg.kf_accel_vrw_mps_rth / 60.0, dv_la)
         sig = max(sig, levelling_scatter_sigma(self._lev_a / self.dt, self.g))
-        return c, math.hypot(sig, lean * min(heading_sigma, math.sqrt(2.0)))
+        self._lev_cache = (key, (t_a, t_b, v_i, self._lev_a.sum(axis=0), sig))
+        return self._lev_cache[1]
 
     def attitude(self, c_ib0_i, t_rel=None, q=None):
         """C_b^n at t_rel seconds since t0 (default: the last real edge) from C_ib0^i, eq. (1)."""
+        c_i_n, c_b_ib0 = self.attitude_factors(t_rel, q)
+        return c_i_n @ c_ib0_i @ c_b_ib0
+
+    def attitude_factors(self, t_rel=None, q=None):
+        """(C_i^n(t_rel), C_b^ib0) of eq. (1), C_b^n = C_i^n C_ib0^i C_b^ib0, for a caller that
+        builds the attitude of several C_ib0^i at one instant (the same products as
+        :func:`.coarse.attitude_from_ib0`, in its order)."""
         t_rel = float(self.edge_time(self.k)) if t_rel is None else float(t_rel)
         q = self.q if q is None else q
-        return coarse.attitude_from_ib0(c_ib0_i, quat_to_dcm(q), t_rel, self.lat, self.lon)
+        return coarse.c_i_n(t_rel, self.lat, self.lon), quat_to_dcm(q)
 
 
 def bias_to_misalignment(c_b_n, lat_rad, g):
     """The 3 x 5 matrix A with phi = A [nabla_x, nabla_y, eps_x, eps_y, eps_z]: the
     misalignment that unobservable sensor errors leave in a stationary alignment (the
     floors of :mod:`floors`, linear in the body-axis errors, for any body attitude)."""
-    c = np.asarray(c_b_n, dtype=float)
-    a = np.zeros((3, 5))
+    # (written out in plain floats: every epoch edge's floors need it)
+    (c00, c01, c02), (c10, c11, _), _ = np.asarray(c_b_n, dtype=float).tolist()
     w_cos = earth.OMEGA_IE * math.cos(lat_rad)
-    a[0, 0:2] = -c[1, 0:2] / g  # phi_E = -nabla_N / g
-    a[1, 0:2] = c[0, 0:2] / g  # phi_N = nabla_E / g
-    a[2, 0:2] = math.tan(lat_rad) * c[0, 0:2] / g  # phi_U = tan L nabla_E / g - eps_E / (Omega cos L)
-    a[2, 2:5] = -c[0, :] / w_cos
-    return a
+    tl = math.tan(lat_rad)
+    return np.array([
+        [-c10 / g, -c11 / g, 0.0, 0.0, 0.0],  # phi_E = -nabla_N / g
+        [c00 / g, c01 / g, 0.0, 0.0, 0.0],  # phi_N = nabla_E / g
+        # phi_U = tan L nabla_E / g - eps_E / (Omega cos L)
+        [tl * c00 / g, tl * c01 / g, -c00 / w_cos, -c01 / w_cos, -c02 / w_cos],
+    ])
 
 
 def coarse_prior(cfg: AlignConfig, ib0: "Ib0Stage", c_ib0_i, sigma0):
@@ -380,6 +428,9 @@ class FineStage:
         self.last_innovation = np.zeros(2)
         self.last_innovation_cov = np.eye(2)
         self._corr_cache = None
+        self._phi_pow = None  # (n_updates, n, Phi(n dt), Phi(dt)) since the last update
+        self._sens_cache = None
+        self._state_cache = None
 
     def push(self, j_idx, a, q_s, q_e):
         self._pend_j.append(j_idx)
@@ -412,7 +463,7 @@ class FineStage:
         f = system_matrix(self.lat, self.cfg.height_m, c_b_n, f_n, self.v)
         phi, qd = discretize(f, self.q_psd, self.dt_kf)
         self.kf.predict(phi, qd)
-        self.v = self.v + dv_n.sum(axis=0) + (self.g_n - 2.0 * np.cross(self.w_ie_n, self.v)) * self.dt_kf
+        self.v = self.v + dv_n.sum(axis=0) + (self.g_n - 2.0 * cross3(self.w_ie_n, self.v)) * self.dt_kf
         self.last_innovation, self.last_innovation_cov = self.kf.update(self.v[:2])
         x = self.kf.x
         self.v[:2] -= x[0:2]
@@ -434,18 +485,56 @@ class FineStage:
         self._corr_cache = (key, self._correction_to(k))
         return self._corr_cache[1]
 
+    def state(self):
+        """(x, P) of the filter in SI units (they change only at an update: kept until the
+        next one; not to be written)."""
+        if self._state_cache is None or self._state_cache[0] != self.n_updates:
+            self._state_cache = (self.n_updates, self.kf.x, self.kf.P)
+        return self._state_cache[1], self._state_cache[2]
+
     def _correction_to(self, k):
-        x = self.kf.x
-        p = self.kf.P
-        dt = (k - self.j_update) * self.dt
-        if self.last_f is None or dt <= 0:
+        x, p = self.state()
+        n = k - self.j_update
+        if self.last_f is None or n <= 0:
             return x, p
-        phi, qd = discretize(self.last_f, self.q_psd, dt)
+        phi, qd = discretize(self.last_f, self.q_psd, n * self.dt, self._phi_epochs(n))
         return phi @ x, phi @ p @ phi.T + qd
+
+    def _phi_epochs(self, n):
+        """Phi over n epochs since the last update, F held at the update's (eq. (17)). The
+        edges between two updates ask for n, n + 1, ...: Phi((n + 1) dt) = Phi(n dt) Phi(dt),
+        so they cost two expm per update, not one each (the same matrix to rounding, ~1e-15)."""
+        c = self._phi_pow
+        if c is not None and c[0] == self.n_updates and c[1] == n:
+            return c[2]
+        if c is not None and c[0] == self.n_updates and c[1] == n - 1:
+            step = expm(self.last_f * self.dt) if c[3] is None else c[3]
+            phi = c[2] @ step
+        else:
+            phi, step = expm(self.last_f * (n * self.dt)), None
+        self._phi_pow = (self.n_updates, n, phi, step)
+        return phi
 
     def attitude(self, k, t_rel, q):
         """C_b^n at t_rel (attitude q, near real edge k) with the drift accumulated since the
         last update removed, and the misalignment 1-sigma."""
+        return self.correct(k, self.ib0.attitude(self.c_ib0_i, t_rel, q))
+
+    def correct(self, k, c):
+        """:meth:`attitude` from the uncorrected C_b^n ``c`` = eq. (1) with C_ib0^i of the
+        filter (for a caller that needs ``c`` as well)."""
         x, p = self.correction_to(k)
-        c = self.ib0.attitude(self.c_ib0_i, t_rel, q)
         return dcm_from_rotvec(x[2:5]) @ c, np.sqrt(np.diag(p)[2:5])
+
+    def sensor_estimates(self) -> dict:
+        """The sensor-error estimates as Solution fields (they change only at an update:
+        kept until the next one; the arrays are shared, not to be written)."""
+        if self._sens_cache is None or self._sens_cache[0] != self.n_updates:
+            x, p = self.state()
+            sig = np.sqrt(np.diag(p))
+            self._sens_cache = (self.n_updates, dict(
+                gyro_drift_dph=x[7:10] / DPH, gyro_drift_sigma_dph=sig[7:10] / DPH,
+                accel_bias_ug=np.array([x[5], x[6], np.nan]) / UG,
+                accel_bias_sigma_ug=np.array([sig[5], sig[6], np.nan]) / UG,
+                gyro_drift_cov_dph2=p[7:10, 7:10] / DPH**2))
+        return self._sens_cache[1]

@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 
 from .lever_arm import lever_arm_centrifugal, lever_arm_velocity
-from .rotations import dcm_from_rotvec
+from .rotations import cross3, dcm_from_rotvec
 
 LEVER_ARM_MODES = ("none", "centrifugal", "full")
 
@@ -72,33 +72,42 @@ def epoch_increments(t, gyro, accel, edges, lever_arm_m=(0.0, 0.0, 0.0), lever_a
         accel = accel - lever_arm_centrifugal(gyro, r)
 
     m = t.size
+    # rates and forces side by side (m, 6): every step below is the same for both, so
+    # each costs one numpy call instead of two (a gateway integrates one epoch per call)
+    y = np.concatenate([gyro, accel], axis=1)
     eidx = np.clip(np.searchsorted(t, edges, side="right") - 1, 0, m - 2)
-    w_edge = _interp_rows(t, gyro, edges, eidx)
-    f_edge = _interp_rows(t, accel, edges, eidx)
+    y_edge = _interp_rows(t, y, edges, eidx)
 
     # nodes of epoch i: edge i, the samples strictly inside, edge i+1; padded by repeating
     # the closing edge (zero-length sub-intervals contribute exactly zero)
     lo = np.searchsorted(t, edges[:-1], side="right")
     hi = np.searchsorted(t, edges[1:], side="left")
-    cnt = hi - lo
-    width = int(cnt.max()) + 2
-    j = np.arange(width)[None, :]
-    # index into the concatenation [samples ; edges]
-    sample_pos = lo[:, None] + j - 1
-    node = np.where(j == 0, m + np.arange(k)[:, None], np.where(j <= cnt[:, None], sample_pos, m + 1 + np.arange(k)[:, None]))
-    tt = np.concatenate([t, edges])[node]
-    ww = np.concatenate([gyro, w_edge])[node]
-    ff = np.concatenate([accel, f_edge])[node]
+    if k == 1:  # one epoch (a streaming edge): no padding, the same nodes by concatenation
+        i0, i1 = int(lo[0]), int(hi[0])
+        tt = np.concatenate([edges[:1], t[i0:i1], edges[1:]])[None, :]
+        yy = np.concatenate([y_edge[:1], y[i0:i1], y_edge[1:]])[None, :, :]
+    else:
+        cnt = hi - lo
+        width = int(cnt.max()) + 2
+        j = np.arange(width)[None, :]
+        # index into the concatenation [samples ; edges]
+        sample_pos = lo[:, None] + j - 1
+        node = np.where(j == 0, m + np.arange(k)[:, None],
+                        np.where(j <= cnt[:, None], sample_pos, m + 1 + np.arange(k)[:, None]))
+        tt = np.concatenate([t, edges])[node]
+        yy = np.concatenate([y, y_edge])[node]
 
     dtau = np.diff(tt, axis=1)[:, :, None]
-    alpha = 0.5 * (ww[:, 1:] + ww[:, :-1]) * dtau
-    beta = 0.5 * (ff[:, 1:] + ff[:, :-1]) * dtau
+    ab = 0.5 * (yy[:, 1:] + yy[:, :-1]) * dtau
+    alpha, beta = ab[..., :3], ab[..., 3:]
     theta = np.cumsum(alpha, axis=1)
     theta_prev = np.concatenate([np.zeros((k, 1, 3)), theta[:, :-1]], axis=1)
-    coning = np.cumsum(np.cross(theta_prev, alpha), axis=1)[:, -1]
+    # coning theta_prev x alpha and rotation/sculling theta_mid x beta in one cross product
+    cr = cross3(np.stack([theta_prev, theta_prev + 0.5 * alpha]), np.stack([alpha, beta]))
+    coning, scull = np.cumsum(cr, axis=2)[:, :, -1]
     dtheta = theta[:, -1] + 0.5 * coning
-    theta_mid = theta_prev + 0.5 * alpha
-    dv = np.cumsum(beta, axis=1)[:, -1] + np.cumsum(np.cross(theta_mid, beta), axis=1)[:, -1]
+    dv = np.cumsum(beta, axis=1)[:, -1] + scull
+    w_edge = y_edge[:, :3]
 
     if lever_arm_mode == "full" and np.any(r):
         v_la = lever_arm_velocity(w_edge, r)  # (K+1, 3) at each edge, body axes of that edge
@@ -107,10 +116,75 @@ def epoch_increments(t, gyro, accel, edges, lever_arm_m=(0.0, 0.0, 0.0), lever_a
     return dtheta, dv
 
 
+class RotationSince:
+    """The rotation vector from ``t_from`` to the newest sample, kept up to date as samples
+    arrive: the trapezoid and second-order coning term of :func:`epoch_increments` for a
+    partial epoch,
+
+        theta = sum(alpha_j),   dtheta = theta + 1/2 sum(theta_{j-1} x alpha_j)
+
+    with the first node interpolated at ``t_from``. A low-latency output needs it for every
+    block of ~20 samples: kept as running sums, an output costs the new samples only, and
+    the result does not depend on how the samples were cut into blocks (bit for bit). The
+    sums run in plain floats: on a block that small numpy's per-call cost is ~3x the whole
+    loop's (the arithmetic and its order are those of the array formulas above).
+    """
+
+    __slots__ = ("t_from", "_t", "_w", "_started", "_theta", "_coning", "t_last")
+
+    def __init__(self, t_from: float):
+        self.t_from = float(t_from)
+        self._t = None  # last node: time and rate (floats)
+        self._w = None
+        self._started = False  # a node at or after t_from exists
+        self._theta = (0.0, 0.0, 0.0)
+        self._coning = (0.0, 0.0, 0.0)
+        self.t_last = None  # newest sample time past t_from (None: none yet)
+
+    def copy(self) -> "RotationSince":
+        c = RotationSince.__new__(RotationSince)
+        c.t_from, c._t, c._w, c._started = self.t_from, self._t, self._w, self._started
+        c._theta, c._coning, c.t_last = self._theta, self._coning, self.t_last
+        return c
+
+    def extend(self, t, gyro):
+        """Add samples (increasing times, later than those already added) [s], [rad/s]."""
+        if t.size == 0:
+            return self
+        ts, ws = t.tolist(), gyro.tolist()
+        if not self._started:
+            i = int(np.searchsorted(t, self.t_from, side="right"))
+            if i == 0 and self._t is None:
+                raise ValueError("the first sample must be at or before t_from")
+            if i >= t.size:  # still before t_from: only the interpolation's left sample
+                self._t, self._w = ts[-1], ws[-1]
+                return self
+            t_p, w_p = (self._t, self._w) if i == 0 else (ts[i - 1], ws[i - 1])
+            f = (self.t_from - t_p) / (ts[i] - t_p)
+            self._t, self._w, self._started = self.t_from, [p + f * (q - p) for p, q in zip(w_p, ws[i])], True
+            ts, ws = ts[i:], ws[i:]
+        tp = self._t
+        px, py, pz = self._w
+        thx, thy, thz = self._theta
+        cx, cy, cz = self._coning
+        for tt, (wx, wy, wz) in zip(ts, ws):
+            d = tt - tp
+            ax, ay, az = 0.5 * (wx + px) * d, 0.5 * (wy + py) * d, 0.5 * (wz + pz) * d
+            cx, cy, cz = cx + (thy * az - thz * ay), cy + (thz * ax - thx * az), cz + (thx * ay - thy * ax)
+            thx, thy, thz = thx + ax, thy + ay, thz + az
+            tp, px, py, pz = tt, wx, wy, wz
+        self._t, self._w = tp, (px, py, pz)
+        self._theta, self._coning = (thx, thy, thz), (cx, cy, cz)
+        self.t_last = tp
+        return self
+
+    def rotvec(self):
+        """(3,) rotation vector from the body axes at ``t_from`` to those at the newest sample [rad]."""
+        return np.array([th + 0.5 * c for th, c in zip(self._theta, self._coning)])
+
+
 def rotation_since(t, gyro, t_from):
-    """Rotation vector from ``t_from`` to the last sample: the trapezoid and second-order
-    coning term of :func:`epoch_increments`, for a partial epoch. Cheap: used for every
-    low-latency output.
+    """Rotation vector from ``t_from`` to the last sample (:class:`RotationSince` in one call).
 
     Parameters
     ----------
@@ -122,14 +196,4 @@ def rotation_since(t, gyro, t_from):
     -------
     (3,) rotation vector from the body axes at ``t_from`` to those at ``t[-1]`` [rad].
     """
-    i = int(np.searchsorted(t, t_from, side="right"))
-    if i >= t.size:
-        return np.zeros(3)
-    w0 = gyro[i - 1] + (t_from - t[i - 1]) / (t[i] - t[i - 1]) * (gyro[i] - gyro[i - 1])
-    tt = np.concatenate(([t_from], t[i:]))
-    ww = np.vstack([w0, gyro[i:]])
-    alpha = 0.5 * (ww[1:] + ww[:-1]) * np.diff(tt)[:, None]
-    theta = np.cumsum(alpha, axis=0)
-    if alpha.shape[0] == 1:
-        return theta[-1]
-    return theta[-1] + 0.5 * np.cross(theta[:-1], alpha[1:]).sum(axis=0)
+    return RotationSince(t_from).extend(np.asarray(t, dtype=float), np.asarray(gyro, dtype=float)).rotvec()
