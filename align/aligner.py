@@ -142,8 +142,15 @@ class Aligner:
         that does that work between its outputs; the stamps are not checked yet here."""
         if not self._inbox or self.t0 is None:
             return bool(self._inbox) and self.t0 is None
+        return self._inbox_last_t >= self.next_edge_time()
+
+    def next_edge_time(self) -> Optional[float]:
+        """Sensor time [s] of the next epoch edge not processed yet (None before the first
+        sample): a gateway can expect that edge's work once a sample at or after it arrived."""
+        if self.t0 is None:
+            return None
         k_done = self.ib0.k if self._nav is None else self._nav_k
-        return self._inbox_last_t >= self.t0 + (k_done + 1) * self.dt_epoch
+        return self.t0 + (k_done + 1) * self.dt_epoch
 
     @property
     def events_waiting(self) -> bool:

@@ -84,6 +84,11 @@ class ImuSource(Closing, ABC):
         datagram. -1 (the default): this source does not buffer; use :meth:`read`."""
         return -1
 
+    def take_polled(self) -> list:
+        """The samples :meth:`poll` buffered, as batches, without reading the transport again
+        (the default reads it: a source that does not buffer has nothing else to give)."""
+        return self.read(0.0)
+
     def fileno(self) -> int:
         """A descriptor to wait on, or -1: a source without one is read by a pump thread
         (python-can buses, whose descriptor changes when they are reopened)."""

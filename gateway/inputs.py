@@ -141,7 +141,7 @@ class Inputs:
     def _collect(self, i: int) -> None:
         """The samples source ``i`` buffered, as batches, into the pending buffer or, for a
         standby source, its recent samples."""
-        batches = self.sources[i].read(0.0)
+        batches = self.sources[i].take_polled()
         if batches:
             self.on_batches(i, batches)  # (pending_since stays the arrival time, see feed_active)
         self._buffered[i] = 0

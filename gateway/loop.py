@@ -12,7 +12,9 @@ from __future__ import annotations
 
 import copy
 import json
+import math
 import os
+import select
 import selectors
 import time
 from pathlib import Path
@@ -32,6 +34,10 @@ from .streams import OutputSchedule
 SERVICE_S = 0.05
 PUSH_MAX_AGE_S = 0.02
 INPUT_POLL_S = 0.02  # between listen windows; with the attitude at >= 50 Hz the windows do all the reading
+EDGE_POLL_MARGIN_S = 0.002  # an epoch edge's sample is read this long after it is due (transport jitter)
+PRE_READ_S = 0.0025  # the backlog is read (and pushed, an edge's work done) this long before a listen window
+EDGE_WORK_S = 0.002  # an epoch edge's work, as the output schedule keeps clear of it (~1 ms measured)
+PHASE_SHIFT_MIN_S = 10.0  # the attitude's phase moves off the edges at most this often
 SEVERITY = {"EMERGENCY": 0, "ALERT": 1, "CRITICAL": 2, "ERROR": 3, "WARNING": 4, "NOTICE": 5, "INFO": 6, "DEBUG": 7}
 MAX_DATAGRAM = 1400
 class Gateway:
@@ -68,7 +74,9 @@ class Gateway:
         self.sel = selectors.DefaultSelector()
         self.sel_quiet = selectors.DefaultSelector()
         self._next_input_poll = 0.0
-        self._window_pushed = False  # the samples read on entering the listen window are in the core
+        self._sensor_clock = None  # (newest sample's sensor time, its arrival on our clock)
+        self.phase_shifts = 0  # attitude phase moved off the epoch edges (_next_poll)
+        self._last_shift = -math.inf
         self._core_waiting = 0  # samples pushed into the aligner but not processed yet
         hb = lambda: self.vehicle.stream(self.ml.MAVLINK_MSG_ID_HEARTBEAT, self.vehicle_state())[0]  # noqa: E731
         self.inputs = Inputs(imu_specs if imu_specs is not None else s.imu, self.config, (self.packer, signing, tap, tap, hb),
@@ -250,6 +258,9 @@ class Gateway:
         b = self.inputs.take()
         if b is None:
             return
+        inp = self.inputs
+        if math.isfinite(inp.last_pushed_t):  # (the sensor clock against ours, for _next_poll)
+            self._sensor_clock = (inp.last_pushed_t, inp.states[inp.active].last)
         self._sol = None
         try:
             self.aligner.push(b)
@@ -338,7 +349,7 @@ class Gateway:
             t = min(t, max(self._next_input_poll - now, 0.0), max(sched.listen_at() - now, 0.0))
         fresh = False
         gcs_ready = []
-        for key, _ in (self.sel if listen else self.sel_quiet).select(t):
+        for key, _ in self._wait(self.sel if listen else self.sel_quiet, t):
             kind, i = key.data
             if kind == "src":
                 fresh |= self._fed(inp.read_source(i))
@@ -349,32 +360,70 @@ class Gateway:
         for i in gcs_ready:  # the IMU first: a ground station's traffic never delays a sample
             self._read_gcs(i)
         now = time.monotonic()
-        polled = False
-        if listen:  # the IMU sockets are watched (and read) now: the next poll is half-way to the next output
-            self._next_input_poll = now + sched.input_poll_s(INPUT_POLL_S)
-        elif now >= self._next_input_poll:
-            self._next_input_poll = now + sched.input_poll_s(INPUT_POLL_S)
-            polled = True
+        polled = not listen and now >= self._next_input_poll
+        if polled:
             for i in inp.fd_sources:
                 fresh |= self._fed(inp.read_source(i))
         self._emit_due(now, fresh)
-        # Samples go into the core at each input poll (half-way between outputs), on entering
-        # the listen window, with each output, and at PUSH_MAX_AGE_S at the latest. The core's
-        # own work (the input checks as one block, an epoch edge's filters and phase changes)
-        # runs only when an epoch edge waits among them, and then at once: between outputs, so
-        # an output finds its edge done (only an edge in the listen window's own samples is
-        # done by solution_now), and between edges an output is a carry (align/carry.py).
-        soon = sched.attitude_soon(now)
-        if inp.waiting and (polled or now - inp.pending_since >= PUSH_MAX_AGE_S or (soon and not self._window_pushed)):
+        if listen or polled:  # (after the output: the next poll is before the next window)
+            self._next_input_poll = self._next_poll(now)
+        # Samples go into the core at each input poll (before the listen window, and when an
+        # epoch edge's sample is due: _next_poll), with each output, and at PUSH_MAX_AGE_S at
+        # the latest. The core's own work (the input checks as one block, an epoch edge's
+        # filters and phase changes) runs only when an epoch edge waits among them, and then at
+        # once: between outputs, so an output finds its edge done (only an edge in the listen
+        # window's own samples is done by solution_now), and between edges an output is a carry
+        # (align/carry.py).
+        if inp.waiting and (polled or now - inp.pending_since >= PUSH_MAX_AGE_S):
             self._push_input()
-            self._window_pushed = soon
-        elif not soon:
-            self._window_pushed = False
         al = self.aligner
         if (self._core_waiting and al.edge_waiting()) or al.events_waiting:
             self.flush_input()  # (and the core's events: phase changes, faults, said at once)
         if now >= self._next_service:
             self._service(now)
+
+    @staticmethod
+    def _wait(sel, timeout_s: Optional[float]) -> list:
+        """``sel.select(timeout_s)`` to the microsecond: epoll's timeout is in whole milliseconds,
+        rounded up, so a listen window would have to open a millisecond early (more wake-ups,
+        ~45 µs of CPU each here); select() on the epoll descriptor (readable when any of its
+        descriptors is) waits the exact time."""
+        if timeout_s is None or timeout_s <= 0.0:
+            return sel.select(timeout_s)
+        try:
+            ready, _, _ = select.select([sel.fileno()], [], [], timeout_s)
+        except (ValueError, OSError):  # (a descriptor beyond select's range: epoll's own wait)
+            return sel.select(timeout_s)
+        return sel.select(0) if ready else []
+
+    def _next_poll(self, now: float) -> float:
+        """When the IMU sockets are read next outside the listen windows: PRE_READ_S before the
+        next window (so the window holds one or two datagrams, not the period's backlog, and the
+        sample that triggers the output is not kept waiting behind it), and when the sample of
+        the next epoch edge will have arrived (the sensor clock as it ran at the last push), so
+        the edge's work is done between outputs; INPUT_POLL_S after now at the latest."""
+        nxt = now + INPUT_POLL_S
+        sched = self.schedule
+        edge_t = self.aligner.next_edge_time()
+        if edge_t is not None and self._sensor_clock is not None:
+            sensor_t, mono_t = self._sensor_clock
+            edge_poll = mono_t + (edge_t - sensor_t) + EDGE_POLL_MARGIN_S
+            # an edge whose work would fall on an attitude output (its sample due in the listen
+            # window) moves the attitude's phase by half a period: the edges (10 Hz) and the
+            # outputs (a whole multiple of it) then keep apart, and no output waits for an edge's
+            # work. Judged on an edge still to come, at most every PHASE_SHIFT_MIN_S (a sensor
+            # clock that drifts against ours brings them together again only slowly)
+            due = sched.attitude_due()
+            if (due is not None and edge_poll > now and now - self._last_shift >= PHASE_SHIFT_MIN_S
+                    and due - PRE_READ_S - EDGE_WORK_S <= edge_poll <= due + EDGE_WORK_S
+                    and sched.shift_attitude_phase(self.aligner.dt_epoch, now)):
+                self.phase_shifts += 1
+                self._last_shift = now
+            nxt = min(nxt, max(now, edge_poll))
+        listen_at = sched.listen_at()
+        if listen_at - PRE_READ_S > now:  # the backlog read before the listen window, not in it
+            nxt = min(nxt, listen_at - PRE_READ_S)
+        return nxt
 
     def run(self, duration_s: Optional[float] = None) -> None:
         end = None if duration_s is None else time.monotonic() + duration_s
@@ -401,6 +450,7 @@ class Gateway:
             "tlog": None if self.tlog is None else self.tlog.status(),
             "frames_out": self.packer.packed,
             "core_errors": self.core_errors,
+            "attitude_phase_shifts": self.phase_shifts,
         })
 
     def write_ready(self, path) -> None:

@@ -14,9 +14,10 @@ from typing import Optional
 
 from .mavlink import dialect
 
-# the loop listens per datagram from this long before an attitude is due: more than the 1 ms
-# by which epoll may round a timeout up, and as few datagrams (wake-ups) as that allows
-PREPUSH_S = 0.0015
+# the loop listens per datagram from this long before an attitude is due: more than a timed
+# wait overshoots here (~0.1 ms: the loop waits to the microsecond, not in epoll's whole
+# milliseconds), and as few datagrams (wake-ups, ~45 µs of CPU each here) as that allows
+PREPUSH_S = 0.0005
 SYNC_WAIT_MAX_S = 0.02  # an attitude waits at most this (or half its period) for a fresh sample
 # With the attitude at >= 20 Hz the other streams ride along with it: one that falls due waits
 # for the next attitude output (at most one attitude period and its wait) and goes in the same
@@ -81,6 +82,7 @@ class OutputSchedule:
             else:
                 hz = float(getattr(self.settings, st.rate_attr))
                 st.interval = None if hz <= 0 else 1.0 / hz
+        self._update_hold()
 
     def set_interval(self, msg_id: int, interval: Optional[float], now: float) -> None:
         """SET_MESSAGE_INTERVAL: None = off, 0.0 = back to the configured rate."""
@@ -96,12 +98,14 @@ class OutputSchedule:
 
     def _ride_hold_s(self) -> Optional[float]:
         """How long a due stream may wait for the next attitude output (RIDE_ALONG_MAX_S), or
-        None when the attitude is slower than that or off."""
+        None when the attitude is slower than that or off (kept until the intervals change)."""
+        return self._hold
+
+    def _update_hold(self) -> None:
         iv = [st for st in self.streams.values() if st.sync and st.interval is not None]
-        if not iv:
-            return None
-        fastest = min(iv, key=lambda st: st.interval)
-        return fastest.interval + fastest.sync_wait_s() if fastest.interval <= RIDE_ALONG_MAX_S else None
+        fastest = min(iv, key=lambda st: st.interval) if iv else None
+        ok = fastest is not None and fastest.interval <= RIDE_ALONG_MAX_S
+        self._hold = fastest.interval + fastest.sync_wait_s() if ok else None
 
     def due(self, now: float, fresh_sample: bool) -> list:
         """The streams to send now (attitude streams first), each advanced to its next slot.
@@ -132,12 +136,26 @@ class OutputSchedule:
                 t = min(t, st.next_due - PREPUSH_S)
         return t
 
-    def input_poll_s(self, longest_s: float) -> float:
-        """Between attitude outputs, the IMU sources are read after this long: half an attitude
-        period (so the core's work for the samples so far is done half-way between outputs,
-        not in front of one), ``longest_s`` at most."""
-        iv = [st.interval for st in self.streams.values() if st.sync and st.interval is not None]
-        return min([longest_s] + [0.5 * x for x in iv])
+    def attitude_due(self) -> Optional[float]:
+        """When the next attitude output is due (None while the attitude streams are off)."""
+        due = [st.next_due for st in self.streams.values() if st.sync and st.interval is not None]
+        return min(due) if due else None
+
+    def shift_attitude_phase(self, period_s: float, now: float) -> bool:
+        """Move the attitude outputs half an interval later, once, when their interval divides
+        ``period_s`` (the epoch edges'): then the edges' work keeps clear of them from now on. A
+        rate that does not divide it would meet the edges again and again: left alone. True if
+        moved."""
+        att = [st for st in self.streams.values() if st.sync and st.interval is not None]
+        if not att:
+            return False
+        iv = min(st.interval for st in att)
+        ratio = period_s / iv
+        if ratio < 1.0 - 1e-9 or abs(ratio - round(ratio)) > 1e-6:
+            return False
+        for st in att:
+            st.next_due = max(st.next_due, now) + 0.5 * iv
+        return True
 
     def attitude_soon(self, now: float) -> bool:
         """An attitude output falls due within PREPUSH_S."""

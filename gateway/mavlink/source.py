@@ -254,6 +254,10 @@ class MavlinkImuSource(ImuSource):
         batch = self.imu.take_batch()
         return [] if batch is None else [batch]
 
+    def take_polled(self) -> list:
+        batch = self.imu.take_batch()
+        return [] if batch is None else [batch]
+
     def poll(self) -> int:
         """Decode what the link has into the decoder's block (the rows wait there as raw
         payloads: no arrays are built per datagram); the number of samples waiting."""

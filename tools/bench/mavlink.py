@@ -3,7 +3,8 @@
 1. For each rate (default 1000 and 2000 Hz): a sender process streams the paper scenario's
    samples as HIGHRES_IMU, one per datagram as an IMU bridge sends them, to a gateway process;
    a listener (this process) receives ATTITUDE_QUATERNION. The first 12 s are the core's
-   warm-up (no attitude yet); the figures cover the ``--duration`` s (default 60) after it.
+   warm-up (levelled attitude, before the i_b0 fit); the figures cover the ``--duration`` s
+   (default 60) after it.
    Reported: messages lost (sent - taken by the gateway, and the kernel's drop count),
    IMU-to-ATTITUDE_QUATERNION latency p50/p99 (from the sample leaving the sender to the
    attitude that includes it arriving at the listener; the attitude's ``time_boot_ms`` is the
@@ -37,7 +38,9 @@ from pathlib import Path
 import numpy as np
 
 CLK_TCK = os.sysconf("SC_CLK_TCK")
-WARMUP_S = 12.0  # sensor seconds before the first attitude (the core's 10 s warm-up), not measured
+# sensor seconds not measured: the first attitudes (levelling, from the first second) and the
+# core's 10 s warm-up before the i_b0 fit; the figures are of the steady state after them
+WARMUP_S = 12.0
 
 
 def add_arguments(p):
@@ -176,7 +179,7 @@ def bench_gateway(rate_hz: float, duration_s: float, workdir: Path, align_s: flo
         w0 = cpu0 = None
         while sender.is_alive() and pc() < t0 + duration_s + WARMUP_S + 30:
             lis.poll(0.05)
-            if w0 is None and q_recv and pc() >= q_recv[0] + 1.0:
+            if w0 is None and q_recv and pc() >= t0 + WARMUP_S:
                 cpu0, w0 = cpu_seconds(gw.pid), pc()
         cpu1, w1 = cpu_seconds(gw.pid), pc()
         lis.run_for(0.5)
@@ -192,10 +195,14 @@ def bench_gateway(rate_hz: float, duration_s: float, workdir: Path, align_s: flo
     sent = int(np.isfinite(np.frombuffer(send_times, dtype=float)).sum())
     st = np.frombuffer(send_times, dtype=float)
     # latency: an attitude stamped time_boot_ms refers to the newest sample with that stamp;
-    # at 2 kHz a millisecond holds two samples: take the earlier (the conservative choice)
+    # the stamp of every sample as the gateway makes it (its time_usec, rounded to the ms as
+    # Telemetry.time_boot_ms does); at 2 kHz a millisecond may hold two samples: take the
+    # earlier (the conservative choice)
     recv = np.asarray(q_recv)
-    tms = np.asarray(q_tms, dtype=float)
-    k = np.ceil((tms - 0.5) * rate_hz / 1000.0 - 1e-9).astype(int)
+    tms = np.asarray(q_tms, dtype=np.int64)
+    sample_ms = np.array([int(round(round(x * 1e6) * 1e-6 * 1000.0)) for x in t], dtype=np.int64)
+    k = np.searchsorted(sample_ms, tms, side="left")
+    k[(k < sample_ms.size) & (sample_ms[np.minimum(k, sample_ms.size - 1)] != tms)] = -1
     ok = (k >= 0) & (k < st.size) & (recv >= w0) & (recv <= w1)
     lat = (recv[ok] - st[k[ok]]) * 1e3
     lat = lat[np.isfinite(lat)]
@@ -303,31 +310,48 @@ def bench_forwarder(command, rate_hz: float, duration_s: float, cwd=None, env=No
             "cpu_percent": 100.0 * (cpu1 - cpu0) / (w1 - w0), "cpu_us_per_message": 1e6 * (cpu1 - cpu0) / max(got, 1)}
 
 
-# the floor of any Python process on this machine: one blocking recv per datagram, nothing else
+# The I/O floor of the gateway's job in Python on this machine: a blocking recv per datagram and
+# one datagram in N sent on (N = rate / 50: the attitude's rate), nothing decoded or computed
 _FLOOR_CODE = (
     "import socket, sys\n"
     "s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM); s.bind(('127.0.0.1', int(sys.argv[1])))\n"
+    "out = ('127.0.0.1', int(sys.argv[2])); every = int(sys.argv[3]); n = 0\n"
     "s.settimeout(5.0)\n"
     "try:\n"
     "    while True:\n"
-    "        s.recv(2048)\n"
+    "        d = s.recv(2048)\n"
+    "        n += 1\n"
+    "        if n % every == 0:\n"
+    "            s.sendto(d, out)\n"
     "except OSError:\n"
     "    pass\n"
 )
 
 
-def bench_python_floor(rate_hz: float, duration_s: float) -> dict:
-    """CPU per message of a bare Python receiver (a blocking ``socket.recv`` per datagram) fed
-    by the same sender: what a Python process pays just to wake and read, on this machine now.
-    The issue's targets were set where this was ~8.5 µs; divide by it to compare machines."""
+def bench_python_floor(rate_hz: float, duration_s: float, out_hz: float = 50.0) -> dict:
+    """CPU per message and latency of a bare Python process doing the gateway's I/O and nothing
+    else, fed by the same sender: a blocking ``socket.recv`` per datagram, and every
+    (rate / ``out_hz``)-th datagram sent on to a listener (this process) as the gateway sends its
+    attitude. What any Python process pays here, now, to wake, read and answer; the issue's
+    targets were set where the recv alone was ~8.5 µs: divide by it to compare machines."""
     import socket
 
-    _, _, frames, hb = make_frames(rate_hz, duration_s)
+    from ...gateway.mavlink.client import MavlinkClient
+    from ..harness import stop_process
+
+    _, t, frames, hb = make_frames(rate_hz, duration_s)
+    lis = MavlinkClient("udpin:127.0.0.1:0")
+    got = []
+    hri = lis.ml.MAVLink_highres_imu_message
+    pc = time.perf_counter
+    lis.on_message = lambda m, _now: got.append((pc(), m.time_usec)) if type(m) is hri else None
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     s.bind(("127.0.0.1", 0))
     port = s.getsockname()[1]
     s.close()
-    proc = subprocess.Popen([sys.executable, "-c", _FLOOR_CODE, str(port)], stdin=subprocess.DEVNULL)
+    every = max(1, int(round(rate_hz / out_hz)))
+    proc = subprocess.Popen([sys.executable, "-c", _FLOOR_CODE, str(port), lis.address.rsplit(":", 1)[1], str(every)],
+                            stdin=subprocess.DEVNULL)
     try:
         end = time.monotonic() + 10
         while time.monotonic() < end and not udp_bound(port):
@@ -335,16 +359,22 @@ def bench_python_floor(rate_hz: float, duration_s: float) -> dict:
         time.sleep(0.3)
         cpu0 = cpu_seconds(proc.pid)
         sender, send_times, t0 = _stream(("127.0.0.1", port), frames, hb, rate_hz)
-        sender.join(duration_s + 30)
-        time.sleep(0.2)
+        while sender.is_alive() and pc() < t0 + duration_s + 30:
+            lis.poll(0.05)
+        lis.run_for(0.3)
         cpu1 = cpu_seconds(proc.pid)
         drops = udp_drops(port)
     finally:
-        from ..harness import stop_process
-
         stop_process(proc)
+        lis.close()
     n = len(frames) + len(frames) // int(rate_hz)
-    return {"rate_hz": rate_hz, "datagrams": n, "kernel_drops": drops, "cpu_us_per_message": 1e6 * (cpu1 - cpu0) / n}
+    usec = np.array([int(round(x * 1e6)) for x in t])
+    st = np.frombuffer(send_times, dtype=float)
+    lat = np.array([r - st[k] for r, u in got for k in [int(np.searchsorted(usec, u))] if k < usec.size and usec[k] == u])
+    lat = lat[np.isfinite(lat)] * 1e3
+    return {"rate_hz": rate_hz, "datagrams": n, "kernel_drops": drops, "cpu_us_per_message": 1e6 * (cpu1 - cpu0) / n,
+            "sent_on": len(got), "latency_ms_p50": float(np.percentile(lat, 50)) if lat.size else None,
+            "latency_ms_p99": float(np.percentile(lat, 99)) if lat.size else None}
 
 
 # ---------------------------------------------------------------------------------- main
@@ -366,9 +396,13 @@ def run_bench(args) -> dict:
         return out
     with tempfile.TemporaryDirectory(prefix="rocketalign-bench-") as tmp:
         work = Path(tmp)
-        print(f"bare Python recv (the floor on this machine now): {rates[0]:g} Hz for 10 s ...", flush=True)
-        out["python_floor"] = bench_python_floor(rates[0], 10.0)
-        print(f"  {out['python_floor']['cpu_us_per_message']:.1f} µs/message", flush=True)
+        for r in rates:
+            print(f"bare Python floor (recv each datagram, send one in {int(r / 50)} on; nothing else) at {r:g} Hz "
+                  f"for 10 s ...", flush=True)
+            f = bench_python_floor(r, 10.0)
+            out.setdefault("python_floor", []).append(f)
+            print(f"  {f['cpu_us_per_message']:.1f} µs/message, latency p50 {f['latency_ms_p50']:.2f} ms "
+                  f"p99 {f['latency_ms_p99']:.2f} ms", flush=True)
         for r in rates:
             print(f"gateway: HIGHRES_IMU at {r:g} Hz for {args.duration:g} s ...", flush=True)
             res = bench_gateway(r, args.duration, work)
@@ -410,9 +444,9 @@ def format_comparison(out: dict) -> str:
     """CPU per message at the first rate, from one run: gateway, MAVProxy, mavlink-router, and ratios."""
     g = out["gateway"][0]["cpu_us_per_message"]
     parts = [f"CPU per message at {out['gateway'][0]['rate_hz']:g} Hz: gateway {g:.1f} µs (decode + align + outputs)"]
-    floor = out.get("python_floor", {}).get("cpu_us_per_message")
+    floor = (out.get("python_floor") or [{}])[0].get("cpu_us_per_message")
     if floor:
-        parts.append(f"bare Python recv {floor:.1f} µs (gateway/bare = {g / floor:.2f})")
+        parts.append(f"bare Python floor {floor:.1f} µs (gateway/floor = {g / floor:.2f})")
     for key, name in (("mavproxy", "MAVProxy"), ("mavlink_router", "mavlink-router")):
         r = out.get(key, {})
         if "cpu_us_per_message" in r:

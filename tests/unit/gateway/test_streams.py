@@ -97,3 +97,22 @@ def test_other_streams_ride_along_with_the_attitude_output():
     s.streams[HB].next_due = 12.0
     out = ids(s.due(12.0, False))
     assert HB in out and Q not in out
+
+
+def test_the_attitude_phase_moves_off_the_epoch_edges_once_when_the_rates_divide():
+    """At 50 Hz (10 Hz edges: 5 outputs an edge) the attitude moves half an interval, once, and
+    keeps its rate; at 15 Hz (1.5 outputs an edge) it is left alone: it would meet the edges again."""
+    s = schedule(attitude_hz=50.0)
+    s.due(1.0, True)
+    assert s.attitude_due() == pytest.approx(1.02)
+    assert s.shift_attitude_phase(0.1, now=1.005)
+    assert s.attitude_due() == pytest.approx(1.03) and s.interval_s(Q) == pytest.approx(0.02)
+    out = ids(s.due(1.0301, True))
+    assert out[:2] == [Q, ATT] and s.attitude_due() == pytest.approx(1.05)
+    s30 = schedule(attitude_hz=15.0)
+    s30.due(1.0, True)
+    before = s30.attitude_due()
+    assert not s30.shift_attitude_phase(0.1, now=1.001) and s30.attitude_due() == before
+    s.set_interval(Q, None, 2.0)
+    s.set_interval(ATT, None, 2.0)
+    assert s.attitude_due() is None and not s.shift_attitude_phase(0.1, now=2.0)
