@@ -203,7 +203,10 @@ def bench_gateway(rate_hz: float, duration_s: float, workdir: Path, align_s: flo
     sample_ms = np.array([int(round(round(x * 1e6) * 1e-6 * 1000.0)) for x in t], dtype=np.int64)
     k = np.searchsorted(sample_ms, tms, side="left")
     k[(k < sample_ms.size) & (sample_ms[np.minimum(k, sample_ms.size - 1)] != tms)] = -1
-    ok = (k >= 0) & (k < st.size) & (recv >= w0) & (recv <= w1)
+    # the stream's last sample is followed by none: the attitudes that go on after it (until the
+    # IMU is declared lost) carry it and are not latencies of a fresh sample; they are left out
+    last_k = int(np.flatnonzero(np.isfinite(st))[-1]) if np.isfinite(st).any() else -1
+    ok = (k >= 0) & (k < last_k) & (recv >= w0) & (recv <= w1)
     lat = (recv[ok] - st[k[ok]]) * 1e3
     lat = lat[np.isfinite(lat)]
     wall = w1 - w0
