@@ -386,15 +386,15 @@ class Gateway:
     def _wait(sel, timeout_s: Optional[float]) -> list:
         """``sel.select(timeout_s)`` to the microsecond: epoll's timeout is in whole milliseconds,
         rounded up, so a listen window would have to open a millisecond early (more wake-ups,
-        ~45 µs of CPU each here); select() on the epoll descriptor (readable when any of its
-        descriptors is) waits the exact time."""
+        ~45 µs of CPU each here); select() on the few descriptors waits the exact time."""
         if timeout_s is None or timeout_s <= 0.0:
             return sel.select(timeout_s)
-        try:
-            ready, _, _ = select.select([sel.fileno()], [], [], timeout_s)
+        fds = sel.get_map()
+        try:  # one system call (under User-Mode Linux each is a ptrace round trip)
+            ready, _, _ = select.select(list(fds), [], [], timeout_s)
         except (ValueError, OSError):  # (a descriptor beyond select's range: epoll's own wait)
             return sel.select(timeout_s)
-        return sel.select(0) if ready else []
+        return [(fds[fd], selectors.EVENT_READ) for fd in ready]
 
     def _next_poll(self, now: float) -> float:
         """When the IMU sockets are read next outside the listen windows: PRE_READ_S before the
@@ -419,7 +419,8 @@ class Gateway:
                     and sched.shift_attitude_phase(self.aligner.dt_epoch, now)):
                 self.phase_shifts += 1
                 self._last_shift = now
-            nxt = min(nxt, max(now, edge_poll))
+            if edge_poll > now:  # (a sample already due is read by the rules below: never a busy wait)
+                nxt = min(nxt, edge_poll)
         listen_at = sched.listen_at()
         if listen_at - PRE_READ_S > now:  # the backlog read before the listen window, not in it
             nxt = min(nxt, listen_at - PRE_READ_S)

@@ -192,7 +192,9 @@ class HighresImuDecoder:
         t = np.ndarray((n,), "<u8", blk, _T_OFF, (row,)) * 1e-6
         ga = np.ndarray((n, 6), "<f4", blk, _ACC_OFF, (row, 4))[:, _GA_INDEX] * _GA_SIGN
         self.counters["samples"] += n
-        if not math.isfinite(float(ga.sum())):
+        with np.errstate(invalid="ignore"):  # (inf - inf in the sum: a NaN, counted below)
+            total = float(ga.sum())
+        if not math.isfinite(total):
             bad = ~np.isfinite(ga)
             self.counters["gyro_nonfinite"] += int(bad[:, :3].any(axis=1).sum())
             self.counters["accel_nonfinite"] += int(bad[:, 3:].any(axis=1).sum())
