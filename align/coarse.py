@@ -26,7 +26,7 @@ import math
 import numpy as np
 
 from . import earth
-from .rotations import cross3, orthonormalize
+from .rotations import orthonormalize
 
 
 def _one_minus_cos(u):

@@ -337,10 +337,10 @@ class Gateway:
         """One pass of the loop: wait (at most ``timeout_s``, default: until the next deadline),
         read, push, send what is due.
 
-        IMU sources are not read per datagram: between attitude outputs they are read every
-        INPUT_POLL_S (all datagrams waiting in the kernel at once); from PREPUSH_S before an
-        attitude output is due the loop wakes on every datagram, so the output goes out right
-        after the sample that triggers it, carried to that sample."""
+        IMU sources are not read per datagram: between attitude outputs they are read at the
+        times of :meth:`_next_poll` (all datagrams waiting in the kernel at once); from PREPUSH_S
+        before an attitude output is due the loop wakes on every datagram, so the output goes out
+        right after the sample that triggers it, carried to that sample."""
         now = time.monotonic()
         sched, inp = self.schedule, self.inputs
         listen = sched.attitude_soon(now)
