@@ -148,3 +148,21 @@ def test_bad_number_exits_2(argv, capsys):
     assert e.value.code == 2
     err = capsys.readouterr().err
     assert "error: argument" in err and "Traceback" not in err
+
+
+def test_a_command_imports_only_its_own_module_and_help_lists_them_all():
+    """`rocketalign logdump ...` must not pay for scipy.signal and the simulator (1.3 s here,
+    10-20 s on the vcan lane's guest): only the chosen command's module is imported. The
+    table of commands matches what the modules register."""
+    code = ("import sys; from rocketalign.tools.cli.main import main\n"
+            "try:\n    main(['dialect', '--help'])\nexcept SystemExit:\n    pass\n"
+            "print(sorted(m for m in ('scipy', 'rocketalign.sim.imu', 'rocketalign.align.aligner') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.stdout.strip().splitlines()[-1] == "[]", out.stdout + out.stderr
+    from rocketalign.tools.cli.main import COMMANDS, build_parser
+
+    sub = next(a for a in build_parser()._actions if a.dest == "command")
+    assert sorted(sub.choices) == sorted(COMMANDS)
+    for name, module in COMMANDS.items():
+        assert sorted(next(a for a in build_parser(name)._actions if a.dest == "command").choices) == sorted(
+            n for n, m in COMMANDS.items() if m == module)
