@@ -5,6 +5,7 @@ the gateway itself never starts processes."""
 from __future__ import annotations
 
 import json
+import signal
 import subprocess
 import sys
 import tempfile
@@ -49,9 +50,14 @@ class GatewayProcess:
         end = time.monotonic() + timeout_s
         while not self.ready_path.exists():
             if self.proc.poll() is not None or time.monotonic() > end:
-                err = self.proc.stderr.read().decode(errors="replace")[-3000:] if self.proc.poll() is not None else ""
+                started = self.proc.poll() is None
+                if started:  # still running: its stacks say where it waits (main.py's SIGUSR1)
+                    self.proc.send_signal(signal.SIGUSR1)
+                    time.sleep(1.0)
                 self.stop()
-                raise RuntimeError(f"gateway did not start ({' '.join(cmd)}): {err}")
+                err = self.proc.stderr.read().decode(errors="replace")[-6000:]
+                what = f"not ready after {timeout_s:.0f} s" if started else f"exited {self.proc.returncode}"
+                raise RuntimeError(f"gateway did not start, {what} ({' '.join(cmd)}): {err}")
             time.sleep(0.02)
         self.ready = json.loads(self.ready_path.read_text())
 

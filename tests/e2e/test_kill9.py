@@ -84,3 +84,16 @@ def test_tlog_loses_at_most_100_ms_at_kill9(tmp_path):
                          f"(the last logged one arrived {t_kill - last:.3f} s before it)")
     imu = [f for f in logged if f[7] == ml.MAVLINK_MSG_ID_HIGHRES_IMU]
     assert len(imu) > 500  # the input is logged too
+
+
+def test_sigusr1_prints_the_stacks_and_the_gateway_goes_on():
+    """`kill -USR1 PID` is the pad console's (and the CI lane's) way to see where a gateway that
+    does not answer waits: every thread's stack on stderr, and the process keeps running."""
+    with GatewayProcess(["--imu", "udpin:127.0.0.1:0", "--gcs", "udpout:127.0.0.1:9", "--quiet"]) as gw:
+        gw.proc.send_signal(signal.SIGUSR1)
+        time.sleep(1.0)
+        assert gw.alive()
+        gw.stop()
+        err = gw.proc.stderr.read().decode(errors="replace")
+    assert "most recent call first" in err and "loop.py" in err, err[-2000:]
+    assert gw.proc.returncode == 0

@@ -85,6 +85,12 @@ def assert_within_core_bounds(e, floors):
     assert abs(e["heading_arcmin"]) <= floors["heading_arcmin"] + 0.5, (e, floors)
 
 
+# The guest's one CPU runs every system call through the host's ptrace: the gateway's imports
+# (scipy.signal alone: 1.0 s on the host) take 10-20 s there, and a CI host under load took
+# more than 30 s twice. What a start costs in the lane is not what this lane tests.
+GATEWAY_START_S = 180.0
+
+
 def watch_gateway(extra_args, run_sender, end_time_ms, timeout_s):
     """Gateway process listening on vcan0 with a MAVLink client; ``run_sender()`` produces the
     traffic. Returns (last ATTITUDE_QUATERNION at end_time_ms, gateway summary)."""
@@ -100,7 +106,8 @@ def watch_gateway(extra_args, run_sender, end_time_ms, timeout_s):
             last["att"] = m
 
     client.on_message = on_msg
-    with GatewayProcess(["--imu", *extra_args, "--gcs", f"udpout:127.0.0.1:{port}", "--quiet"]) as gw:
+    with GatewayProcess(["--imu", *extra_args, "--gcs", f"udpout:127.0.0.1:{port}", "--quiet"],
+                        timeout_s=GATEWAY_START_S) as gw:
         sender = threading.Thread(target=run_sender, daemon=True)
         sender.start()
         end = time.monotonic() + timeout_s
