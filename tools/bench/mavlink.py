@@ -314,14 +314,29 @@ def bench_forwarder(command, rate_hz: float, duration_s: float, cwd=None, env=No
 
 
 # The I/O floor of the gateway's job in Python on this machine: a blocking recv per datagram and
-# one datagram in N sent on (N = rate / 50: the attitude's rate), nothing decoded or computed
+# one datagram in N sent on (N = rate / 50: the attitude's rate), nothing decoded or computed.
+# With a period (argv[4], ms): wake that often and read everything waiting instead, as the
+# gateway reads between its outputs (the floor of its pattern, not of one wake per datagram).
 _FLOOR_CODE = (
-    "import socket, sys\n"
+    "import select, socket, sys, time\n"
     "s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM); s.bind(('127.0.0.1', int(sys.argv[1])))\n"
-    "out = ('127.0.0.1', int(sys.argv[2])); every = int(sys.argv[3]); n = 0\n"
+    "out = ('127.0.0.1', int(sys.argv[2])); every = int(sys.argv[3]); period = float(sys.argv[4]) / 1e3; n = 0\n"
     "s.settimeout(5.0)\n"
     "try:\n"
     "    while True:\n"
+    "        if period:\n"
+    "            time.sleep(period)\n"
+    "            if not select.select([s], [], [], 5.0)[0]:\n"
+    "                break\n"
+    "            while True:\n"
+    "                try:\n"
+    "                    d = s.recv(2048, socket.MSG_DONTWAIT)\n"
+    "                except BlockingIOError:\n"
+    "                    break\n"
+    "                n += 1\n"
+    "                if n % every == 0:\n"
+    "                    s.sendto(d, out)\n"
+    "            continue\n"
     "        d = s.recv(2048)\n"
     "        n += 1\n"
     "        if n % every == 0:\n"
@@ -331,12 +346,13 @@ _FLOOR_CODE = (
 )
 
 
-def bench_python_floor(rate_hz: float, duration_s: float, out_hz: float = 50.0) -> dict:
+def bench_python_floor(rate_hz: float, duration_s: float, out_hz: float = 50.0, period_ms: float = 0.0) -> dict:
     """CPU per message and latency of a bare Python process doing the gateway's I/O and nothing
     else, fed by the same sender: a blocking ``socket.recv`` per datagram, and every
     (rate / ``out_hz``)-th datagram sent on to a listener (this process) as the gateway sends its
     attitude. What any Python process pays here, now, to wake, read and answer; the issue's
-    targets were set where the recv alone was ~8.5 µs: divide by it to compare machines."""
+    targets were set where the recv alone was ~8.5 µs: divide by it to compare machines. With
+    ``period_ms``: wake that often and read all that waits (the gateway's own pattern)."""
     import socket
 
     from ...gateway.mavlink.client import MavlinkClient
@@ -353,7 +369,8 @@ def bench_python_floor(rate_hz: float, duration_s: float, out_hz: float = 50.0) 
     port = s.getsockname()[1]
     s.close()
     every = max(1, int(round(rate_hz / out_hz)))
-    proc = subprocess.Popen([sys.executable, "-c", _FLOOR_CODE, str(port), lis.address.rsplit(":", 1)[1], str(every)],
+    proc = subprocess.Popen([sys.executable, "-c", _FLOOR_CODE, str(port), lis.address.rsplit(":", 1)[1], str(every),
+                             str(period_ms)],
                             stdin=subprocess.DEVNULL)
     try:
         end = time.monotonic() + 10
@@ -375,7 +392,8 @@ def bench_python_floor(rate_hz: float, duration_s: float, out_hz: float = 50.0) 
     st = np.frombuffer(send_times, dtype=float)
     lat = np.array([r - st[k] for r, u in got for k in [int(np.searchsorted(usec, u))] if k < usec.size and usec[k] == u])
     lat = lat[np.isfinite(lat)] * 1e3
-    return {"rate_hz": rate_hz, "datagrams": n, "kernel_drops": drops, "cpu_us_per_message": 1e6 * (cpu1 - cpu0) / n,
+    return {"rate_hz": rate_hz, "period_ms": period_ms, "datagrams": n, "kernel_drops": drops,
+            "cpu_us_per_message": 1e6 * (cpu1 - cpu0) / n,
             "sent_on": len(got), "latency_ms_p50": float(np.percentile(lat, 50)) if lat.size else None,
             "latency_ms_p99": float(np.percentile(lat, 99)) if lat.size else None}
 
@@ -399,13 +417,19 @@ def run_bench(args) -> dict:
         return out
     with tempfile.TemporaryDirectory(prefix="rocketalign-bench-") as tmp:
         work = Path(tmp)
+        from .machine import cold_episode_probe, format_probe
+
+        out["machine"]["cold_episode"] = probe = cold_episode_probe()
+        print(f"this machine's caches: {format_probe(probe)}", flush=True)
         for r in rates:
-            print(f"bare Python floor (recv each datagram, send one in {int(r / 50)} on; nothing else) at {r:g} Hz "
-                  f"for 10 s ...", flush=True)
-            f = bench_python_floor(r, 10.0)
-            out.setdefault("python_floor", []).append(f)
-            print(f"  {f['cpu_us_per_message']:.1f} µs/message, latency p50 {f['latency_ms_p50']:.2f} ms "
-                  f"p99 {f['latency_ms_p99']:.2f} ms", flush=True)
+            for period, key, what in ((0.0, "python_floor", "recv each datagram"),
+                                      (20.0, "python_floor_20ms", "read all waiting every 20 ms")):
+                print(f"bare Python floor ({what}, send one in {int(r / 50)} on; nothing else) at {r:g} Hz "
+                      f"for 10 s ...", flush=True)
+                f = bench_python_floor(r, 10.0, period_ms=period)
+                out.setdefault(key, []).append(f)
+                print(f"  {f['cpu_us_per_message']:.1f} µs/message, latency p50 {f['latency_ms_p50']:.2f} ms "
+                      f"p99 {f['latency_ms_p99']:.2f} ms", flush=True)
         for r in rates:
             print(f"gateway: HIGHRES_IMU at {r:g} Hz for {args.duration:g} s ...", flush=True)
             res = bench_gateway(r, args.duration, work)
@@ -447,9 +471,10 @@ def format_comparison(out: dict) -> str:
     """CPU per message at the first rate, from one run: gateway, MAVProxy, mavlink-router, and ratios."""
     g = out["gateway"][0]["cpu_us_per_message"]
     parts = [f"CPU per message at {out['gateway'][0]['rate_hz']:g} Hz: gateway {g:.1f} µs (decode + align + outputs)"]
-    floor = (out.get("python_floor") or [{}])[0].get("cpu_us_per_message")
-    if floor:
-        parts.append(f"bare Python floor {floor:.1f} µs (gateway/floor = {g / floor:.2f})")
+    for key, what in (("python_floor", "bare Python floor"), ("python_floor_20ms", "its 20 ms batched floor")):
+        floor = (out.get(key) or [{}])[0].get("cpu_us_per_message")
+        if floor:
+            parts.append(f"{what} {floor:.1f} µs (gateway/floor = {g / floor:.2f})")
     for key, name in (("mavproxy", "MAVProxy"), ("mavlink_router", "mavlink-router")):
         r = out.get(key, {})
         if "cpu_us_per_message" in r:
