@@ -29,6 +29,7 @@ import json
 import multiprocessing as mp
 import os
 import shutil
+import struct
 import subprocess
 import sys
 import tempfile
@@ -165,10 +166,13 @@ def bench_gateway(rate_hz: float, duration_s: float, workdir: Path, align_s: flo
     aq_cls = lis.ml.MAVLink_attitude_quaternion_message
     pc = time.perf_counter
 
+    q_rates = []
+
     def on_msg(m, _now):
         if type(m) is aq_cls:
             q_recv.append(pc())
             q_tms.append(m.time_boot_ms)
+            q_rates.append((m.rollspeed, m.pitchspeed, m.yawspeed))
 
     lis.on_message = on_msg
     gw = GatewayProcess(["--imu", "udpin:127.0.0.1:0", "--gcs", f"udpout:{lis.address.split(':', 1)[1]}",
@@ -196,13 +200,26 @@ def bench_gateway(rate_hz: float, duration_s: float, workdir: Path, align_s: flo
     st = np.frombuffer(send_times, dtype=float)
     # latency: an attitude stamped time_boot_ms refers to the newest sample with that stamp;
     # the stamp of every sample as the gateway makes it (its time_usec, rounded to the ms as
-    # Telemetry.time_boot_ms does); at 2 kHz a millisecond may hold two samples: take the
-    # earlier (the conservative choice)
+    # Telemetry.time_boot_ms does). At 2 kHz a millisecond may hold two samples: the attitude's
+    # body rates are the gyro of the sample it was carried to (FRD, as sent; no mounting here),
+    # so the sample whose gyro they match is the one (sample-to-sample gyro steps are ~1e-5
+    # rad/s, the drift removed from the rates ~1e-7)
     recv = np.asarray(q_recv)
     tms = np.asarray(q_tms, dtype=np.int64)
     sample_ms = np.array([int(round(round(x * 1e6) * 1e-6 * 1000.0)) for x in t], dtype=np.int64)
     k = np.searchsorted(sample_ms, tms, side="left")
     k[(k < sample_ms.size) & (sample_ms[np.minimum(k, sample_ms.size - 1)] != tms)] = -1
+    gyro = np.array([struct.unpack_from("<3f", f, 10 + 20) for f in frames])
+    rates = np.asarray(q_rates, dtype=float).reshape(-1, 3)
+    two = (k >= 0) & (k + 1 < sample_ms.size)
+    two[two] = sample_ms[k[two] + 1] == tms[two]
+    if two.any():
+        d0 = np.abs(rates[two] - gyro[k[two]]).sum(axis=1)
+        d1 = np.abs(rates[two] - gyro[k[two] + 1]).sum(axis=1)
+        k[np.flatnonzero(two)[d1 < d0]] += 1
+    # (a check on the matching: the share of attitudes whose rates are their sample's gyro)
+    hit = k >= 0
+    matched = float(np.mean(np.abs(rates[hit] - gyro[k[hit]]).max(axis=1) < 1e-6)) if hit.any() else None
     # the stream's last sample is followed by none: the attitudes that go on after it (until the
     # IMU is declared lost) carry it and are not latencies of a fresh sample; they are left out
     last_k = int(np.flatnonzero(np.isfinite(st))[-1]) if np.isfinite(st).any() else -1
@@ -224,6 +241,7 @@ def bench_gateway(rate_hz: float, duration_s: float, workdir: Path, align_s: flo
         "core_samples_missing": summary.get("solution", {}).get("counters", {}).get("samples_missing"),
         "seq_lost": src.get("seq_lost"),
         "attitude_messages": int(recv.size), "attitude_rate_hz": float(ok.sum() / wall), "window_s": wall,
+        "rates_match_sample_share": matched,
         "latency_ms_p50": float(np.percentile(lat, 50)) if lat.size else None,
         "latency_ms_p99": float(np.percentile(lat, 99)) if lat.size else None,
         "latency_ms_max": float(lat.max()) if lat.size else None,

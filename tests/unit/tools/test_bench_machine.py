@@ -16,4 +16,5 @@ def test_batched_python_floor_reads_every_datagram_and_sends_one_in_n_on():
     assert f["period_ms"] == 20.0 and f["datagrams"] >= 200
     # one in rate/50 = 4 is sent on (every HIGHRES_IMU of the 200 s^-1 stream counted by the listener)
     assert 40 <= f["sent_on"] <= 60, f
-    assert f["cpu_us_per_message"] > 0 and f["latency_ms_p50"] is not None
+    # (CPU is read from /proc in clock ticks: 10 ms, about what this short run costs)
+    assert f["cpu_us_per_message"] >= 0 and f["latency_ms_p50"] is not None
