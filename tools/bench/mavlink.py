@@ -45,7 +45,7 @@ WARMUP_S = 12.0
 
 
 def add_arguments(p):
-    from ..cli.common import POSITIVE
+    from ..cli.common import POSITIVE, number
 
     p.add_argument("--duration", type=POSITIVE, default=60.0, metavar="S", help="stream length per run (default 60)")
     p.add_argument("--rates", default="1000,2000", metavar="HZ,HZ", help="HIGHRES_IMU rates (default 1000,2000)")
@@ -59,6 +59,9 @@ def add_arguments(p):
                         "latency p50/p99/p99.9, the worst 30 s window, the latency at completion")
     p.add_argument("--flood", type=float, default=0.0, metavar="HZ",
                    help="also: HZ random datagrams/s at the IMU port and at a GCS udpin port at once (20000)")
+    p.add_argument("--repeat", type=number(1.0, 20.0), default=1, metavar="N",
+                   help="gateway runs per rate; the run of median CPU is reported, with every run's figures "
+                        "(a shared VM varies by 20 %% from run to run)")
     p.add_argument("--json", metavar="OUT.json", help="write the figures as JSON")
 
 
@@ -448,11 +451,22 @@ def run_bench(args) -> dict:
                 out.setdefault(key, []).append(f)
                 print(f"  {f['cpu_us_per_message']:.1f} µs/message, latency p50 {f['latency_ms_p50']:.2f} ms "
                       f"p99 {f['latency_ms_p99']:.2f} ms", flush=True)
+        repeat = int(getattr(args, "repeat", 1) or 1)
         for r in rates:
-            print(f"gateway: HIGHRES_IMU at {r:g} Hz for {args.duration:g} s ...", flush=True)
-            res = bench_gateway(r, args.duration, work)
+            runs = []
+            for i in range(repeat):
+                print(f"gateway: HIGHRES_IMU at {r:g} Hz for {args.duration:g} s"
+                      + (f" (run {i + 1} of {repeat})" if repeat > 1 else "") + " ...", flush=True)
+                runs.append(bench_gateway(r, args.duration, work))
+                print("  " + format_gateway(runs[-1]), flush=True)
+            res = sorted(runs, key=lambda x: x["cpu_us_per_message"])[(len(runs) - 1) // 2]
+            if repeat > 1:
+                res = dict(res, runs=[{k: x[k] for k in ("cpu_us_per_message", "latency_ms_p50", "latency_ms_p99", "lost")}
+                                      for x in runs])
+                cpu = [x["cpu_us_per_message"] for x in runs]
+                print(f"  median of {repeat} runs: {format_gateway(res)}; CPU range {min(cpu):.1f}-{max(cpu):.1f} µs/message",
+                      flush=True)
             out["gateway"].append(res)
-            print("  " + format_gateway(res), flush=True)
         if args.mavproxy != "off":
             print(f"MAVProxy forwarding {rates[0]:g} Hz for {args.duration:g} s ...", flush=True)
             out["mavproxy"] = bench_mavproxy(rates[0], args.duration, work)

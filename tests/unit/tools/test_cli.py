@@ -137,6 +137,7 @@ BAD = [
     ["observability", "--yaw", "inf"],
     ["bench-can", "--seconds", "-1"],
     ["bench-mavlink", "--duration", "0"],
+    ["bench-mavlink", "--repeat", "0"],
     ["bench-tlog", "--rate", "nan"],
 ]
 
