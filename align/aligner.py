@@ -36,10 +36,9 @@ from typing import Optional
 
 import numpy as np
 
-from . import coarse, earth
+from . import coarse, earth, floors
 from .carry import EdgeEstimate, carry
 from .config import AlignConfig
-from . import stages
 from .rotations import dcm_from_rotvec, quat_from_rotvec, quat_mul, quat_propagate, quat_to_dcm, rotvec_from_dcm
 from .imu_batch import ImuBatch, _FastBatch
 from .input_gate import InputGate
@@ -513,16 +512,11 @@ class Aligner:
         """Covariance of the misalignment the unobservable sensor errors leave (the floors of
         floors.py with the filter's sensor-error priors), for attitude c."""
         cfg = self.config
-        a = stages.bias_to_misalignment(c, self.ib0.lat, self.ib0.g)
         if self._floor_consts is None:  # (of the configuration: once per alignment)
             self._floor_consts = (
                 np.array([cfg.kf_accel_bias_sigma0_ug * UG] * 2 + [cfg.kf_gyro_drift_sigma0_dph * DPH] * 3) ** 2,
                 (cfg.accel_bias_z_sigma_ug * UG) ** 2)
-        s_sens, var_z = self._floor_consts
-        # the z bias, through the third column of C_b^n (phi_E = -nabla_N/g, phi_N = nabla_E/g, ...)
-        lat, g = self.ib0.lat, self.ib0.g
-        a_z = np.array([-c[1, 2], c[0, 2], math.tan(lat) * c[0, 2]]) / g
-        return (a * s_sens) @ a.T + np.outer(a_z, a_z) * var_z
+        return floors.prior_misalignment_cov(c, self.ib0.lat, self.ib0.g, *self._floor_consts)
 
     def _floor_sigma(self, c):
         """No reported sigma goes below what the unobservable sensor errors leave: on a fixed

@@ -12,6 +12,8 @@ sensor errors leave behind. Inputs are the nav-frame (ENU) components of the tru
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from . import earth
@@ -45,3 +47,33 @@ def attitude_floor(c_b_n, accel_bias_b, gyro_drift_b, lat_rad, g):
 def heading_floor(accel_bias_n, gyro_drift_n, lat_rad, g):
     """|phi_U| floor [rad]: |eps_E/(Omega cos L) - tan L nabla_E/g|."""
     return float(abs(misalignment_floor(accel_bias_n, gyro_drift_n, lat_rad, g)[2]))
+
+
+def bias_to_misalignment(c_b_n, lat_rad, g):
+    """The 3 x 5 matrix A with phi = A [nabla_x, nabla_y, eps_x, eps_y, eps_z]: the
+    misalignment that unobservable sensor errors leave in a stationary alignment (the
+    floors of :func:`misalignment_floor`, linear in the body-axis errors, for any body attitude;
+    the z accelerometer bias is :func:`prior_misalignment_cov`'s second term)."""
+    # (written out in plain floats: every epoch edge's floors need it)
+    (c00, c01, c02), (c10, c11, _), _ = np.asarray(c_b_n, dtype=float).tolist()
+    w_cos = earth.OMEGA_IE * math.cos(lat_rad)
+    tl = math.tan(lat_rad)
+    return np.array([
+        [-c10 / g, -c11 / g, 0.0, 0.0, 0.0],  # phi_E = -nabla_N / g
+        [c00 / g, c01 / g, 0.0, 0.0, 0.0],  # phi_N = nabla_E / g
+        # phi_U = tan L nabla_E / g - eps_E / (Omega cos L)
+        [tl * c00 / g, tl * c01 / g, -c00 / w_cos, -c01 / w_cos, -c02 / w_cos],
+    ])
+
+
+def prior_misalignment_cov(c_b_n, lat_rad, g, sensor_var, accel_z_var):
+    """Covariance [rad^2] of the misalignment the unobservable sensor errors leave, for errors
+    drawn from their priors: ``sensor_var`` the variances of [nabla_x, nabla_y, eps_x, eps_y,
+    eps_z] (SI: (m/s^2)^2, (rad/s)^2), ``accel_z_var`` that of nabla_z. A diag(sensor_var) A^T
+    (:func:`bias_to_misalignment`) plus the z bias, which a tilted body resolves into the
+    horizontal through the third column of C_b^n (phi_E = -nabla_N/g, phi_N = nabla_E/g,
+    phi_U = tan L nabla_E/g)."""
+    c = np.asarray(c_b_n, dtype=float)
+    a = bias_to_misalignment(c, lat_rad, g)
+    a_z = np.array([-c[1, 2], c[0, 2], math.tan(lat_rad) * c[0, 2]]) / g
+    return (a * np.asarray(sensor_var, dtype=float)) @ a.T + np.outer(a_z, a_z) * accel_z_var

@@ -12,6 +12,7 @@ from scipy.linalg import expm
 from . import coarse, earth
 from .config import AlignConfig
 from .fir import StreamingFir, design_kaiser_lowpass
+from .floors import bias_to_misalignment
 from .kalman import FineAlignmentKf, discretize, process_noise_psd
 from .kalman import system_matrix
 from .levelling import levelling_attitude, levelling_scatter_sigma, levelling_tilt_sigma
@@ -348,22 +349,6 @@ class Ib0Stage:
         t_rel = float(self.edge_time(self.k)) if t_rel is None else float(t_rel)
         q = self.q if q is None else q
         return coarse.c_i_n(t_rel, self.lat, self.lon), quat_to_dcm(q)
-
-
-def bias_to_misalignment(c_b_n, lat_rad, g):
-    """The 3 x 5 matrix A with phi = A [nabla_x, nabla_y, eps_x, eps_y, eps_z]: the
-    misalignment that unobservable sensor errors leave in a stationary alignment (the
-    floors of :mod:`floors`, linear in the body-axis errors, for any body attitude)."""
-    # (written out in plain floats: every epoch edge's floors need it)
-    (c00, c01, c02), (c10, c11, _), _ = np.asarray(c_b_n, dtype=float).tolist()
-    w_cos = earth.OMEGA_IE * math.cos(lat_rad)
-    tl = math.tan(lat_rad)
-    return np.array([
-        [-c10 / g, -c11 / g, 0.0, 0.0, 0.0],  # phi_E = -nabla_N / g
-        [c00 / g, c01 / g, 0.0, 0.0, 0.0],  # phi_N = nabla_E / g
-        # phi_U = tan L nabla_E / g - eps_E / (Omega cos L)
-        [tl * c00 / g, tl * c01 / g, -c00 / w_cos, -c01 / w_cos, -c02 / w_cos],
-    ])
 
 
 def coarse_prior(cfg: AlignConfig, ib0: "Ib0Stage", c_ib0_i, sigma0):
