@@ -80,9 +80,14 @@ def truth_errors(q_wxyz, t_s, seed=1):
     return e, report.scenario_floors(sc)
 
 
-def assert_within_core_bounds(e, floors):
-    assert abs(e["pitch_arcsec"]) <= 3.0 and abs(e["roll_arcsec"]) <= 3.0, e
-    assert abs(e["heading_arcmin"]) <= floors["heading_arcmin"] + 0.5, (e, floors)
+def assert_within_core_bounds(e, floors, summary=None):
+    # (what the gateway counted, when it fails: restarts, gaps, the source's drops)
+    sol = {} if summary is None else summary.get("solution", {})
+    said = "" if summary is None else json.dumps(
+        {"sources": summary.get("sources"), "core_errors": summary.get("core_errors"), "phase": sol.get("phase"),
+         "time_s": sol.get("time_s"), "counters": sol.get("counters")}, default=str)[-4000:]
+    assert abs(e["pitch_arcsec"]) <= 3.0 and abs(e["roll_arcsec"]) <= 3.0, (e, said)
+    assert abs(e["heading_arcmin"]) <= floors["heading_arcmin"] + 0.5, (e, floors, said)
 
 
 # The guest's one CPU runs every system call through the host's ptrace: the gateway's imports
@@ -159,7 +164,7 @@ def test_sim_imu_process_to_gateway_process_over_vcan0_meets_the_core_bounds(liv
     att = r["att"]
     assert att is not None, r["summary"].get("solution", {}).get("phase")
     e, floors = truth_errors([att.q1, att.q2, att.q3, att.q4], att.time_boot_ms / 1000.0)
-    assert_within_core_bounds(e, floors)
+    assert_within_core_bounds(e, floors, r["summary"])
     src = r["summary"]["sources"][0]
     assert src["format"] == "dbc-fd" and src["crc_errors"] == 0 and src["unknown_ids"] == 0
     assert src["samples_out"] + src["samples_missing"] == 90001
@@ -208,7 +213,7 @@ def test_canplayer_plays_a_paper_run_log_while_the_gateway_listens(tmp_path):
     assert res["p"].returncode == 0, res["p"].stderr
     assert att is not None, summary.get("solution", {}).get("phase")
     e, floors = truth_errors([att.q1, att.q2, att.q3, att.q4], att.time_boot_ms / 1000.0)
-    assert_within_core_bounds(e, floors)
+    assert_within_core_bounds(e, floors, summary)
     assert summary["sources"][0]["crc_errors"] == 0
 
 

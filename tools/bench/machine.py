@@ -5,8 +5,8 @@ The gateway works in short episodes 50-200 times a second: read the datagrams wa
 decode, push, carry the attitude, send. Between them it sleeps. On a shared virtual machine
 the caches do not survive a sleep of milliseconds (other tenants run on the same cores), so
 the same episode costs several times what it costs back to back; a benchmark that loops over
-the work hot (``rocketalign bench``) does not see that, a C router (a small footprint) barely
-pays it. :func:`cold_episode_probe` measures it with our own code: one episode (20 HIGHRES_IMU
+the work hot (``rocketalign bench``) does not see that, and a process with a small footprint
+(a C router) has less to fetch again. :func:`cold_episode_probe` measures it with our own code: one episode (20 HIGHRES_IMU
 frames decoded into the source's block and taken as one batch) run back to back, and run after
 an idle pause.
 """

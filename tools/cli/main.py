@@ -17,8 +17,8 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
 # command -> the module that registers it. Only the chosen command's module is imported: the
-# others pull in the simulator, scipy.signal, matplotlib, dask... (a gateway started in 2.0 s
-# with all of them, 1.3 s of it imports; 10x that on the User-Mode Linux lane's one CPU).
+# others pull in the simulator, scipy.signal, matplotlib, dask... (`rocketalign logdump --help`
+# took 1.3 s with all of them, 0.06 s without; ~10x that on the User-Mode Linux lane's one CPU).
 COMMANDS = {
     "sim": "cmd_sim", "align": "cmd_align", "paper": "cmd_paper", "experiment": "cmd_experiment",
     "observability": "cmd_observability", "bench": "cmd_bench", "demo": "cmd_demo",
