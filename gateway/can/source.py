@@ -30,6 +30,7 @@ from urllib.parse import parse_qsl
 from ..imu_source import EVENT_SEVERITY, ImuSource, source_event
 from .formats import CAN_FORMATS, make_decoder
 from .settings import CanSettings, can_settings
+from .socketcan_rx import SocketcanReader
 
 log = logging.getLogger("rocketalign.gateway.can")
 
@@ -39,7 +40,7 @@ CAN_ERR_BUSOFF = 0x40
 CAN_ERR_RESTARTED = 0x100
 CAN_ERR_CRTL = 0x4
 BUS_COUNTERS = ("bus_opens", "bus_open_failures", "bus_down", "bus_off", "bus_restarted", "controller_errors",
-                "bus_error_frames")
+                "bus_error_frames", "kernel_dropped_frames")
 OUR_KEYS = {"format", "node", "node_id"}
 
 
@@ -94,6 +95,19 @@ def bus_arguments(spec: str, settings=None, fd: bool = False):
     return iface or s.interface or None, channel or s.channel or None, kw, ours
 
 
+def socketcan_reader(bus) -> Optional[SocketcanReader]:
+    """Our direct reader for a python-can SocketCAN bus (see :mod:`.socketcan_rx`), None for
+    every other interface, which is read through ``bus.recv``."""
+    import socket
+
+    sock = getattr(bus, "socket", None)
+    if type(bus).__name__ != "SocketcanBus" or not isinstance(sock, socket.socket):
+        return None
+    if sock.family != getattr(socket, "AF_CAN", 29):
+        return None
+    return SocketcanReader(sock)
+
+
 def open_bus(interface, channel, kwargs):
     """A python-can bus; ValueError for configuration that waiting cannot fix, the interface's
     own error (CanError, OSError) when it is missing or down."""
@@ -142,6 +156,8 @@ class CanImuSource(ImuSource):
         interval = 1.0 / s.imu_rate_hz if s.imu_rate_hz > 0 else None
         self.decoder = make_decoder(fmt, node, s.reorder_window_frames, interval)
         self.bus = None
+        self.reader: Optional[SocketcanReader] = None
+        self._dropped_before = 0  # kernel drops counted on sockets closed since
         self.bus_counters = dict.fromkeys(BUS_COUNTERS, 0)
         self._events: list = []
         self._backoff = s.reopen_initial_s
@@ -170,6 +186,7 @@ class CanImuSource(ImuSource):
         self.bus_counters["bus_opens"] += 1
         self._backoff = self.settings.reopen_initial_s
         self.rcvbuf_bytes = set_rcvbuf(self.bus, self.settings.rcvbuf_bytes)
+        self.reader = socketcan_reader(self.bus)
         if self.bus_counters["bus_opens"] > 1:
             self._event("recovered", f"CAN bus {self.describe()} reopened")
         return True
@@ -183,6 +200,10 @@ class CanImuSource(ImuSource):
 
     def _bus_down(self, why: str):
         self.bus_counters["bus_down"] += 1
+        self._note_kernel_drops()
+        if self.reader is not None:
+            self._dropped_before += self.reader.kernel_dropped
+            self.reader = None
         try:
             if self.bus is not None:
                 self.bus.shutdown()
@@ -215,14 +236,21 @@ class CanImuSource(ImuSource):
         bus, feed = self.bus, self._frame
         n = 0
         try:
-            msg = bus.recv(timeout=max(timeout_s, 0.0))
-            while msg is not None:
-                n += 1
-                if feed(msg):
-                    break
-                if n >= MAX_FRAMES_PER_READ:
-                    break
-                msg = bus.recv(timeout=0.0)
+            if self.reader is not None:
+                for msg in self.reader.read(max(timeout_s, 0.0), MAX_FRAMES_PER_READ):
+                    n += 1
+                    if feed(msg):
+                        break
+                self._note_kernel_drops()
+            else:
+                msg = bus.recv(timeout=max(timeout_s, 0.0))
+                while msg is not None:
+                    n += 1
+                    if feed(msg):
+                        break
+                    if n >= MAX_FRAMES_PER_READ:
+                        break
+                    msg = bus.recv(timeout=0.0)
         except (can.CanError, OSError, ValueError) as e:
             self._bus_down(str(e) or type(e).__name__)
         now = time.monotonic()
@@ -231,6 +259,17 @@ class CanImuSource(ImuSource):
         elif self._last_frame is not None and now - self._last_frame >= self.settings.idle_flush_s and self.decoder.holding():
             self.decoder.flush()
         return self._take()
+
+    def _note_kernel_drops(self):
+        """Frames the kernel dropped since the last look: counted, and said once per burst."""
+        if self.reader is None:
+            return
+        total = self._dropped_before + self.reader.kernel_dropped
+        new = total - self.bus_counters["kernel_dropped_frames"]
+        if new > 0:
+            self.bus_counters["kernel_dropped_frames"] = total
+            self._event("fault", f"CAN bus {self.describe()}: the kernel dropped {new} frame(s), {total} in all: "
+                                 f"the gateway fell behind and the receive buffer ({self.rcvbuf_bytes} B) was full")
 
     def _frame(self, msg) -> bool:
         """One frame; True if the bus had to be taken down."""
@@ -299,6 +338,7 @@ class CanImuSource(ImuSource):
         return out
 
     def close(self) -> None:
+        self.reader = None
         if self.bus is not None:
             try:
                 self.bus.shutdown()

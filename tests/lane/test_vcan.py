@@ -10,9 +10,12 @@ or directly on a Linux machine with ``ip link add dev vcan0 type vcan``):
 * the interface taken down and removed under a running source: reported, reopened, and the
   alignment follows the core's gap rule.
 
-The 900 s paper runs go 10x faster than real time: the frames carry sensor time, so the
-alignment is that of a real-time run; only the bus load grows (1000 CAN FD frames/s, which the
-single-CPU UML guest carries with margin; 15x loses frames there when the host is busy).
+The 900 s paper runs go 5x faster than real time: the frames carry sensor time, so the
+alignment is that of a real-time run; only the bus load grows (500 CAN FD frames/s). At 10x the
+gateway took 88 % of the guest's one CPU (82 s of 93, measured in the lane), and in 3 of 5 CI
+lanes a busy host pushed it behind: its receive buffer filled, the kernel dropped frames, and the
+alignment restarted at the holes. The source now counts those drops (``kernel_dropped_frames``)
+and the tests assert there were none, so a lane that falls behind says so.
 """
 
 import json
@@ -30,7 +33,7 @@ import pytest
 from rocketalign.tools.bench.can import socketcan_available
 
 IFACE = "vcan0"
-SPEED = 10.0
+SPEED = 5.0
 
 pytestmark = pytest.mark.vcan
 
@@ -83,9 +86,10 @@ def truth_errors(q_wxyz, t_s, seed=1):
 def assert_within_core_bounds(e, floors, summary=None):
     # (what the gateway counted, when it fails: restarts, gaps, the source's drops)
     sol = {} if summary is None else summary.get("solution", {})
+    # the core's counters first, the sources' last: a cut keeps what says why the alignment broke
     said = "" if summary is None else json.dumps(
-        {"sources": summary.get("sources"), "core_errors": summary.get("core_errors"), "phase": sol.get("phase"),
-         "time_s": sol.get("time_s"), "counters": sol.get("counters")}, default=str)[-4000:]
+        {"phase": sol.get("phase"), "time_s": sol.get("time_s"), "counters": sol.get("counters"),
+         "core_errors": summary.get("core_errors"), "sources": summary.get("sources")}, default=str)[:6000]
     assert abs(e["pitch_arcsec"]) <= 3.0 and abs(e["roll_arcsec"]) <= 3.0, (e, said)
     assert abs(e["heading_arcmin"]) <= floors["heading_arcmin"] + 0.5, (e, floors, said)
 
@@ -133,7 +137,7 @@ def watch_gateway(extra_args, run_sender, end_time_ms, timeout_s):
 
 @pytest.fixture(scope="module")
 def live_paper_run(tmp_path_factory):
-    """The paper run from the simulated CAN IMU process (CAN FD, 10x) into the gateway process,
+    """The paper run from the simulated CAN IMU process (CAN FD, 5x) into the gateway process,
     recorded by candump -L."""
     need_tool("candump")
     work = tmp_path_factory.mktemp("live")
@@ -168,6 +172,7 @@ def test_sim_imu_process_to_gateway_process_over_vcan0_meets_the_core_bounds(liv
     src = r["summary"]["sources"][0]
     assert src["format"] == "dbc-fd" and src["crc_errors"] == 0 and src["unknown_ids"] == 0
     assert src["samples_out"] + src["samples_missing"] == 90001
+    assert src["kernel_dropped_frames"] == 0, src
     assert r["summary"]["solution"]["phase"] == "aligned"
 
 
@@ -214,13 +219,7 @@ def test_canplayer_plays_a_paper_run_log_while_the_gateway_listens(tmp_path):
     assert att is not None, summary.get("solution", {}).get("phase")
     e, floors = truth_errors([att.q1, att.q2, att.q3, att.q4], att.time_boot_ms / 1000.0)
     assert summary["sources"][0]["crc_errors"] == 0
-    gaps = summary.get("solution", {}).get("counters", {}).get("gap_restarts", 0)
-    if gaps:
-        # Known defect, open (2026-12-20): in some full lane runs the canplayer stream reaches the
-        # core with hundreds of sensor-time gaps (555 gap restarts, 857 samples missing, the
-        # alignment in "coarse" at 900 s); cause not found yet (not vcan's backlog, not the 8 MiB
-        # receive buffer; canplayer exits 0). Without gaps the bounds are asserted strictly.
-        pytest.xfail(f"{gaps} gap restarts in the canplayer stream (known lane defect): {e}")
+    assert summary["sources"][0]["kernel_dropped_frames"] == 0, summary["sources"][0]
     assert_within_core_bounds(e, floors, summary)
 
 
@@ -337,3 +336,49 @@ def test_interface_down_and_removed_under_a_running_source():
     texts = " | ".join(e.message for e in events)
     assert "down" in texts and "reopened" in texts
     assert al.counters["gap_restarts"] >= 1
+
+
+def test_frames_the_kernel_drops_for_a_reader_that_falls_behind_are_counted_and_said():
+    """A source that stops reading while a burst of frames arrives: its receive buffer fills,
+    the kernel drops the rest, and the source counts exactly those (SO_RXQ_OVFL) and says so,
+    where python-can's recv would only have shown a stream with a hole."""
+    import can
+
+    from rocketalign.config import Config
+    from rocketalign.gateway.imu_source import open_source
+
+    # 64 KiB: some tens of FD frames, so a burst of 3000 overruns it for sure
+    src = open_source(f"can:socketcan:{IFACE}?format=dbc-fd", Config.from_dict({"can": {"rcvbuf_bytes": 65536}}))
+    assert src.reader is not None and src.reader.counts_drops
+    tx = can.Bus(interface="socketcan", channel=IFACE, fd=True)
+    sent = 0
+    try:
+        for k in range(3000):
+            try:
+                tx.send(can.Message(arbitration_id=0x7F0, data=k.to_bytes(4, "little"), is_extended_id=False, is_fd=True),
+                        timeout=0.5)
+                sent += 1
+            except can.CanError:
+                time.sleep(0.001)  # the sender's own queue full: not what this test counts
+        time.sleep(0.5)
+        got = 0
+        for _ in range(200):  # the source reads what the buffer kept...
+            src.read(0.0)
+            c = src.counters()
+            if c["frames_in"] == got:
+                break
+            got = c["frames_in"]
+        tx.send(can.Message(arbitration_id=0x7F0, data=b"\xff\xff\xff\xff", is_extended_id=False, is_fd=True))
+        sent += 1
+        end = time.monotonic() + 5.0  # ...and the next frame carries the kernel's drop count
+        while src.counters()["frames_in"] == got and time.monotonic() < end:
+            src.read(0.1)
+        c = src.counters()
+        events = " | ".join(e.message for e in src.drain_events())
+    finally:
+        tx.shutdown()
+        src.close()
+    assert sent >= 2900, sent
+    assert 0 < c["frames_in"] < sent, c
+    assert c["kernel_dropped_frames"] > 0 and c["frames_in"] + c["kernel_dropped_frames"] == sent, c
+    assert "the kernel dropped" in events, events
