@@ -3,20 +3,47 @@
 Each datagram is a chunk of its own (``datagram = True``): a frame cut off at the end of one
 datagram is never glued to the start of the next. Receive buffers are enlarged (kHz IMU
 streams arrive in bursts when the gateway is descheduled) and sends never block: a datagram
-the kernel cannot take is dropped and counted.
+the kernel cannot take is dropped and counted. Datagrams the kernel dropped on the way in
+(the receive buffer full: the gateway fell behind) are counted too, from the socket's own drop
+counter (``/proc/net/udp``, read once a second by :meth:`_UdpLink.service`): a HIGHRES_IMU
+sequence gap says a sample was lost, this says it was lost here, not on the network.
 """
 
 from __future__ import annotations
 
 import collections
 import errno
+import os
 import socket
+from typing import Optional
 
+from ..imu_source import source_event
 from .link import Endpoint, Link, resolve, setting, tune_socket
 
 MAX_DATAGRAMS_PER_RECV = 4096  # one recv() takes what a 20 ms poll of a flooded IMU port holds, bounded
 DRAIN_MAX = 4096  # datagrams beyond a link's budget dropped unread per recv() (at most)
 RCVBUF_DEFAULT = 4 << 20
+KERNEL_DROPS_EVERY_S = 1.0
+
+
+def udp_socket_drops(sock: socket.socket) -> Optional[int]:
+    """The kernel's count of datagrams dropped for this socket (``drops`` in /proc/net/udp or
+    udp6, found by the socket's inode); None where there is no such table (not Linux)."""
+    try:
+        inode = str(os.fstat(sock.fileno()).st_ino)
+    except (OSError, ValueError):
+        return None
+    for path in ("/proc/net/udp", "/proc/net/udp6"):
+        try:
+            with open(path) as f:
+                next(f, None)  # the header
+                for line in f:
+                    p = line.split()
+                    if len(p) > 12 and p[9] == inode:
+                        return int(p[12])
+        except (OSError, ValueError):
+            continue
+    return None
 
 
 class _UdpLink(Link):
@@ -29,7 +56,8 @@ class _UdpLink(Link):
         self.sock.setblocking(False)
         self.rcvbuf = tune_socket(self.sock, int(setting(settings, "rcvbuf_bytes", RCVBUF_DEFAULT)),
                                   int(setting(settings, "sndbuf_bytes", 1 << 20)))
-        self.counters.update({"refused": 0, "over_budget_dropped": 0})
+        self.counters.update({"refused": 0, "over_budget_dropped": 0, "kernel_dropped": 0})
+        self._drops_at = 0.0
         #: datagrams the next recv() may return; the rest waiting then is dropped unread (a flood
         #: costs a recv_into each, not a decode). None: MAX_DATAGRAMS_PER_RECV, nothing dropped
         self.recv_budget = None
@@ -90,6 +118,24 @@ class _UdpLink(Link):
                 continue
             n += 1
         self.counters["over_budget_dropped"] += n
+
+    def service(self, now: float) -> None:
+        if now >= self._drops_at:
+            self._drops_at = now + KERNEL_DROPS_EVERY_S
+            self.check_kernel_drops()
+
+    def check_kernel_drops(self) -> int:
+        """Count (and say, once per burst) the datagrams the kernel dropped since the last look."""
+        total = udp_socket_drops(self.sock)
+        if total is None:
+            return 0
+        new = total - self.counters["kernel_dropped"]
+        if new > 0:
+            self.counters["kernel_dropped"] = total
+            self._link_events.append(source_event(
+                "fault", f"{self.address}: the kernel dropped {new} datagram(s), {total} in all: the gateway fell "
+                         f"behind and the receive buffer ({self.rcvbuf} B) was full"))
+        return max(new, 0)
 
     def status(self) -> dict:
         return {**super().status(), "rcvbuf_bytes": self.rcvbuf}

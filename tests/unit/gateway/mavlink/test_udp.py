@@ -123,3 +123,35 @@ def test_flood_from_many_addresses_costs_no_memory_per_address():
         finally:
             for s in socks:
                 s.close()
+
+
+def test_datagrams_the_kernel_drops_on_a_full_receive_buffer_are_counted_and_said():
+    """A link nobody reads while a kHz burst arrives: the receive buffer fills and the kernel
+    drops the rest. The link counts exactly those (the socket's own drop counter), on its next
+    service, and says so once; what it did receive plus what the kernel dropped is what was sent."""
+    link = open_link("udpin:127.0.0.1:0", GatewaySettings(rcvbuf_bytes=4096))
+    tx = sock()
+    try:
+        dest = ("127.0.0.1", link.endpoint.port)
+        packer = Packer(1, 1)
+        frame = heartbeat(packer)
+        sent = 3000
+        for _ in range(sent):
+            tx.sendto(frame, dest)
+        got = 0
+        for _ in range(100):
+            chunk = link.recv()
+            if not chunk:
+                break
+            got += len(chunk)
+        assert 0 < got < sent
+        assert link.counters["kernel_dropped"] == 0  # not looked at yet: once a second, at service
+        link.service(time.monotonic())
+        assert link.counters["kernel_dropped"] == sent - got
+        events = link.drain_events()
+        assert len(events) == 1 and events[0].kind == "fault" and f"dropped {sent - got} datagram" in events[0].message
+        link.service(time.monotonic() + 5.0)  # nothing new: nothing said
+        assert link.drain_events() == [] and link.status()["kernel_dropped"] == sent - got
+    finally:
+        tx.close()
+        link.close()
