@@ -92,6 +92,7 @@ def _receiver(spec, fmt, stop, out, expect_frames=None):
 
     src = open_source(f"{spec}?format={fmt}" if "?" not in spec else spec, Config())
     n = 0
+    cpu0 = time.thread_time()  # (this thread's CPU: the source's read and decode alone)
     try:
         while not stop.is_set() or src.decoder.holding():
             for b in src.read(0.05):
@@ -100,7 +101,7 @@ def _receiver(spec, fmt, stop, out, expect_frames=None):
                 for b in src.read(0.2):
                     n += len(b)
                 break
-        out.update(samples=n, counters=src.counters())
+        out.update(samples=n, counters=src.counters(), cpu_s=time.thread_time() - cpu0)
     finally:
         src.close()
 
@@ -126,7 +127,9 @@ def bench_live(iface, fmt="dbc-fd", rate_hz=1000.0, seconds=10.0):
     return {"format": fmt, "rate_hz": rate_hz, "seconds": seconds, "wall_s": wall, "samples_sent": sent,
             "samples_received": out.get("samples", 0), "samples_lost": sent - out.get("samples", 0),
             "frames_sent": summary.get("frames_sent", 0), "frames_received": c.get("frames_in", 0),
-            "frames_missing": c.get("frames_missing", 0), "sender_lateness_ms": summary.get("lateness_ms"),
+            "frames_missing": c.get("frames_missing", 0), "kernel_dropped_frames": c.get("kernel_dropped_frames"),
+            "source_cpu_us_per_frame": (1e6 * out["cpu_s"] / c["frames_in"]) if c.get("frames_in") and "cpu_s" in out else None,
+            "sender_lateness_ms": summary.get("lateness_ms"),
             "sim_rc": p.returncode, "sim_stderr": p.stderr[-400:]}
 
 
@@ -211,8 +214,9 @@ def run(quick=False, vcan=None, seconds=10.0, json_path=None, offline=True, echo
                     lat = r["sender_lateness_ms"] or {}
                     echo(f"live 1 kHz {fmt:7s} on {vcan}: {r['samples_sent']} samples / {r['frames_sent']} frames sent, "
                          f"{r['samples_received']} samples received, lost {r['samples_lost']} samples / "
-                         f"{r['frames_missing']} frames; sender late p50 {lat.get('p50', float('nan')):.3f} ms "
-                         f"p99 {lat.get('p99', float('nan')):.3f} ms   target: none lost")
+                         f"{r['frames_missing']} frames ({r['kernel_dropped_frames']} dropped by the kernel); source "
+                         f"{r['source_cpu_us_per_frame'] or float('nan'):.0f} us CPU per frame; sender late p50 "
+                         f"{lat.get('p50', float('nan')):.3f} ms p99 {lat.get('p99', float('nan')):.3f} ms   target: none lost")
                 r = results["timed_replay"] = bench_timed_replay(vcan, tmp, 1000.0, seconds)
                 lat = r["lateness_ms"]
                 echo(f"timed replay 1 kHz on {vcan}: {r['sent']} frames in {r['duration_s']:.2f} s, lateness p50 "
