@@ -221,3 +221,41 @@ def test_the_nominal_heading_parameter_sets_and_unsets_the_prior(gateway):
     assert "ALN_HDG_DEG rejected" in said and "[0, 360)" in said
     assert set_hdg(-1.0) == -1.0
     assert "nominal_heading_deg" not in gw.config_path.read_text() and gw.pending.align.nominal_heading_deg is None
+
+
+def test_imu_datagrams_the_kernel_drops_are_counted_and_said_to_the_ground_station(tmp_path):
+    """A burst into the IMU port while the gateway does not read it (here: before its loop
+    runs; on a pad, a descheduled gateway): the receive buffer fills and the kernel drops the
+    rest. The link counts exactly those and the ground station hears it in a STATUSTEXT; the
+    samples that did arrive go on into the alignment."""
+    from rocketalign.tools.sim_imu.mavlink import MavlinkImuStreamer
+
+    class Null:
+        def send(self, data):
+            pass
+
+    gw = Gateway(Config.from_dict({"gateway": {"rcvbuf_bytes": 4096}}), ["udpin:127.0.0.1:0"], ["udpin:127.0.0.1:0"])
+    sent_out = []
+    gw._send_all = sent_out.append
+    gw.sent = sent_out
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        port = int(gw.addresses()["imu"][0].rsplit(":", 1)[1])
+        enc = MavlinkImuStreamer(Null())
+        burst = 2000
+        for k in range(burst):
+            s.sendto(enc.encode(k * 0.001, [0.0, 0.0, 0.0], [0.0, 0.0, -9.8]), ("127.0.0.1", port))
+        end = time.monotonic() + 5.0
+        link = gw.inputs.sources[0].link
+        while time.monotonic() < end and not link.counters["kernel_dropped"]:
+            gw.step(0.02)
+        gw._service(time.monotonic() + 1.0)  # (the report goes out at the gateway's service)
+        c = gw.summary()["sources"][0]
+        dropped = c["link"]["kernel_dropped"]
+        assert dropped > 0 and c["link"]["chunks_in"] + dropped == burst, c["link"]
+        assert c["samples"] == c["link"]["chunks_in"]  # what arrived was used
+        said = "".join(texts(gw))  # (a long STATUSTEXT goes out in 50-character chunks)
+        assert f"the kernel dropped {dropped} datagram(s)" in said, said
+    finally:
+        s.close()
+        gw.close()
