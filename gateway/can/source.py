@@ -335,6 +335,10 @@ class CanImuSource(ImuSource):
         # the decoders count under the shared COUNTER_NAMES; a frame of the wrong length (or a
         # DroneCAN payload that does not unpack) is what "truncated" is on the other transports
         out["truncated"] = out["bad_length"] + out.get("bad_payload", 0)
+        # and what SYS_STATUS's drop rate and ROCKETALIGN_INPUT_STATUS read of every source:
+        # the IMU's own sample counter says which samples are missing, as MAVLink's sequence
+        # numbers do for HIGHRES_IMU
+        out["samples"], out["frames"], out["seq_lost"] = out["samples_out"], out["frames_in"], out["samples_missing"]
         return out
 
     def close(self) -> None:

@@ -111,8 +111,8 @@
       <field type="uint8_t" name="imu_instance">HIGHRES_IMU id of the IMU locked on to.</field>
       <field type="uint32_t" name="age_ms" units="ms">Gateway time since the last accepted sample, UINT32_MAX if none.</field>
       <field type="float" name="rate" units="Hz">Sample rate measured over the last status period.</field>
-      <field type="uint32_t" name="samples">HIGHRES_IMU samples taken from the locked IMU.</field>
-      <field type="uint32_t" name="frames">MAVLink frames decoded on this link.</field>
+      <field type="uint32_t" name="samples">Samples taken from the locked IMU (HIGHRES_IMU, or CAN IMU samples).</field>
+      <field type="uint32_t" name="frames">Frames decoded on this link (MAVLink frames; CAN frames for a CAN IMU).</field>
       <field type="uint32_t" name="bad_bytes">Bytes that were not part of a frame (junk, truncated frames).</field>
       <field type="uint32_t" name="crc_errors">Frames with a bad checksum or length.</field>
       <field type="uint32_t" name="mavlink1">MAVLink 1 frames rejected.</field>
@@ -120,7 +120,7 @@
       <field type="uint32_t" name="signing_rejected">Frames rejected by the link's signing policy.</field>
       <field type="uint32_t" name="foreign_imu">HIGHRES_IMU frames from another IMU (ignored).</field>
       <field type="uint32_t" name="incomplete">HIGHRES_IMU frames without gyro and accelerometer fields marked updated.</field>
-      <field type="uint32_t" name="seq_lost">Frames missing according to the IMU's sequence numbers.</field>
+      <field type="uint32_t" name="seq_lost">Samples missing according to the IMU's sequence numbers (MAVLink sequence; a CAN IMU's sample counter).</field>
     </message>
   </messages>
 </mavlink>

@@ -302,3 +302,45 @@ def test_gateway_in_process_over_a_virtual_can_bus_to_a_mavlink_client():
     assert abs(e["pitch_arcsec"]) < 0.1 and abs(e["roll_arcsec"]) < 0.1 and abs(e["heading_arcmin"]) < 0.01, e
     src = summary["sources"][0]
     assert src["samples_out"] == run.t.size and src["frames_missing"] == 0 and src["format"] == "dbc-fd"
+
+
+def test_samples_a_can_imu_loses_show_in_sys_status_and_input_status():
+    """A CAN IMU's missing samples (its own sample counter) are what a ground station reads
+    as the drop rate in SYS_STATUS and as seq_lost in ROCKETALIGN_INPUT_STATUS, as for a
+    MAVLink IMU; before, a CAN source reported 0 there whatever it lost."""
+    from rocketalign.gateway.loop import Gateway
+
+    ch = channel()
+    sc = preset("paper", duration_s=20.0)
+    gw = Gateway(Config(), [f"can:virtual:{ch}?format=dbc-fd"], [])
+    try:
+        state0 = gw.vehicle_state()
+        gw.vehicle.sys_status(state0, None)  # (the health is over the counters' change since the last call)
+        before = dict(gw.vehicle._health_prev)
+        out = io.StringIO()
+        done = threading.Event()
+
+        def sim():
+            with contextlib.redirect_stdout(out):
+                run_can_imu(f"virtual:{ch}", "dbc-fd", sc, 3, 0.0, FaultSpec(drop=0.05, seed=2))
+            done.set()
+
+        th = threading.Thread(target=sim, daemon=True)
+        th.start()
+        end = time.monotonic() + 60
+        while time.monotonic() < end and not (done.is_set() and gw.inputs.sources[0].counters()["frames_in"] > 1500):
+            gw.step(0.02)
+        th.join(10)
+        for _ in range(20):
+            gw.step(0.01)
+        c = gw.inputs.sources[0].counters()
+        assert c["seq_lost"] == c["samples_missing"] > 0 and c["samples"] == c["samples_out"] > 1500
+        st = gw.vehicle_state()
+        gw.vehicle._health_prev = before  # (the whole run as one status period: the loop sent its own meanwhile)
+        m = gw.vehicle.sys_status(st, st.solution())
+        lost, n = c["seq_lost"], c["samples"]
+        assert m.drop_rate_comm == int(lost / (lost + n) * 10000) > 0
+        (inp,) = gw.vehicle.input_status(st)
+        assert (inp.seq_lost, inp.samples, inp.frames) == (lost, n, c["frames_in"])
+    finally:
+        gw.close()
