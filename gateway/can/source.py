@@ -23,6 +23,7 @@ alignment, exactly as for a MAVLink IMU that goes quiet.
 from __future__ import annotations
 
 import logging
+import math
 import time
 from typing import Optional
 from urllib.parse import parse_qsl
@@ -35,6 +36,7 @@ from .socketcan_rx import SocketcanReader
 log = logging.getLogger("rocketalign.gateway.can")
 
 MAX_FRAMES_PER_READ = 5000
+KERNEL_DROPS_SAID_EVERY_S = 1.0
 # SocketCAN error frame classes (linux/can/error.h)
 CAN_ERR_BUSOFF = 0x40
 CAN_ERR_RESTARTED = 0x100
@@ -158,6 +160,7 @@ class CanImuSource(ImuSource):
         self.bus = None
         self.reader: Optional[SocketcanReader] = None
         self._dropped_before = 0  # kernel drops counted on sockets closed since
+        self._drops_said, self._drops_said_at = 0, -math.inf
         self.bus_counters = dict.fromkeys(BUS_COUNTERS, 0)
         self._events: list = []
         self._backoff = s.reopen_initial_s
@@ -261,13 +264,17 @@ class CanImuSource(ImuSource):
         return self._take()
 
     def _note_kernel_drops(self):
-        """Frames the kernel dropped since the last look: counted, and said once per burst."""
+        """Frames the kernel dropped: counted at once, said at most once a second (a gateway
+        that stays behind drops on every read)."""
         if self.reader is None:
             return
         total = self._dropped_before + self.reader.kernel_dropped
-        new = total - self.bus_counters["kernel_dropped_frames"]
-        if new > 0:
+        if total > self.bus_counters["kernel_dropped_frames"]:
             self.bus_counters["kernel_dropped_frames"] = total
+        new = total - self._drops_said
+        now = time.monotonic()
+        if new > 0 and now - self._drops_said_at >= KERNEL_DROPS_SAID_EVERY_S:
+            self._drops_said, self._drops_said_at = total, now
             self._event("fault", f"CAN bus {self.describe()}: the kernel dropped {new} frame(s), {total} in all: "
                                  f"the gateway fell behind and the receive buffer ({self.rcvbuf_bytes} B) was full")
 

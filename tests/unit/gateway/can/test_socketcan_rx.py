@@ -109,3 +109,54 @@ def test_only_a_socketcan_bus_is_read_directly():
         assert socketcan_reader(bus) is None  # read through bus.recv as before
     finally:
         bus.shutdown()
+
+
+def test_the_can_source_counts_every_kernel_drop_and_says_it_at_most_once_a_second(loopback_pair, monkeypatch):
+    """The CAN source over the reader (here on the loopback UDP pair in place of a raw CAN
+    socket): drops counted at once, across bursts, and said once a second at most."""
+    from rocketalign.config import Config
+    from rocketalign.gateway.can import source as can_source
+    from rocketalign.gateway.imu_source import open_source
+
+    rx, tx = loopback_pair
+    src = open_source("can:virtual:socketcan-rx-drops?format=dbc-fd", Config())
+    src.reader = SocketcanReader(rx)
+
+    def burst(n):
+        for k in range(n):
+            tx.send(raw_frame(0x7F0, struct.pack("<I", k), fd=True))
+
+    def read_all():
+        for _ in range(100):
+            before = src.counters()["frames_in"]
+            src.read(0.0)
+            if src.counters()["frames_in"] == before:
+                return
+
+    def next_frame_tells():  # (the count rides on the next frame queued)
+        tx.send(raw_frame(0x7F0, b"\xff\xff\xff\xff", fd=True))
+        select.select([rx], [], [], 1.0)
+        src.read(0.5)
+
+    try:
+        burst(2000)
+        read_all()
+        next_frame_tells()
+        c = src.counters()
+        first = c["kernel_dropped_frames"]
+        assert first > 0 and c["frames_in"] + first == 2001, c
+        said = [e for e in src.drain_events() if "kernel dropped" in e.message]
+        assert len(said) == 1 and said[0].kind == "fault" and f"dropped {first} frame(s)" in said[0].message
+        burst(2000)  # a second burst within the second: counted, not said yet
+        read_all()
+        next_frame_tells()
+        c = src.counters()
+        assert c["kernel_dropped_frames"] > first and c["frames_in"] + c["kernel_dropped_frames"] == 4002, c
+        assert not [e for e in src.drain_events() if "kernel dropped" in e.message]
+        monkeypatch.setattr(can_source, "KERNEL_DROPS_SAID_EVERY_S", 0.0)
+        src.read(0.0)  # the next look after the second has passed says the rest
+        said = [e.message for e in src.drain_events() if "kernel dropped" in e.message]
+        assert said == [said[0]] and f"dropped {c['kernel_dropped_frames'] - first} frame(s)" in said[0]
+    finally:
+        src.reader = None
+        src.close()
