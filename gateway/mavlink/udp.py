@@ -26,24 +26,34 @@ RCVBUF_DEFAULT = 4 << 20
 KERNEL_DROPS_EVERY_S = 1.0
 
 
-def udp_socket_drops(sock: socket.socket) -> Optional[int]:
-    """The kernel's count of datagrams dropped for this socket (``drops`` in /proc/net/udp or
-    udp6, found by the socket's inode); None where there is no such table (not Linux)."""
-    try:
-        inode = str(os.fstat(sock.fileno()).st_ino)
-    except (OSError, ValueError):
-        return None
+def udp_drops(port: Optional[int] = None, inode: Optional[int] = None) -> Optional[int]:
+    """Datagrams the kernel dropped (receive buffer full) on the UDP sockets bound to ``port``,
+    or on the one socket with ``inode``, summed: the ``drops`` column of /proc/net/udp and
+    udp6. None where there is no such table (not Linux) or no such socket."""
+    total, found = 0, False
     for path in ("/proc/net/udp", "/proc/net/udp6"):
         try:
             with open(path) as f:
                 next(f, None)  # the header
                 for line in f:
                     p = line.split()
-                    if len(p) > 12 and p[9] == inode:
-                        return int(p[12])
+                    if len(p) < 13:
+                        continue
+                    if (inode is not None and p[9] == str(inode)) or (
+                            port is not None and int(p[1].rsplit(":", 1)[1], 16) == port):
+                        total += int(p[12])
+                        found = True
         except (OSError, ValueError):
             continue
-    return None
+    return total if found else None
+
+
+def udp_socket_drops(sock: socket.socket) -> Optional[int]:
+    """:func:`udp_drops` of one of our sockets (found by its inode)."""
+    try:
+        return udp_drops(inode=os.fstat(sock.fileno()).st_ino)
+    except (OSError, ValueError):
+        return None
 
 
 class _UdpLink(Link):

@@ -73,18 +73,10 @@ def cpu_seconds(pid: int) -> float:
 
 
 def udp_drops(port: int) -> int:
-    """Datagrams the kernel dropped on a UDP socket bound to ``port`` (receive buffer full)."""
-    total = 0
-    for name in ("/proc/net/udp", "/proc/net/udp6"):
-        try:
-            lines = Path(name).read_text().splitlines()[1:]
-        except OSError:
-            continue
-        for ln in lines:
-            f = ln.split()
-            if int(f[1].rsplit(":", 1)[1], 16) == port:
-                total += int(f[-1])
-    return total
+    """Datagrams the kernel dropped on the UDP sockets bound to ``port`` (receive buffer full)."""
+    from ...gateway.mavlink.udp import udp_drops as drops
+
+    return drops(port=port) or 0
 
 
 def udp_bound(port: int) -> bool:
