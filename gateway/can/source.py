@@ -159,7 +159,7 @@ class CanImuSource(ImuSource):
         self.decoder = make_decoder(fmt, node, s.reorder_window_frames, interval)
         self.bus = None
         self.reader: Optional[SocketcanReader] = None
-        self._dropped_before = 0  # kernel drops counted on sockets closed since
+        self._dropped_before = self._unreadable_before = 0  # counted on sockets closed since
         self._drops_said, self._drops_said_at = 0, -math.inf
         self.bus_counters = dict.fromkeys(BUS_COUNTERS, 0)
         self._events: list = []
@@ -206,6 +206,7 @@ class CanImuSource(ImuSource):
         self._note_kernel_drops()
         if self.reader is not None:
             self._dropped_before += self.reader.kernel_dropped
+            self._unreadable_before += self.reader.bad_frames
             self.reader = None
         try:
             if self.bus is not None:
@@ -336,6 +337,8 @@ class CanImuSource(ImuSource):
         out.update(self.bus_counters)
         out["bus_open"] = self.bus is not None
         out["rcvbuf_bytes"] = self.rcvbuf_bytes
+        # datagrams of neither CAN frame layout from the raw socket (none expected: counted)
+        out["unreadable_frames"] = self._unreadable_before + (self.reader.bad_frames if self.reader is not None else 0)
         out["bus"] = self.describe()
         if self.last_error:
             out["last_error"] = self.last_error

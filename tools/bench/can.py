@@ -9,6 +9,8 @@ Offline (any machine):
 On a SocketCAN interface (``--vcan vcan0``; the UML lane runs this):
 * live: the simulated IMU at 1 kHz on the bus (real time) into the CAN source, in another
   process: samples and frames lost (target: none);
+* gateway under canplayer: the gateway process listening while canplayer plays the paper run
+  at 10x: the gateway's CPU per frame and share of a CPU, and the kernel's drops (target: none);
 * timed replay: a 1 kHz log put back on the bus with MessageSync: lateness p50/p99 (target
   p99 <= 1 ms), with a receiver checking that every frame arrived.
 """
@@ -165,6 +167,44 @@ def bench_timed_replay(iface, workdir, rate_hz=1000.0, seconds=10.0, fmt="dbc-fd
             "lateness_ms": res["lateness_ms"], "duration_s": res["duration_s"], "frames_received": received}
 
 
+def bench_gateway_canplayer(iface, workdir, speed=10.0, duration_s=120.0, fmt="dbc-fd"):
+    """The gateway process listening on ``iface`` while canplayer (can-utils, another process)
+    plays the paper run ``speed`` times faster than real time: the gateway's CPU per frame and
+    share of a CPU, and what reached the core (the kernel's drops, gaps, restarts). Where the
+    gateway's share nears 100 % it falls behind, its receive buffer fills and the kernel drops
+    frames (the lane's 10x canplayer runs did: 88 % of the guest's one CPU)."""
+    import shutil
+
+    from ...gateway.logs.canlog import write_sim_candump
+    from ...sim.imu import simulate
+    from ...sim.scenario import preset
+    from ..harness import GatewayProcess
+    from .mavlink import cpu_seconds
+
+    if shutil.which("canplayer") is None:
+        return {"skipped": "canplayer (can-utils) is not installed"}
+    log = Path(workdir) / "gateway_canplayer.log"
+    frames = write_sim_candump(log, simulate(preset("paper", duration_s=duration_s), 1), can_format=fmt, channel=iface,
+                               speed=speed)
+    with GatewayProcess(["--imu", f"can:socketcan:{iface}?format={fmt}", "--quiet"], timeout_s=180.0) as gw:
+        cpu0, w0 = cpu_seconds(gw.pid), time.monotonic()
+        p = subprocess.run(["canplayer", "-I", str(log)], capture_output=True, text=True,
+                           timeout=duration_s / speed + 120)
+        time.sleep(1.0)  # (what is still queued gets read)
+        cpu1, w1 = cpu_seconds(gw.pid), time.monotonic()
+        gw.stop()
+        summary = gw.summary()
+    src = (summary.get("sources") or [{}])[0]
+    core = summary.get("solution", {}).get("counters", {})
+    cpu = cpu1 - cpu0
+    return {"format": fmt, "speed": speed, "frames": frames, "canplayer_rc": p.returncode, "wall_s": w1 - w0,
+            "gateway_cpu_s": cpu, "gateway_cpu_share": cpu / max(w1 - w0, 1e-9),
+            "gateway_cpu_us_per_frame": 1e6 * cpu / max(src.get("frames_in", 0), 1),
+            "frames_in": src.get("frames_in"), "kernel_dropped_frames": src.get("kernel_dropped_frames"),
+            "samples_missing": src.get("samples_missing"), "gap_restarts": core.get("gap_restarts"),
+            "phase": summary.get("solution", {}).get("phase")}
+
+
 def _summary(stdout: str) -> dict:
     for line in reversed(stdout.splitlines()):
         if line.startswith("sim-imu: "):
@@ -217,6 +257,15 @@ def run(quick=False, vcan=None, seconds=10.0, json_path=None, offline=True, echo
                          f"{r['frames_missing']} frames ({r['kernel_dropped_frames']} dropped by the kernel); source "
                          f"{r['source_cpu_us_per_frame'] or float('nan'):.0f} us CPU per frame; sender late p50 "
                          f"{lat.get('p50', float('nan')):.3f} ms p99 {lat.get('p99', float('nan')):.3f} ms   target: none lost")
+                r = results["gateway_canplayer"] = bench_gateway_canplayer(vcan, tmp)
+                if "skipped" in r:
+                    echo(f"gateway under canplayer on {vcan}: skipped: {r['skipped']}")
+                else:
+                    echo(f"gateway under canplayer on {vcan} ({r['format']}, the paper run's first 120 s at "
+                         f"{r['speed']:g}x, {r['frames']} frames): gateway {r['gateway_cpu_us_per_frame']:.0f} us CPU per "
+                         f"frame, {100 * r['gateway_cpu_share']:.0f} % of a CPU; {r['frames_in']} frames in, "
+                         f"{r['kernel_dropped_frames']} dropped by the kernel, {r['gap_restarts']} gap restarts, "
+                         f"phase {r['phase']}   target: none dropped")
                 r = results["timed_replay"] = bench_timed_replay(vcan, tmp, 1000.0, seconds)
                 lat = r["lateness_ms"]
                 echo(f"timed replay 1 kHz on {vcan}: {r['sent']} frames in {r['duration_s']:.2f} s, lateness p50 "

@@ -152,11 +152,16 @@ def test_the_can_source_counts_every_kernel_drop_and_says_it_at_most_once_a_seco
         next_frame_tells()
         c = src.counters()
         assert c["kernel_dropped_frames"] > first and c["frames_in"] + c["kernel_dropped_frames"] == 4002, c
+        assert c["unreadable_frames"] == 0
         assert not [e for e in src.drain_events() if "kernel dropped" in e.message]
         monkeypatch.setattr(can_source, "KERNEL_DROPS_SAID_EVERY_S", 0.0)
         src.read(0.0)  # the next look after the second has passed says the rest
         said = [e.message for e in src.drain_events() if "kernel dropped" in e.message]
         assert said == [said[0]] and f"dropped {c['kernel_dropped_frames'] - first} frame(s)" in said[0]
+        tx.send(b"\x00" * 5)  # not a CAN frame: counted, the source goes on
+        next_frame_tells()
+        c2 = src.counters()
+        assert c2["unreadable_frames"] == 1 and c2["frames_in"] == c["frames_in"] + 1
     finally:
         src.reader = None
         src.close()
