@@ -20,8 +20,8 @@ from typing import Optional
 from ..align.imu_batch import ImuBatch
 from ..align.solution import Event
 
-__all__ = ["Closing", "ImuSource", "ImuBatch", "Event", "EVENT_SEVERITY", "source_event", "COUNTER_NAMES",
-           "SOURCE_SCHEMES", "open_source"]
+__all__ = ["Closing", "ImuSource", "ImuBatch", "Event", "EVENT_SEVERITY", "source_event", "kernel_drops_event",
+           "COUNTER_NAMES", "SOURCE_SCHEMES", "open_source"]
 
 #: STATUSTEXT severity of each kind of Event, the core's and the sources' alike
 EVENT_SEVERITY = {"phase": "INFO", "info": "INFO", "recovered": "NOTICE", "restart": "WARNING", "fault": "WARNING"}
@@ -32,6 +32,13 @@ def source_event(kind: str, message: str) -> Event:
     if kind not in EVENT_SEVERITY:
         raise ValueError(f"unknown event kind {kind!r}")
     return Event(math.nan, kind, message)
+
+
+def kernel_drops_event(where: str, new: int, total: int, unit: str, rcvbuf_bytes: int) -> Event:
+    """The fault event of input the kernel dropped for us (a UDP link's datagrams, a CAN
+    socket's frames): the gateway fell behind and its receive buffer was full."""
+    return source_event("fault", f"{where}: the kernel dropped {new} {unit}(s), {total} in all: the gateway fell "
+                                 f"behind and the receive buffer ({rcvbuf_bytes} B) was full")
 
 
 class Closing:

@@ -28,7 +28,7 @@ import time
 from typing import Optional
 from urllib.parse import parse_qsl
 
-from ..imu_source import EVENT_SEVERITY, ImuSource, source_event
+from ..imu_source import EVENT_SEVERITY, ImuSource, kernel_drops_event, source_event
 from .formats import CAN_FORMATS, make_decoder
 from .settings import CanSettings, can_settings
 from .socketcan_rx import SocketcanReader
@@ -276,8 +276,8 @@ class CanImuSource(ImuSource):
         now = time.monotonic()
         if new > 0 and now - self._drops_said_at >= KERNEL_DROPS_SAID_EVERY_S:
             self._drops_said, self._drops_said_at = total, now
-            self._event("fault", f"CAN bus {self.describe()}: the kernel dropped {new} frame(s), {total} in all: "
-                                 f"the gateway fell behind and the receive buffer ({self.rcvbuf_bytes} B) was full")
+            ev = kernel_drops_event(f"CAN bus {self.describe()}", new, total, "frame", self.rcvbuf_bytes)
+            self._event(ev.kind, ev.message)
 
     def _frame(self, msg) -> bool:
         """One frame; True if the bus had to be taken down."""

@@ -17,7 +17,7 @@ import os
 import socket
 from typing import Optional
 
-from ..imu_source import source_event
+from ..imu_source import kernel_drops_event
 from .link import Endpoint, Link, resolve, setting, tune_socket
 
 MAX_DATAGRAMS_PER_RECV = 4096  # one recv() takes what a 20 ms poll of a flooded IMU port holds, bounded
@@ -135,16 +135,14 @@ class _UdpLink(Link):
             self.check_kernel_drops()
 
     def check_kernel_drops(self) -> int:
-        """Count (and say, once per burst) the datagrams the kernel dropped since the last look."""
+        """Count (and say) the datagrams the kernel dropped since the last look (service: once a second)."""
         total = udp_socket_drops(self.sock)
         if total is None:
             return 0
         new = total - self.counters["kernel_dropped"]
         if new > 0:
             self.counters["kernel_dropped"] = total
-            self._link_events.append(source_event(
-                "fault", f"{self.address}: the kernel dropped {new} datagram(s), {total} in all: the gateway fell "
-                         f"behind and the receive buffer ({self.rcvbuf} B) was full"))
+            self._link_events.append(kernel_drops_event(self.address, new, total, "datagram", self.rcvbuf))
         return max(new, 0)
 
     def status(self) -> dict:
