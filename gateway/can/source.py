@@ -273,8 +273,10 @@ class CanImuSource(ImuSource):
         if total > self.bus_counters["kernel_dropped_frames"]:
             self.bus_counters["kernel_dropped_frames"] = total
         new = total - self._drops_said
+        if new <= 0:  # (the common case, on every read: no clock read)
+            return
         now = time.monotonic()
-        if new > 0 and now - self._drops_said_at >= KERNEL_DROPS_SAID_EVERY_S:
+        if now - self._drops_said_at >= KERNEL_DROPS_SAID_EVERY_S:
             self._drops_said, self._drops_said_at = total, now
             ev = kernel_drops_event(f"CAN bus {self.describe()}", new, total, "frame", self.rcvbuf_bytes)
             self._event(ev.kind, ev.message)
