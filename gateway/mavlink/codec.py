@@ -299,6 +299,29 @@ class StreamDecoders:
             link.admit(sid)
         return msgs
 
+    def feed_plain(self, link, chunks: list, i: int, sid) -> int:
+        """The fast path over a run of datagrams: from ``chunks[i]``, the consecutive datagrams
+        of stream ``sid`` that each hold exactly one plain HIGHRES_IMU frame
+        (:meth:`FrameDecoder._fast`), decoded in one loop; ``sid`` admitted once for them. The
+        index of the first chunk not taken: the caller feeds it through :meth:`feed_from` (the
+        general path, with every rule for hostile input), so the order of the chunks is kept.
+        At kHz rates the per-datagram layers of :meth:`feed_from` cost more than the frame."""
+        if self.fast_imu is None or not link.datagram:
+            return i
+        dec = self._decoders.get(None)
+        if dec is None or dec.fast_imu is None or dec.mav.buf_index < len(dec.mav.buf):
+            return i
+        fast, n, start = dec._fast, len(chunks), i
+        while i < n:
+            s, data = chunks[i]
+            if s != sid or len(data) != HEADER_LEN_V2 + 2 + data[1] or fast(data) != len(data):
+                break  # (_fast takes a whole frame or nothing: a datagram of one frame is all or none)
+            i += 1
+        if i > start:
+            dec._resync = False
+            link.admit(sid)
+        return i
+
     def read(self, link) -> list:
         """Everything the link has now, decoded; streams that sent a valid frame admitted."""
         out = []

@@ -276,7 +276,15 @@ class MavlinkImuSource(ImuSource):
     def _read_chunks(self) -> None:
         """Decode what the link has: all of the IMU's own stream, the others within budget."""
         streams, imu, link = self.streams, self.imu, self.link
-        for sid, data in streams.recv(link):
+        chunks = streams.recv(link)
+        i, end = 0, len(chunks)
+        while i < end:
+            if self._imu_sid is not None:  # the IMU's own plain datagrams: one loop (codec)
+                i = streams.feed_plain(link, chunks, i, self._imu_sid)
+                if i >= end:
+                    break
+            sid, data = chunks[i]
+            i += 1
             if sid != self._imu_sid:
                 if self._tokens < 1.0:
                     self.decoder_counters["over_budget"] += 1

@@ -108,12 +108,14 @@ class _UdpLink(Link):
                     break
                 self.counters["send_errors"] += 1
                 break
-            self.counters["chunks_in"] += 1
-            self.counters["bytes_in"] += len(data)
             out.append((addr, data))
         else:
             if budget is not None:
                 self._drop_waiting()
+        if out:  # (counted once per read, not per datagram)
+            c = self.counters
+            c["chunks_in"] += len(out)
+            c["bytes_in"] += sum(len(d) for _, d in out)
         return out
 
     def _drop_waiting(self) -> None:

@@ -106,3 +106,49 @@ def test_fast_path_takes_the_plain_frames():
     for d in dgs:
         sd.feed("p", d, True)
     assert len(calls) > 0.7 * len(dgs) and min(calls) < 63  # short (zero-trimmed) payloads among them
+
+
+def _source_run(datagrams, plain: bool, monkeypatch):
+    """The datagrams from two peers (the IMU's, and a second one sending every 7th) through a
+    real udpin source on loopback; ``plain`` False turns the run fast path off."""
+    import socket
+    import time
+
+    from rocketalign.gateway.mavlink import codec
+    from rocketalign.gateway.mavlink.source import MavlinkImuSource
+
+    with monkeypatch.context() as mp:
+        if not plain:
+            mp.setattr(codec.StreamDecoders, "feed_plain", lambda self, link, chunks, i, sid: i)
+        src = MavlinkImuSource("udpin:127.0.0.1:0")
+        port = int(src.link.address.rsplit(":", 1)[1])
+        imu_tx, other_tx = (socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2))
+        batches = []
+        try:
+            for k in range(0, len(datagrams), 40):  # (40 at a time: within the default receive buffer)
+                for j, d in enumerate(datagrams[k:k + 40]):
+                    (other_tx if (k + j) % 7 == 3 else imu_tx).sendto(d, ("127.0.0.1", port))
+                deadline = time.monotonic() + 2.0
+                while src.link.counters["chunks_in"] < min(k + 40, len(datagrams)) and time.monotonic() < deadline:
+                    src.poll()
+                batches += src.take_polled()
+        finally:
+            imu_tx.close()
+            other_tx.close()
+            src.close()
+    c = src.counters()
+    c.pop("link")
+    return batches, c
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_run_fast_path_of_a_udp_source_equals_the_general_decoder(seed, monkeypatch):
+    dgs = _datagrams(seed)
+    fast, c_fast = _source_run(dgs, True, monkeypatch)
+    slow, c_slow = _source_run(dgs, False, monkeypatch)
+    assert c_fast == c_slow
+    assert c_slow["crc_errors"] > 0 and c_slow["foreign_imu"] > 0 and c_slow["seq_lost"] > 0
+    for name in ("t", "gyro", "accel"):
+        np.testing.assert_array_equal(np.concatenate([getattr(b, name) for b in fast]),
+                                      np.concatenate([getattr(b, name) for b in slow]))
+    assert sum(len(b) for b in fast) > 400
