@@ -29,16 +29,15 @@ parsed as a frame, accepted or not, goes to the ``tap`` (the tlog).
 
 from __future__ import annotations
 
+import hashlib
 import re
+import struct
 from dataclasses import dataclass
-from typing import Callable, Optional
+from typing import Callable, NamedTuple, Optional
 
 from . import dialect
 
-try:  # pymavlink's own CRC backend (a dependency of ours); the pure-Python fallback is its own
-    from fastcrc.crc16 import mcrf4xx as _mcrf4xx
-except ImportError:  # pragma: no cover - only without fastcrc
-    _mcrf4xx = None
+from fastcrc.crc16 import mcrf4xx as _mcrf4xx  # pymavlink's own CRC backend (a dependency of ours)
 
 MAGIC_V1 = 0xFE
 MAGIC_V2 = 0xFD
@@ -87,7 +86,7 @@ class FrameDecoder:
         self._reset_len = self.ml.HEADER_LEN_V1 + 2
         self._budget = 0
         # fast_imu(data, offset, payload_len): a plain HIGHRES_IMU frame at data[offset:]
-        self.fast_imu = fast_imu if _mcrf4xx is not None else None
+        self.fast_imu = fast_imu
         hri = self.ml.MAVLink_highres_imu_message
         self._hri_id = hri.id
         self._hri_len = hri.unpacker.size
@@ -328,6 +327,49 @@ class StreamDecoders:
         for sid, data in self.recv(link):
             out.extend(self.feed_from(link, sid, data))
         return out
+
+
+_HEADER_V2 = struct.Struct("<BBBBBBBHB")
+_CRC = struct.Struct("<H")
+_SIGN_TAIL = struct.Struct("<BQ")
+
+
+class Payload(NamedTuple):
+    """A message given as its packed payload: what a periodic output at 50 Hz builds instead of
+    a pymavlink message object (whose construction and ``pack`` cost more than the rest of the
+    output). :meth:`pack` frames it exactly as the message's own ``pack(mav)`` does, byte for
+    byte: MAVLink 2, trailing zero bytes of the payload cut, ``mav``'s sequence number and ids,
+    and signed with ``mav``'s signing state when it signs (advancing its timestamp by one)."""
+
+    cls: type  # the dialect's message class (id, crc_extra, unpacker, msgname)
+    payload: bytes
+
+    @classmethod
+    def of(cls, msg_class, *values) -> "Payload":
+        """The payload of ``msg_class`` from its field values in wire order (arrays flattened)."""
+        return cls(msg_class, msg_class.unpacker.pack(*values))
+
+    def get_type(self) -> str:
+        return self.cls.msgname
+
+    def pack(self, mav, force_mavlink1: bool = False) -> bytes:
+        if force_mavlink1:
+            raise ValueError("a Payload is framed as MAVLink 2 only")
+        payload = self.payload
+        n = len(payload)
+        while n > 1 and payload[n - 1] == 0:
+            n -= 1
+        sign = mav.signing.sign_outgoing
+        mid = self.cls.id
+        buf = (_HEADER_V2.pack(MAGIC_V2, n, IFLAG_SIGNED if sign else 0, 0, mav.seq, mav.srcSystem,
+                               mav.srcComponent, mid & 0xFFFF, mid >> 16) + payload[:n])
+        buf += _CRC.pack(_mcrf4xx(bytes([self.cls.crc_extra]), _mcrf4xx(memoryview(buf)[1:], 0xFFFF)))
+        if sign:
+            sg = mav.signing
+            buf += _SIGN_TAIL.pack(sg.link_id, sg.timestamp)[:7]
+            buf += hashlib.sha256(sg.secret_key + buf).digest()[:6]
+            sg.timestamp += 1
+        return buf
 
 
 class Packer:

@@ -16,6 +16,7 @@ from ... import __version__
 from ...align.frames import FRD_TO_RFU_INDEX, FRD_TO_RFU_SIGN, frd_to_rfu, mavlink_attitude, mounting_dcm
 from ...align.units import ARCSEC
 from . import dialect
+from .codec import Payload
 from .params import PARAMS, get_value
 
 U16, U32 = 0xFFFF, 0xFFFFFFFF
@@ -76,6 +77,8 @@ class Telemetry:
     def __init__(self, mav):
         self.ml = ml = dialect.load()
         self.mav = mav  # a pymavlink MAVLink object: *_encode() only builds message objects
+        # (Payload.of takes the fields in wire order: for these two it is the declared order)
+        self._aq, self._att = ml.MAVLink_attitude_quaternion_message, ml.MAVLink_attitude_message
         self._text_id = 0
         self._health_prev = None
         self._att_cache = (None, None)
@@ -173,14 +176,15 @@ class Telemetry:
             self._att_at = time.monotonic()
         return self._att_cache[1]
 
-    def attitude_quaternion(self, s: VehicleState, sol):
+    # The two attitude messages go out at 50 Hz: built as payloads (codec.Payload, framed byte
+    # for byte as pymavlink would), not as message objects
+    def attitude_quaternion(self, s: VehicleState, sol) -> Payload:
         q, _, _, _, (p, qr, rr) = self._mavlink_attitude(s, sol)
-        return self.mav.attitude_quaternion_encode(self.time_boot_ms(sol), q[0], q[1], q[2], q[3], p, qr, rr,
-                                                   [1.0, 0.0, 0.0, 0.0])
+        return Payload.of(self._aq, self.time_boot_ms(sol), q[0], q[1], q[2], q[3], p, qr, rr, 1.0, 0.0, 0.0, 0.0)
 
-    def attitude(self, s: VehicleState, sol):
+    def attitude(self, s: VehicleState, sol) -> Payload:
         _, roll, pitch, yaw, (p, qr, rr) = self._mavlink_attitude(s, sol)
-        return self.mav.attitude_encode(self.time_boot_ms(sol), roll, pitch, yaw, p, qr, rr)
+        return Payload.of(self._att, self.time_boot_ms(sol), roll, pitch, yaw, p, qr, rr)
 
     def global_position_int(self, s: VehicleState, sol):
         """The pad as ground stations place a vehicle on their map: GLOBAL_POSITION_INT with the

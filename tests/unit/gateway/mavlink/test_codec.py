@@ -323,3 +323,48 @@ def test_serial_link_over_a_pty():
     finally:
         os.close(master)
         os.close(slave)
+
+
+@pytest.mark.parametrize("signed", [False, True])
+def test_a_payload_is_framed_byte_for_byte_as_pymavlink_frames_the_message(signed, tmp_path):
+    """codec.Payload (the attitude outputs) against pymavlink's own pack of the same message:
+    same bytes through a sequence wrap, trailing zeros cut, signed or not, with pymavlink's
+    messages interleaved on the same packer (one sequence, one signing timestamp)."""
+    from rocketalign.gateway.mavlink import signing as sg
+    from rocketalign.gateway.mavlink.codec import Payload
+
+    def packers():
+        if not signed:
+            return Packer(7, 1), Packer(7, 1)
+        key = sg.passphrase_key("pad 39A")
+        # one saved state for both: the two packers start at the same signing timestamp
+        a = sg.Signing(key, tmp_path / "a.json", link_id=3)
+        b = sg.Signing(key, tmp_path / "b.json", link_id=3)
+        a.timestamp = b.timestamp = sg.now_timestamp() + 10_000_000
+        return Packer(7, 1, a), Packer(7, 1, b)
+
+    ours, theirs = packers()
+    rng = random.Random(5)
+    aq, att = ml.MAVLink_attitude_quaternion_message, ml.MAVLink_attitude_message
+    got, want = [], []
+    for k in range(300):  # (past a sequence wrap)
+        v = [rng.choice([0.0, rng.gauss(0, 1), float("nan")]) for _ in range(8)]
+        t = rng.randrange(2 ** 32)
+        off = rng.choice([[1.0, 0.0, 0.0, 0.0], [0.0] * 4, [0.5, 0.5, 0.5, 0.5]])
+        if k % 3 == 0:
+            got.append(ours.pack(Payload.of(aq, t, *v[:7], *off)))
+            want.append(theirs.pack(theirs.mav.attitude_quaternion_encode(t, *v[:7], off)))
+        elif k % 3 == 1:
+            got.append(ours.pack(Payload.of(att, t, *v[:6])))
+            want.append(theirs.pack(theirs.mav.attitude_encode(t, *v[:6])))
+        else:
+            for p in (ours, theirs):
+                (got if p is ours else want).append(p.pack(p.mav.heartbeat_encode(27, 0, 0, k, 4)))
+    assert [bytes(x) for x in got] == [bytes(x) for x in want]
+    assert any(len(x) < len(want[0]) for x in want[::3])  # trailing zeros were cut somewhere
+    rx = dialect.new_mavlink(255, 190)
+    if signed:
+        rx.signing.secret_key = sg.passphrase_key("pad 39A")
+    msgs = [rx.decode(bytearray(x)) for x in got[:6]]
+    assert [m.get_type() for m in msgs] == ["ATTITUDE_QUATERNION", "ATTITUDE", "HEARTBEAT"] * 2
+    assert Payload.of(aq, 1, *[0.0] * 11).get_type() == "ATTITUDE_QUATERNION"
