@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 
-from .rotations import dcm_from_euler, dcm_to_quat, euler_from_dcm, quat_to_dcm
+from .rotations import dcm_from_euler, dcm_to_quat, euler_from_dcm, quat_from_dcm_rows, quat_to_dcm
 
 #: RFU -> FRD and ENU -> NED: (a, b, c) -> (b, a, -c). Its own inverse and transpose.
 P_SWAP = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
@@ -49,6 +49,13 @@ def _mounting_dcm(mounting_deg):
     return m
 
 
+@functools.lru_cache(maxsize=16)
+def mounting_rows(mounting_deg):
+    """:func:`mounting_dcm` as three rows of floats, for ``mounting_deg`` a tuple (the attitude
+    output's single-attitude arithmetic)."""
+    return tuple(tuple(r) for r in _mounting_dcm(tuple(float(x) for x in mounting_deg)).tolist())
+
+
 def vehicle_dcm(c_imu_n, mounting_deg=(0.0, 0.0, 0.0)):
     """C_veh^n = C_imu^n (C_imu^veh)^T."""
     return np.asarray(c_imu_n, dtype=float) @ mounting_dcm(mounting_deg).T
@@ -59,13 +66,21 @@ def mavlink_attitude(c_b_n, mounting_deg=(0.0, 0.0, 0.0)):
 
     Returns ``(q_wxyz, roll, pitch, yaw)`` of body FRD relative to NED, as
     ATTITUDE_QUATERNION and ATTITUDE define them (aerospace Z-Y-X Euler angles, rad,
-    yaw clockwise from north in (-pi, pi]).
+    yaw clockwise from north in (-pi, pi]); for one attitude q is a tuple of floats.
     """
-    c = P_SWAP @ vehicle_dcm(c_b_n, mounting_deg) @ P_SWAP.T
-    if c.shape == (3, 3):  # one attitude (every output): plain floats, ~10x faster than 0-d arrays
-        (c00, _, _), (c10, _, _), (c20, c21, c22) = c.tolist()
-        return (dcm_to_quat(c), math.atan2(c21, c22), -math.asin(min(1.0, max(-1.0, c20))),
+    if np.shape(c_b_n) == (3, 3):
+        # one attitude (every output, 50 Hz): the same products in plain floats, since numpy's
+        # per-call cost (paid cold at each output) is many times the arithmetic. C_veh^n =
+        # C_imu^n M^T, then P_SWAP C P_SWAP^T: entry (i, j) is s_i s_j C[idx_i][idx_j]
+        rows = np.asarray(c_b_n, dtype=float).tolist()
+        m = mounting_rows(tuple(mounting_deg))
+        v = [[a0 * b0 + a1 * b1 + a2 * b2 for (b0, b1, b2) in m] for (a0, a1, a2) in rows]
+        idx, sg = FRD_TO_RFU_INDEX, FRD_TO_RFU_SIGN
+        c = [[sg[i] * sg[j] * v[idx[i]][idx[j]] for j in range(3)] for i in range(3)]
+        (c00, _, _), (c10, _, _), (c20, c21, c22) = c
+        return (quat_from_dcm_rows(c), math.atan2(c21, c22), -math.asin(min(1.0, max(-1.0, c20))),
                 math.atan2(c10, c00))
+    c = P_SWAP @ vehicle_dcm(c_b_n, mounting_deg) @ P_SWAP.T
     q = dcm_to_quat(c)
     roll = np.arctan2(c[..., 2, 1], c[..., 2, 2])
     pitch = -np.arcsin(np.clip(c[..., 2, 0], -1.0, 1.0))
@@ -85,6 +100,7 @@ __all__ = [
     "frd_to_rfu",
     "rfu_to_frd",
     "mounting_dcm",
+    "mounting_rows",
     "vehicle_dcm",
     "mavlink_attitude",
     "internal_attitude_from_mavlink",

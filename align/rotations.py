@@ -163,7 +163,13 @@ def quat_to_dcm(q):
 
 
 def _dcm_to_quat_one(c):
-    (c00, c01, c02), (c10, c11, c12), (c20, c21, c22) = c.tolist()
+    return np.array(quat_from_dcm_rows(c.tolist()))
+
+
+def quat_from_dcm_rows(rows):
+    """:func:`dcm_to_quat` of one C_b^n given as three rows of floats; a tuple of floats (the
+    same arithmetic: an output at 50 Hz pays numpy's per-call cost, not the sums)."""
+    (c00, c01, c02), (c10, c11, c12), (c20, c21, c22) = rows
     tr = c00 + c11 + c22
     k = max(range(4), key=(tr, c00, c11, c22).__getitem__)
     if k == 0:
@@ -180,7 +186,7 @@ def _dcm_to_quat_one(c):
         q = ((c10 - c01) / s, (c02 + c20) / s, (c12 + c21) / s, 0.25 * s)
     n = math.sqrt(sum(x * x for x in q))
     sign = -1.0 if q[0] < 0.0 else 1.0
-    return np.array([sign * x / n for x in q])
+    return tuple(sign * x / n for x in q)
 
 
 def dcm_to_quat(c):

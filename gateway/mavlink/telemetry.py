@@ -13,7 +13,7 @@ from typing import Callable, NamedTuple
 import numpy as np
 
 from ... import __version__
-from ...align.frames import FRD_TO_RFU_INDEX, FRD_TO_RFU_SIGN, frd_to_rfu, mavlink_attitude, mounting_dcm
+from ...align.frames import FRD_TO_RFU_INDEX, FRD_TO_RFU_SIGN, frd_to_rfu, mavlink_attitude, mounting_rows
 from ...align.units import ARCSEC
 from . import dialect
 from .codec import Payload
@@ -165,8 +165,9 @@ class Telemetry:
         g = s.last_gyro
         if g is None:
             return 0.0, 0.0, 0.0
-        x, y, z = (mounting_dcm(s.mounting) @ np.asarray(g, dtype=float)).tolist()
-        return tuple(FRD_TO_RFU_SIGN[i] * (x, y, z)[j] for i, j in enumerate(FRD_TO_RFU_INDEX))  # frd_to_rfu
+        gx, gy, gz = (float(v) for v in g)
+        xyz = [a * gx + b * gy + c * gz for a, b, c in mounting_rows(tuple(s.mounting))]  # (plain floats: 50 Hz)
+        return tuple(FRD_TO_RFU_SIGN[i] * xyz[j] for i, j in enumerate(FRD_TO_RFU_INDEX))  # frd_to_rfu
 
     def _mavlink_attitude(self, s: VehicleState, sol):
         """(q, roll, pitch, yaw, rates) of a solution, computed once for both attitude messages."""

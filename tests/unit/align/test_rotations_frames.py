@@ -124,3 +124,18 @@ def test_frd_rfu_vectors_and_mounting():
     c_imu = dcm_from_euler(np.radians([0.0, 0.0, 0.0]))
     _, _, _, yaw = frames.mavlink_attitude(c_imu, mounting_deg=(0.0, 0.0, 90.0))
     assert math.degrees(yaw) == pytest.approx(90.0, abs=1e-9)
+
+
+def test_one_attitude_in_floats_equals_the_array_path():
+    """mavlink_attitude of one C_b^n (plain floats, every output) against the same attitudes
+    as a stack (numpy), with mountings: equal to rounding."""
+    from scipy.spatial.transform import Rotation as R
+
+    cs = R.random(200, random_state=3).as_matrix()
+    for mount in [(0.0, 0.0, 0.0), (1.5, -2.0, 90.0), (30.0, 10.0, -135.0)]:
+        q_all, roll_all, pitch_all, yaw_all = frames.mavlink_attitude(cs, mount)
+        for k in range(len(cs)):
+            q, roll, pitch, yaw = frames.mavlink_attitude(cs[k], mount)
+            assert type(q) is tuple and all(type(x) is float for x in q)
+            np.testing.assert_allclose(q, q_all[k], rtol=0, atol=2e-15)
+            np.testing.assert_allclose([roll, pitch, yaw], [roll_all[k], pitch_all[k], yaw_all[k]], rtol=0, atol=5e-15)
