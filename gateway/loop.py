@@ -32,6 +32,9 @@ from .mavlink.vehicle import InputView, Vehicle, VehicleState
 from .streams import OutputSchedule
 
 SERVICE_S = 0.05
+# housekeeping rides along with the next wake-up (the loop wakes at least every INPUT_POLL_S)
+# up to this late rather than waking on its own: a wake-up costs ~0.1 ms of CPU here
+SERVICE_RIDE_S = 0.02
 PUSH_MAX_AGE_S = 0.02
 INPUT_POLL_S = 0.02  # between listen windows; with the attitude at >= 50 Hz the windows do all the reading
 EDGE_POLL_MARGIN_S = 0.002  # an epoch edge's sample is read this long after it is due (transport jitter)
@@ -165,7 +168,7 @@ class Gateway:
         self.broadcast(out)
 
     def _timeout(self, now: float) -> float:
-        t = min(self._next_service, self.schedule.next_deadline())
+        t = min(self._next_service + SERVICE_RIDE_S, self.schedule.next_deadline())
         if self.inputs.waiting:
             t = min(t, self.inputs.pending_since + PUSH_MAX_AGE_S)
         return min(max(t - now, 0.0), SERVICE_S)
