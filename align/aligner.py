@@ -385,7 +385,7 @@ class Aligner:
         if rot is None or rot.t_last is None:
             dth, dt_extra = np.zeros(3), 0.0
         else:
-            dth, dt_extra = rot.rotvec(), rot.t_last - rot.t_from
+            dth, dt_extra = rot.rotvec_floats(), rot.t_last - rot.t_from
         if est is None:  # levelling: tilt from the newest data, not a function of the edge alone
             return self._levelling_solution(dth, dt_extra)
         return carry(est, dth, dt_extra, dict(self._counters), self.gate.motion_recent)

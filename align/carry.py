@@ -18,15 +18,31 @@ No I/O; arrays in, arrays out.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
-from typing import Optional
+from typing import NamedTuple, Optional
 
 import numpy as np
 
 from . import earth
 from .levelling import fuse_heading
-from .rotations import quat_from_rotvec, quat_mul, quat_to_dcm
+from .rotations import hamilton, mat3_mul_rows, quat_from_rotvec_floats, quat_to_dcm_rows
 from .solution import Solution
+
+
+class _EdgeFloats(NamedTuple):
+    """An edge's constants as plain floats (rows of 3 x 3 matrices, tuples), for the carry."""
+
+    q: tuple
+    drift: Optional[tuple]
+    c_e_n: tuple
+    c_ib0_i: tuple
+    c_ib0_fit: Optional[tuple]
+    left: Optional[tuple]
+
+
+def _rows(m) -> Optional[tuple]:
+    return None if m is None else tuple(tuple(r) for r in np.asarray(m, dtype=float).tolist())
 
 
 @dataclass(frozen=True)
@@ -53,27 +69,37 @@ class EdgeEstimate:
     drift_rad_s: Optional[np.ndarray] = None
     yaw_prior: Optional[tuple] = None
 
+    @functools.cached_property
+    def floats(self) -> _EdgeFloats:
+        """The constants :func:`carry` uses, as plain floats (converted once per edge)."""
+        return _EdgeFloats(tuple(float(x) for x in self.q),
+                           None if self.drift_rad_s is None else tuple(float(x) for x in self.drift_rad_s),
+                           _rows(self.c_e_n), _rows(self.c_ib0_i), _rows(self.c_ib0_fit), _rows(self.left))
 
-def _c_i_n(est: EdgeEstimate, t_rel: float) -> np.ndarray:
-    """C_i^n(t) = C_e^n C_i^e(t), with C_e^n of the edge (the site does not move)."""
-    return est.c_e_n @ earth.c_i_e(t_rel)
 
-
-def carry(est: EdgeEstimate, dtheta: Optional[np.ndarray], dt_s: float, counters: dict, motion: bool) -> Solution:
+def carry(est: EdgeEstimate, dtheta, dt_s: float, counters: dict, motion: bool) -> Solution:
     """The edge's solution carried ``dt_s`` seconds on by the body rotation ``dtheta`` [rad]
-    (from :func:`.strapdown.rotation_since`; None or ``dt_s`` 0: at the edge itself), with the
-    caller's ``counters`` and ``motion`` of now."""
-    q = est.q
+    (3 floats or an array, from :class:`.strapdown.RotationSince`; None or ``dt_s`` 0: at the
+    edge itself), with the caller's ``counters`` and ``motion`` of now.
+
+    One attitude per output at 50 Hz: the products run in plain floats (the formulas of the
+    module docstring, term for term), as numpy's per-call cost would be many times the sums."""
+    f = est.floats
+    q = f.q
     if dt_s != 0.0 and dtheta is not None:
-        d = dtheta if est.drift_rad_s is None else dtheta - est.drift_rad_s * dt_s
-        q = quat_mul(q, quat_from_rotvec(d))
+        dx, dy, dz = (float(v) for v in dtheta)
+        if f.drift is not None:
+            dx, dy, dz = dx - f.drift[0] * dt_s, dy - f.drift[1] * dt_s, dz - f.drift[2] * dt_s
+        q = hamilton(q, quat_from_rotvec_floats(dx, dy, dz))
     t_rel = est.t_rel_s + dt_s
-    c_i_n = _c_i_n(est, t_rel)
-    c_b_ib0 = quat_to_dcm(q)
-    c = c_i_n @ est.c_ib0_i @ c_b_ib0
-    if est.left is not None:
-        c = est.left @ c
-    ib0 = est.base.ib0_c_b_n if est.c_ib0_fit is None else c_i_n @ est.c_ib0_fit @ c_b_ib0
+    c_i_n = mat3_mul_rows(f.c_e_n, earth.c_i_e_rows(t_rel))  # C_i^n(t) = C_e^n C_i^e(t), the site fixed
+    c_b_ib0 = quat_to_dcm_rows(*q)
+    c = mat3_mul_rows(mat3_mul_rows(c_i_n, f.c_ib0_i), c_b_ib0)
+    if f.left is not None:
+        c = mat3_mul_rows(f.left, c)
+    c = np.array(c)
+    ib0 = (est.base.ib0_c_b_n if f.c_ib0_fit is None
+           else np.array(mat3_mul_rows(mat3_mul_rows(c_i_n, f.c_ib0_fit), c_b_ib0)))
     if est.yaw_prior is not None:  # the fit's young heading fused with the prior, as it stands now
         c = fuse_heading(c, *est.yaw_prior)[0]
     # a shallow copy with five fields set (dataclasses.replace runs __init__ over every field,

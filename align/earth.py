@@ -106,6 +106,13 @@ def _c_e_n(lat_rad, lon_rad):
     return m
 
 
+def c_i_e_rows(dt_s: float):
+    """:func:`c_i_e` of one instant as three rows of floats (the carry of every output)."""
+    a = OMEGA_IE * dt_s
+    c, s = math.cos(a), math.sin(a)
+    return ((c, s, 0.0), (-s, c, 0.0), (0.0, 0.0, 1.0))
+
+
 def c_i_e(dt_s):
     """C_i^e(t - t0): inertial frame (earth axes frozen at t0) -> earth axes at t.
 
@@ -122,9 +129,7 @@ def c_i_e(dt_s):
     The paper, eq. (1).
     """
     if isinstance(dt_s, float):  # one instant (every output): plain floats, no 0-d array
-        a = OMEGA_IE * dt_s
-        c, s = math.cos(a), math.sin(a)
-        return np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
+        return np.array(c_i_e_rows(dt_s))
     a = OMEGA_IE * np.asarray(dt_s, dtype=float)
     if a.ndim == 0:
         c, s = math.cos(a), math.sin(a)

@@ -49,7 +49,7 @@ def skew(v):
     )
 
 
-def _hamilton(p, q):
+def hamilton(p, q):
     """The Hamilton product of two quaternions given as 4 components (floats or arrays)."""
     pw, px, py, pz = p
     qw, qx, qy, qz = q
@@ -66,8 +66,8 @@ def quat_mul(p, q):
     p = np.asarray(p, dtype=float)
     q = np.asarray(q, dtype=float)
     if p.shape == (4,) and q.shape == (4,):  # one pair (every carried output): plain floats
-        return np.array(_hamilton(p.tolist(), q.tolist()))
-    return np.stack(_hamilton(np.moveaxis(p, -1, 0), np.moveaxis(q, -1, 0)), -1)
+        return np.array(hamilton(p.tolist(), q.tolist()))
+    return np.stack(hamilton(np.moveaxis(p, -1, 0), np.moveaxis(q, -1, 0)), -1)
 
 
 def quat_propagate(q0, dq):
@@ -77,7 +77,7 @@ def quat_propagate(q0, dq):
     q = tuple(float(x) for x in q0)
     out[0] = q
     for i, d in enumerate(dq.tolist()):
-        w, x, y, z = _hamilton(q, d)
+        w, x, y, z = hamilton(q, d)
         n = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
         q = (w * n, x * n, y * n, z * n)
         out[i + 1] = q
@@ -95,20 +95,24 @@ def quat_normalize(q):
     return q / np.linalg.norm(q, axis=-1, keepdims=True)
 
 
+def quat_from_rotvec_floats(x, y, z):
+    """:func:`quat_from_rotvec` of one rotation vector given as three floats; a tuple."""
+    a2 = x * x + y * y + z * z
+    if a2 < 1e-12:
+        w, k = 1.0 - a2 / 8.0, 0.5 - a2 / 48.0
+    else:
+        a = math.sqrt(a2)
+        w, k = math.cos(0.5 * a), math.sin(0.5 * a) / a
+    return (w, x * k, y * k, z * k)
+
+
 def quat_from_rotvec(rv):
     """Quaternion of a rotation vector [..., 3] (rad); exact, safe at zero angle."""
     rv = np.asarray(rv, dtype=float)
     if rv.shape == (1, 3):  # one epoch (a streaming edge): the plain-float path below
         return quat_from_rotvec(rv[0])[None, :]
     if rv.shape == (3,):
-        x, y, z = rv.tolist()
-        a2 = x * x + y * y + z * z
-        if a2 < 1e-12:
-            w, k = 1.0 - a2 / 8.0, 0.5 - a2 / 48.0
-        else:
-            a = math.sqrt(a2)
-            w, k = math.cos(0.5 * a), math.sin(0.5 * a) / a
-        return np.array([w, x * k, y * k, z * k])
+        return np.array(quat_from_rotvec_floats(*rv.tolist()))
     a2 = np.sum(rv * rv, axis=-1)
     a = np.sqrt(a2)
     small = a2 < 1e-12
@@ -137,20 +141,31 @@ def rotvec_from_quat(q):
     return v * k[..., None]
 
 
+def quat_to_dcm_rows(w, x, y, z):
+    """:func:`quat_to_dcm` of one quaternion given as four floats; three rows of floats."""
+    return (
+        (w * w + x * x - y * y - z * z, 2 * (x * y - w * z), 2 * (x * z + w * y)),
+        (2 * (x * y + w * z), w * w - x * x + y * y - z * z, 2 * (y * z - w * x)),
+        (2 * (x * z - w * y), 2 * (y * z + w * x), w * w - x * x - y * y + z * z),
+    )
+
+
+def mat3_mul_rows(a, b):
+    """a @ b of two 3 x 3 matrices given as rows of floats; rows of floats (equal to numpy's
+    product to the last bit or so: BLAS may add the terms in another order). For one attitude
+    per call, where numpy's per-call cost is many times the arithmetic."""
+    (b00, b01, b02), (b10, b11, b12), (b20, b21, b22) = b
+    return tuple((a0 * b00 + a1 * b10 + a2 * b20, a0 * b01 + a1 * b11 + a2 * b21, a0 * b02 + a1 * b12 + a2 * b22)
+                 for a0, a1, a2 in a)
+
+
 def quat_to_dcm(q):
     """C_b^n [..., 3, 3] from the attitude quaternion q_nb [..., 4]."""
     q = np.asarray(q, dtype=float)
     if q.shape == (1, 4):  # one epoch (a streaming edge): the plain-float path below
         return quat_to_dcm(q[0])[None, :, :]
     if q.shape == (4,):  # one quaternion: plain floats are ~10x faster than stacked arrays
-        w, x, y, z = q.tolist()
-        return np.array(
-            [
-                [w * w + x * x - y * y - z * z, 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                [2 * (x * y + w * z), w * w - x * x + y * y - z * z, 2 * (y * z - w * x)],
-                [2 * (x * z - w * y), 2 * (y * z + w * x), w * w - x * x - y * y + z * z],
-            ]
-        )
+        return np.array(quat_to_dcm_rows(*q.tolist()))
     w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     return np.stack(
         [

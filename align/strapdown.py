@@ -180,7 +180,11 @@ class RotationSince:
 
     def rotvec(self):
         """(3,) rotation vector from the body axes at ``t_from`` to those at the newest sample [rad]."""
-        return np.array([th + 0.5 * c for th, c in zip(self._theta, self._coning)])
+        return np.array(self.rotvec_floats())
+
+    def rotvec_floats(self) -> tuple:
+        """:meth:`rotvec` as three floats (for the carry of one output)."""
+        return tuple(th + 0.5 * c for th, c in zip(self._theta, self._coning))
 
 
 def rotation_since(t, gyro, t_from):

@@ -288,3 +288,40 @@ def test_solution_now_carries_without_processing_and_leaves_the_samples_waiting(
     assert (np.abs(rotvec_from_dcm(now.c_b_n @ want.c_b_n.T)) <= 3.0 * want.attitude_sigma_rad).all()
     al.flush()
     assert al.counters == ref.counters and ang(al.solution().c_b_n, ref.solution().c_b_n) == 0.0
+
+
+def test_the_float_carry_equals_the_array_formulas_in_every_phase(run):
+    """carry() runs eq. (1)'s products in plain floats (one attitude per output): against the
+    same formulas on stacked numpy arrays, at edges of the coarse fit, the fine filter and the
+    propagation after alignment, for carries of up to one epoch with and without drift."""
+    from rocketalign.align import earth
+    from rocketalign.align.carry import carry
+    from rocketalign.align.rotations import quat_from_rotvec, quat_mul, quat_to_dcm
+
+    imu, ch = run
+    al = Aligner(cfg_short())
+    rng = np.random.default_rng(11)
+    phases = set()
+    for t_stop in (30.0, 60.0, 130.0, 190.0, 230.0, 260.0):
+        n = int(t_stop * SC.rate_hz)
+        k0 = 0 if not al._counters["samples_in"] else al._counters["samples_in"]
+        al.push(ImuBatch(ch.t[k0:n], ch.gyro[k0:n], ch.accel[k0:n]))
+        al.flush()
+        est = al.edge_estimate()
+        assert est is not None
+        phases.add(est.base.phase)
+        for _ in range(5):
+            dth, dt = rng.normal(0.0, 1e-3, 3), float(rng.uniform(0.0, 0.1))
+            got = carry(est, dth, dt, {}, False)
+            d = dth if est.drift_rad_s is None else dth - est.drift_rad_s * dt
+            q = quat_mul(np.stack([est.q, est.q]), quat_from_rotvec(np.stack([d, d])))[0]  # (stacked: the array path)
+            c_i_n = est.c_e_n @ earth.c_i_e(np.array([est.t_rel_s + dt] * 2))[0]
+            c_b_ib0 = quat_to_dcm(np.stack([q, q]))[0]
+            want = c_i_n @ est.c_ib0_i @ c_b_ib0
+            if est.left is not None:
+                want = est.left @ want
+            assert type(got.c_b_n) is np.ndarray and ang(got.c_b_n, want) < 1e-14
+            if est.c_ib0_fit is not None:
+                assert ang(got.ib0_c_b_n, c_i_n @ est.c_ib0_fit @ c_b_ib0) < 1e-14
+            assert got.time_s == est.t0 + est.t_rel_s + dt
+    assert {"coarse", "fine", "aligned"} <= phases, phases
