@@ -23,6 +23,7 @@ transport. All samples decoded from one ``read`` go out as one batch.
 from __future__ import annotations
 
 import math
+import struct
 import time
 from typing import Optional
 
@@ -64,6 +65,12 @@ assert HIGHRES_IMU_ROW.fields["gyro"][1] == _ACC_OFF + 12  # acc then gyro, six 
 # columns of the six (acc xyz, gyro xyz, FRD) that give gyro xyz then accel xyz in RFU
 _GA_INDEX = np.array([3 + i for i in FRD_TO_RFU_INDEX] + list(FRD_TO_RFU_INDEX))
 _GA_SIGN = np.array(FRD_TO_RFU_SIGN * 2)
+# Up to this many rows a batch is converted in plain floats (the one or two samples of a listen
+# window, at every output): numpy's per-call cost, paid cold there, is many times the work.
+# The same conversions (float32 -> float64 is exact, the signs are +-1), so the same bits.
+SMALL_BATCH_ROWS = 8
+_T_ACC_GYRO = struct.Struct("<Q6f")  # time_usec, acc xyz, gyro xyz: the start of the payload
+assert _T_OFF == 0 and _ACC_OFF == 8
 
 
 class HighresImuDecoder:
@@ -186,6 +193,8 @@ class HighresImuDecoder:
             return None
         self._n = 0
         blk, row = self._block, self._row
+        if n <= SMALL_BATCH_ROWS:
+            return self._take_small(n)
         # strided views of the packed rows (no structured-array field copies): time_usec, and
         # acc + gyro as six float32 in wire order; FRD -> RFU and to float64 in one step
         # (frames.FRD_TO_RFU_*), gyro first; the views die here, so the block may grow again
@@ -199,6 +208,24 @@ class HighresImuDecoder:
             self.counters["gyro_nonfinite"] += int(bad[:, :3].any(axis=1).sum())
             self.counters["accel_nonfinite"] += int(bad[:, 3:].any(axis=1).sum())
         return ImuBatch(t, ga[:, :3], ga[:, 3:])
+
+    def _take_small(self, n: int) -> ImuBatch:
+        """:meth:`take_batch` of ``n`` <= SMALL_BATCH_ROWS rows, in plain floats."""
+        unpack, blk, row = _T_ACC_GYRO.unpack_from, self._block, self._row
+        (i0, i1, i2), (s0, s1, s2) = FRD_TO_RFU_INDEX, FRD_TO_RFU_SIGN
+        ts, gyro, accel = [], [], []
+        isfinite, c = math.isfinite, self.counters
+        for k in range(n):
+            tu, *v = unpack(blk, k * row)
+            a, g = v[:3], v[3:]
+            ts.append(tu * 1e-6)
+            gyro.append((s0 * g[i0], s1 * g[i1], s2 * g[i2]))
+            accel.append((s0 * a[i0], s1 * a[i1], s2 * a[i2]))
+            if not all(map(isfinite, v)):
+                c["gyro_nonfinite"] += not all(map(isfinite, g))
+                c["accel_nonfinite"] += not all(map(isfinite, a))
+        c["samples"] += n
+        return ImuBatch(ts, gyro, accel)
 
 
 class MavlinkImuSource(ImuSource):

@@ -152,3 +152,28 @@ def test_run_fast_path_of_a_udp_source_equals_the_general_decoder(seed, monkeypa
         np.testing.assert_array_equal(np.concatenate([getattr(b, name) for b in fast]),
                                       np.concatenate([getattr(b, name) for b in slow]))
     assert sum(len(b) for b in fast) > 400
+
+
+def test_a_small_batch_in_plain_floats_equals_the_array_conversion(monkeypatch):
+    """take_batch of up to SMALL_BATCH_ROWS rows (plain floats) against the numpy conversion
+    of the same rows: the same bits, NaN/inf counted per sensor the same way."""
+    from rocketalign.gateway.mavlink import source
+
+    rng = random.Random(9)
+    packer = Packer(1, 1)
+    for n in range(1, source.SMALL_BATCH_ROWS + 1):
+        for _ in range(20):
+            frames = [_frame(packer, rng.randrange(2 ** 40), rng) for _ in range(n)]
+            got = []
+            for limit in (source.SMALL_BATCH_ROWS, 0):
+                monkeypatch.setattr(source, "SMALL_BATCH_ROWS", limit)
+                imu = HighresImuDecoder(GatewaySettings())
+                for f in frames:
+                    imu.add_frame(f, 0, f[1])
+                got.append((imu.take_batch(), dict(imu.counters)))
+            (small, c_small), (arrays, c_arrays) = got
+            assert c_small == c_arrays and c_small["samples"] == n
+            for name in ("t", "gyro", "accel"):
+                a, b = getattr(small, name), getattr(arrays, name)
+                assert a.dtype == b.dtype == np.float64 and a.shape == b.shape
+                assert a.tobytes() == b.tobytes()  # (bit for bit: NaN payloads and -0.0 too)
