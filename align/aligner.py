@@ -68,6 +68,15 @@ COUNTER_NAMES = (
 )
 
 
+def _clean_rows(ts, gyro, max_gap_s: float, max_rate_rad_s: float) -> bool:
+    """Every step of the times ``ts`` (the newest kept stamp first) positive and within
+    ``max_gap_s``, every rate within full scale (a NaN or inf fails these comparisons)."""
+    for a, b in zip(ts, ts[1:]):
+        if not 0.0 < b - a <= max_gap_s:
+            return False
+    return all(abs(w) <= max_rate_rad_s for row in gyro for w in row)
+
+
 class Aligner:
     """Streaming swaying-base alignment. ``push`` samples, read ``solution()`` at any time."""
 
@@ -585,7 +594,11 @@ class Aligner:
         True: carry no further). A clean block (every step positive and within max_gap_s,
         every rate within full scale; a NaN or inf fails these comparisons) is used whole."""
         cfg = self.config
-        if math.isfinite(last) and 0.0 < float(t[0]) - last <= cfg.max_gap_s:
+        if t.size <= 8:  # (a listen window's rows, at every output: the same test in plain floats)
+            tl = t.tolist()
+            if _clean_rows([last] + tl, g.tolist(), cfg.max_gap_s, cfg.max_rate_rad_s):
+                return t, g, False
+        elif math.isfinite(last) and 0.0 < float(t[0]) - last <= cfg.max_gap_s:
             step = t[1:] - t[:-1]
             if (not step.size or (step.min() > 0.0 and step.max() <= cfg.max_gap_s)) and np.abs(g).max() <= cfg.max_rate_rad_s:
                 return t, g, False
