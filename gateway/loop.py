@@ -38,7 +38,6 @@ SERVICE_RIDE_S = 0.02
 PUSH_MAX_AGE_S = 0.02
 INPUT_POLL_S = 0.02  # between listen windows; with the attitude at >= 50 Hz the windows do all the reading
 EDGE_POLL_MARGIN_S = 0.002  # an epoch edge's sample is read this long after it is due (transport jitter)
-PRE_READ_S = 0.0025  # the backlog is read (and pushed, an edge's work done) this long before a listen window
 EDGE_WORK_S = 0.002  # an epoch edge's work, as the output schedule keeps clear of it (~1 ms measured)
 PHASE_SHIFT_MIN_S = 10.0  # the attitude's phase moves off the edges at most this often
 SEVERITY = {"EMERGENCY": 0, "ALERT": 1, "CRITICAL": 2, "ERROR": 3, "WARNING": 4, "NOTICE": 5, "INFO": 6, "DEBUG": 7}
@@ -400,11 +399,12 @@ class Gateway:
         return [(fds[fd], selectors.EVENT_READ) for fd in ready]
 
     def _next_poll(self, now: float) -> float:
-        """When the IMU sockets are read next outside the listen windows: PRE_READ_S before the
-        next window (so the window holds one or two datagrams, not the period's backlog, and the
-        sample that triggers the output is not kept waiting behind it), and when the sample of
-        the next epoch edge will have arrived (the sensor clock as it ran at the last push), so
-        the edge's work is done between outputs; INPUT_POLL_S after now at the latest."""
+        """When the IMU sockets are read next outside the listen windows: when the next window
+        opens (the period's backlog is read and pushed in the wake-up that opens it: one wake-up,
+        not a read of its own before it, which measured ~15 % of the loop's CPU at 1 kHz; the
+        window then holds what arrives in it), and when the sample of the next epoch edge will
+        have arrived (the sensor clock as it ran at the last push), so the edge's work is done
+        between outputs; INPUT_POLL_S after now at the latest."""
         nxt = now + INPUT_POLL_S
         sched = self.schedule
         edge_t = self.aligner.next_edge_time()
@@ -418,15 +418,15 @@ class Gateway:
             # clock that drifts against ours brings them together again only slowly)
             due = sched.attitude_due()
             if (due is not None and edge_poll > now and now - self._last_shift >= PHASE_SHIFT_MIN_S
-                    and due - PRE_READ_S - EDGE_WORK_S <= edge_poll <= due + EDGE_WORK_S
+                    and sched.listen_at() - EDGE_WORK_S <= edge_poll <= due + EDGE_WORK_S
                     and sched.shift_attitude_phase(self.aligner.dt_epoch, now)):
                 self.phase_shifts += 1
                 self._last_shift = now
             if edge_poll > now:  # (a sample already due is read by the rules below: never a busy wait)
                 nxt = min(nxt, edge_poll)
         listen_at = sched.listen_at()
-        if listen_at - PRE_READ_S > now:  # the backlog read before the listen window, not in it
-            nxt = min(nxt, listen_at - PRE_READ_S)
+        if listen_at > now:
+            nxt = min(nxt, listen_at)
         return nxt
 
     def run(self, duration_s: Optional[float] = None) -> None:
