@@ -68,6 +68,11 @@ COUNTER_NAMES = (
 )
 
 
+# a block of up to this many rows (an output period's at 1 kHz) is checked for the carry in plain
+# floats: numpy's per-call cost, paid cold at every output, is more than the comparisons
+SMALL_BLOCK_ROWS = 24
+
+
 def _clean_rows(ts, gyro, max_gap_s: float, max_rate_rad_s: float) -> bool:
     """Every step of the times ``ts`` (the newest kept stamp first) positive and within
     ``max_gap_s``, every rate within full scale (a NaN or inf fails these comparisons)."""
@@ -594,7 +599,7 @@ class Aligner:
         True: carry no further). A clean block (every step positive and within max_gap_s,
         every rate within full scale; a NaN or inf fails these comparisons) is used whole."""
         cfg = self.config
-        if t.size <= 8:  # (a listen window's rows, at every output: the same test in plain floats)
+        if t.size <= SMALL_BLOCK_ROWS:  # (an output period's rows: the same test in plain floats)
             tl = t.tolist()
             if _clean_rows([last] + tl, g.tolist(), cfg.max_gap_s, cfg.max_rate_rad_s):
                 return t, g, False

@@ -65,10 +65,11 @@ assert HIGHRES_IMU_ROW.fields["gyro"][1] == _ACC_OFF + 12  # acc then gyro, six 
 # columns of the six (acc xyz, gyro xyz, FRD) that give gyro xyz then accel xyz in RFU
 _GA_INDEX = np.array([3 + i for i in FRD_TO_RFU_INDEX] + list(FRD_TO_RFU_INDEX))
 _GA_SIGN = np.array(FRD_TO_RFU_SIGN * 2)
-# Up to this many rows a batch is converted in plain floats (the one or two samples of a listen
-# window, at every output): numpy's per-call cost, paid cold there, is many times the work.
+# Up to this many rows a batch is converted in plain floats (a listen window's one or two
+# samples at every output, a 50 Hz period's backlog at 1 kHz): numpy's per-call cost, paid cold
+# there, is more than the work (20 rows cold: 140-146 us against 177-183 measured).
 # The same conversions (float32 -> float64 is exact, the signs are +-1), so the same bits.
-SMALL_BATCH_ROWS = 8
+SMALL_BATCH_ROWS = 24
 _T_ACC_GYRO = struct.Struct("<Q6f")  # time_usec, acc xyz, gyro xyz: the start of the payload
 assert _T_OFF == 0 and _ACC_OFF == 8
 

@@ -325,3 +325,36 @@ def test_the_float_carry_equals_the_array_formulas_in_every_phase(run):
                 assert ang(got.ib0_c_b_n, c_i_n @ est.c_ib0_fit @ c_b_ib0) < 1e-14
             assert got.time_s == est.t0 + est.t_rel_s + dt
     assert {"coarse", "fine", "aligned"} <= phases, phases
+
+
+def test_the_carry_row_check_in_floats_equals_the_array_check(monkeypatch):
+    """_peek_rows on blocks of up to SMALL_BLOCK_ROWS rows (plain floats) and with the array
+    test: the same rows kept, the same stop at a gap, on clean and hostile blocks."""
+    from rocketalign.align import aligner as am
+
+    al = Aligner(cfg_short())
+    cfg = al.config
+    rng = np.random.default_rng(4)
+    kinds, small_rows = 0, am.SMALL_BLOCK_ROWS
+    for trial in range(400):
+        n = int(rng.integers(1, small_rows + 1))
+        t = 100.0 + np.cumsum(np.full(n, 0.001))
+        g = rng.normal(0.0, 0.01, (n, 3))
+        last = float(rng.choice([t[0] - 0.001, -math.inf, t[0] + 0.01, t[0] - 2 * cfg.max_gap_s]))
+        r = rng.random()
+        if r < 0.15:
+            g[rng.integers(n), rng.integers(3)] = rng.choice([np.nan, np.inf])
+        elif r < 0.3:
+            t[rng.integers(n)] = rng.choice([np.nan, t[0] - 1.0])
+        elif r < 0.4:
+            g[rng.integers(n), rng.integers(3)] = 2.0 * cfg.max_rate_rad_s
+        elif r < 0.5 and n > 1:
+            t[rng.integers(1, n):] += 2.0 * cfg.max_gap_s
+        got = []
+        for small in (small_rows, 0):
+            monkeypatch.setattr(am, "SMALL_BLOCK_ROWS", small)
+            got.append(al._peek_rows(t.copy(), g.copy(), last))
+        (t1, g1, s1), (t2, g2, s2) = got
+        assert s1 == s2 and t1.tobytes() == t2.tobytes() and g1.tobytes() == g2.tobytes()
+        kinds += s1
+    assert kinds > 10  # (some blocks stopped at a gap)
