@@ -310,11 +310,13 @@ class StreamDecoders:
         dec = self._decoders.get(None)
         if dec is None or dec.fast_imu is None or dec.mav.buf_index < len(dec.mav.buf):
             return i
-        fast, n, start = dec._fast, len(chunks), i
+        fast, n, start, min_len = dec._fast, len(chunks), i, HEADER_LEN_V2 + 2
         while i < n:
             s, data = chunks[i]
-            if s != sid or len(data) != HEADER_LEN_V2 + 2 + data[1] or fast(data) != len(data):
-                break  # (_fast takes a whole frame or nothing: a datagram of one frame is all or none)
+            size = len(data)
+            # (a datagram of exactly one frame: _fast takes a whole frame or nothing, so all or none)
+            if s != sid or size <= min_len or size != min_len + data[1] or fast(data) != size:
+                break
             i += 1
         if i > start:
             dec._resync = False

@@ -144,6 +144,9 @@ def _source_run(datagrams, plain: bool, monkeypatch):
 @pytest.mark.parametrize("seed", [1, 2])
 def test_run_fast_path_of_a_udp_source_equals_the_general_decoder(seed, monkeypatch):
     dgs = _datagrams(seed)
+    # datagrams too short for a header, from the IMU's own peer, behind plain ones
+    for k, tiny in ((50, b""), (51, b"\xfd"), (120, b"\xfd\x3f"), (200, bytes(11)), (201, b"\x00")):
+        dgs.insert(k, tiny)
     fast, c_fast = _source_run(dgs, True, monkeypatch)
     slow, c_slow = _source_run(dgs, False, monkeypatch)
     assert c_fast == c_slow
