@@ -32,6 +32,7 @@ class SourceState:
     window: int = 0
     rate_hz: float = 0.0
     lost: bool = False
+    read_errors: int = 0  # reads that raised (a bug of ours, never expected): counted, said, survived
     recent: collections.deque = field(default_factory=collections.deque)  # (mono, batch) while standby
 
     def age_s(self, now: float) -> float:
@@ -118,11 +119,16 @@ class Inputs:
         that buffers (:meth:`ImuSource.poll`) keeps its samples until :meth:`take` (or a full
         PUSH_MAX_SAMPLES) collects them: a datagram costs a read and a decode, not a batch."""
         src = self.sources[i]
-        n = src.poll()
-        self._source_events(i, src)
-        if n < 0:
-            batches = src.read(0.0)
-            return self.on_batches(i, batches) if batches else False
+        try:
+            n = src.poll()
+            self._source_events(i, src)
+            if n < 0:
+                batches = src.read(0.0)
+                return self.on_batches(i, batches) if batches else False
+        except Exception as e:  # input must never stop the gateway: what that read held is lost (the core sees a gap)
+            self.states[i].read_errors += 1
+            self.report("ERROR", f"IMU {i}: internal error reading input: {type(e).__name__}: {e}", True)
+            return False
         prev, self._buffered[i] = self._buffered.get(i, 0), n
         if n <= prev:
             return False

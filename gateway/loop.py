@@ -446,7 +446,8 @@ class Gateway:
         sol = self.aligner.solution()
         return json_safe({
             "solution": sol.to_dict(),
-            "sources": [{"spec": s.spec, **s.counters()} for s in self.inputs.sources],
+            "sources": [{"spec": s.spec, **s.counters(), "read_errors": st.read_errors}
+                        for s, st in zip(self.inputs.sources, self.inputs.states)],
             "gcs": self.gcs.summary(),
             "vehicle": {**self.vehicle.counters, **self.param_counters},
             "statustext": {"sent": self.vehicle.texts.sent, "suppressed": self.vehicle.texts.suppressed},

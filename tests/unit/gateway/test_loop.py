@@ -259,3 +259,47 @@ def test_imu_datagrams_the_kernel_drops_are_counted_and_said_to_the_ground_stati
     finally:
         s.close()
         gw.close()
+
+
+def test_a_source_read_that_raises_is_counted_said_and_survived(tmp_path):
+    """A bug of ours in an input's read (here: the decoder raises on the third read) must not
+    stop the gateway: counted per source, said to the ground station, and the next reads go on
+    into the alignment."""
+    from rocketalign.tools.sim_imu.mavlink import MavlinkImuStreamer
+
+    class Null:
+        def send(self, data):
+            pass
+
+    gw = Gateway(Config(), ["udpin:127.0.0.1:0"], ["udpin:127.0.0.1:0"])
+    texts = []
+    gw._send_text = lambda sev, text: texts.append(text)
+    src = gw.inputs.sources[0]
+    real, calls = src._read_chunks, []
+
+    def flaky():
+        calls.append(1)
+        if len(calls) == 3:
+            raise IndexError("index out of range")
+        return real()
+
+    src._read_chunks = flaky
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        port = int(gw.addresses()["imu"][0].rsplit(":", 1)[1])
+        enc = MavlinkImuStreamer(Null())
+        for k in range(400):
+            s.sendto(enc.encode(k * 0.001, [0.0, 0.0, 0.0], [0.0, 0.0, -9.8]), ("127.0.0.1", port))
+            if k % 20 == 19:
+                gw.step(0.0)
+                time.sleep(0.002)
+        for _ in range(20):
+            gw.step(0.005)
+        out = gw.summary()["sources"][0]
+    finally:
+        s.close()
+        gw.close()
+    assert len(calls) > 3 and out["read_errors"] == 1
+    assert any("internal error reading input: IndexError" in t for t in texts)
+    # what the failed read held is lost; everything the source took went into the alignment
+    assert gw.aligner.counters["samples_in"] == out["samples"] > 200
