@@ -568,6 +568,25 @@ class Aligner:
         box, n = self._inbox, self._inbox_n
         if not box or self.t0 is None:
             return self.solution(latest=True)
+        last, rot = self._peek_inbox()
+        k_done = self.ib0.k if self._nav is None else self._nav_k
+        if last >= self.t0 + (k_done + 1) * self.dt_epoch:  # (_integrate's own rule)
+            return self.solution(latest=True)  # an epoch edge waits: process it (see above)
+        sol = self._carried(rot)
+        sol.counters["samples_in"] -= n  # (the counters, like the estimates, as processed so far)
+        return sol
+
+    def peek(self) -> None:
+        """Check the waiting rows and carry the rotation over them now, as :meth:`solution_now`
+        does first: a later solution_now then adds only the rows pushed after this call. No
+        epoch work, no effect on any result; for a caller with time before an output (the
+        gateway, as a listen window opens) to take that work off the output's latency."""
+        if self._inbox and self.t0 is not None:
+            self._peek_inbox()
+
+    def _peek_inbox(self):
+        """(newest stamp kept, rotation carried over the kept waiting rows)."""
+        box = self._inbox
         # The inbox only grows until the next flush (which drops _peek): the checks and the
         # carry's sums run over the entries pushed since the last call only. _peek is
         # (rotation over the processed samples it extends, entries checked, newest stamp
@@ -586,12 +605,7 @@ class Aligner:
                 rot = rot.copy().extend(t, g)
                 last = float(t[-1])
         self._peek = (base, len(box), last, stopped, rot)
-        k_done = self.ib0.k if self._nav is None else self._nav_k
-        if last >= self.t0 + (k_done + 1) * self.dt_epoch:  # (_integrate's own rule)
-            return self.solution(latest=True)  # an epoch edge waits: process it (see above)
-        sol = self._carried(rot)
-        sol.counters["samples_in"] -= n  # (the counters, like the estimates, as processed so far)
-        return sol
+        return last, rot
 
     def _peek_rows(self, t, g, last):
         """The rows of a waiting block the carry may use, after the newest stamp ``last``:

@@ -381,6 +381,11 @@ class Gateway:
         al = self.aligner
         if (self._core_waiting and al.edge_waiting()) or al.events_waiting:
             self.flush_input()  # (and the core's events: phase changes, faults, said at once)
+        if polled and self._core_waiting:
+            try:  # the carry's row checks and rotation over the backlog now, off the next output's latency
+                al.peek()
+            except Exception as e:
+                self._core_failed(e)
         if now >= self._next_service:
             self._service(now)
 

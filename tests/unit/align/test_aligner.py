@@ -358,3 +358,27 @@ def test_the_carry_row_check_in_floats_equals_the_array_check(monkeypatch):
         assert s1 == s2 and t1.tobytes() == t2.tobytes() and g1.tobytes() == g2.tobytes()
         kinds += s1
     assert kinds > 10  # (some blocks stopped at a gap)
+
+
+def test_peek_changes_no_result(run):
+    """peek() between pushes (the gateway's, as a listen window opens) leaves every later
+    solution_now and the alignment exactly as without it."""
+    imu, ch = run
+    n0 = int(40.0 * SC.rate_hz)
+    a, b = Aligner(cfg_short()), Aligner(cfg_short())
+    for al in (a, b):
+        al.push(ImuBatch(ch.t[:n0], ch.gyro[:n0], ch.accel[:n0]))
+        al.flush()
+    for k in range(n0, n0 + 2000, 20):
+        blk = ImuBatch(ch.t[k:k + 20], ch.gyro[k:k + 20], ch.accel[k:k + 20])
+        for al in (a, b):
+            al.push(blk)
+        b.peek()
+        sa, sb = a.solution_now(), b.solution_now()
+        assert sa.time_s == sb.time_s and sa.c_b_n.tobytes() == sb.c_b_n.tobytes()
+        if k % 100 == 0:
+            a.flush()
+            b.flush()
+    a.flush()
+    b.flush()
+    assert a.counters == b.counters and a.solution().c_b_n.tobytes() == b.solution().c_b_n.tobytes()
