@@ -125,7 +125,7 @@ class Inputs:
             if n < 0:
                 batches = src.read(0.0)
                 return self.on_batches(i, batches) if batches else False
-        except Exception as e:  # input must never stop the gateway: what that read held is lost (the core sees a gap)
+        except Exception as e:  # input must never stop the gateway (what the read had not decoded is lost: a gap)
             self.states[i].read_errors += 1
             self.report("ERROR", f"IMU {i}: internal error reading input: {type(e).__name__}: {e}", True)
             return False
