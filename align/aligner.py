@@ -146,8 +146,11 @@ class Aligner:
 
     def flush(self):
         """Process the samples waiting in the inbox now (readers do it anyway; a gateway calls
-        this ahead of a latency-critical output so that only the newest sample is left)."""
+        this ahead of a latency-critical output so that only the newest sample is left), and
+        the estimates of the edge reached (:meth:`edge_estimate`, cached): otherwise the first
+        output after each edge would compute them (~0.3 ms, one output in five at 50 Hz)."""
         self._flush()
+        self.edge_estimate()
 
     def edge_waiting(self) -> bool:
         """True when the samples waiting in the inbox reach the next epoch edge: processing

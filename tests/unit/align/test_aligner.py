@@ -382,3 +382,27 @@ def test_peek_changes_no_result(run):
     a.flush()
     b.flush()
     assert a.counters == b.counters and a.solution().c_b_n.tobytes() == b.solution().c_b_n.tobytes()
+
+
+def test_flush_leaves_the_edge_estimate_to_no_output(run, monkeypatch):
+    """flush() (the gateway's, at each epoch edge, between outputs) computes the edge's
+    estimates too, so no output after it does: every solution_now until the next edge only
+    carries. Checked in the coarse and fine phases."""
+    imu, ch = run
+    al = Aligner(cfg_short())
+    made = []
+    real = Aligner._make_edge_estimate
+    monkeypatch.setattr(Aligner, "_make_edge_estimate", lambda self: made.append(self.ib0.k) or real(self))
+    phases = set()
+    per = max(1, int(SC.rate_hz / 50))  # (a 50 Hz output's rows: most pushes reach no edge)
+    for k in range(0, int(160.0 * SC.rate_hz), per):
+        al.push(ImuBatch(ch.t[k:k + per], ch.gyro[k:k + per], ch.accel[k:k + per]))
+        if al.edge_waiting():
+            al.flush()
+            continue
+        before = len(made)
+        sol = al.solution_now()
+        phases.add(sol.phase)
+        if sol.phase in ("coarse", "fine"):
+            assert len(made) == before, f"an output computed the edge estimate ({sol.phase})"
+    assert {"coarse", "fine"} <= phases
