@@ -62,6 +62,9 @@ def add_arguments(p):
     p.add_argument("--repeat", type=number(1.0, 20.0), default=1, metavar="N",
                    help="gateway runs per rate; the run of median CPU is reported, with every run's figures "
                         "(a shared VM varies by 20 %% from run to run)")
+    p.add_argument("--profile-loop", action="store_true",
+                   help="instead: the gateway's loop in this process at each rate for --duration s, each wake-up's "
+                        "CPU classed by what it did (read, push, out, edge), and the core's and the outputs' share")
     p.add_argument("--json", metavar="OUT.json", help="write the figures as JSON")
 
 
@@ -415,6 +418,15 @@ def bench_python_floor(rate_hz: float, duration_s: float, out_hz: float = 50.0, 
 def run_bench(args) -> dict:
     rates = [float(x) for x in args.rates.split(",") if x]
     out = {"machine": {"cpus": os.cpu_count(), "load_avg_start": os.getloadavg()}, "gateway": [], "ok": True}
+    if getattr(args, "profile_loop", False):
+        from .loop_profile import format_profile, profile_loop
+
+        for r in rates:
+            print(f"loop profile: HIGHRES_IMU at {r:g} Hz, {WARMUP_S:g} s of warm-up then {args.duration:g} s ...", flush=True)
+            out.setdefault("loop_profile", []).append(res := profile_loop(r, args.duration))
+            print(format_profile(res), flush=True)
+        out["machine"]["load_avg_end"] = os.getloadavg()
+        return out
     if args.soak:
         with tempfile.TemporaryDirectory(prefix="rocketalign-soak-") as tmp:
             # the alignment completes half-way (sensor time from the first sample)

@@ -1,6 +1,8 @@
 """The benchmarks' machine figures run and say what they measured (their values are machine
 facts, reported by `rocketalign bench-mavlink`, not asserted here)."""
 
+import pytest
+
 from rocketalign.tools.bench.machine import cold_episode_probe, format_probe
 from rocketalign.tools.bench.mavlink import bench_python_floor
 
@@ -18,3 +20,23 @@ def test_batched_python_floor_reads_every_datagram_and_sends_one_in_n_on():
     assert 40 <= f["sent_on"] <= 60, f
     # (CPU is read from /proc in clock ticks: 10 ms, about what this short run costs)
     assert f["cpu_us_per_message"] >= 0 and f["latency_ms_p50"] is not None
+
+
+def test_loop_profile_classes_every_wake_up_and_accounts_for_the_loop():
+    """The loop profile (bench-mavlink --profile-loop) on a short 500 Hz run: the attitude's
+    wake-ups are there at ~50/s, edges at the epoch rate, the pieces' CPU is within the loop's
+    and the loop's within the process's (figures are machine facts: not asserted)."""
+    from rocketalign.tools.bench.loop_profile import format_profile, profile_loop
+
+    p = profile_loop(500.0, 3.0, warmup_s=2.0)
+    wakes = p["wakes"]
+    out = sum(w["per_s"] for k, w in wakes.items() if "out" in k.split("+"))
+    edge = sum(w["per_s"] for k, w in wakes.items() if "edge" in k.split("+"))
+    assert 40.0 <= out <= 55.0, wakes
+    assert 5.0 <= edge <= 12.0, wakes  # (10 Hz epochs; the gateway flushes at each edge)
+    parts = p["parts_us_per_message"]
+    assert all(v >= 0.0 for v in parts.values()) and parts["core"] > 0.0 and parts["read"] > 0.0
+    assert sum(parts.values()) <= p["loop_us_per_message"] * 1.0001
+    assert p["loop_us_per_message"] <= p["process_cpu_us_per_message"] * 1.05
+    assert sum(w["us_per_message"] for w in wakes.values()) == pytest.approx(p["loop_us_per_message"])
+    assert "core" in format_profile(p) and "out+push+read" in format_profile(p)

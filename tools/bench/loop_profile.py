@@ -1,0 +1,157 @@
+"""Where the gateway's CPU goes, wake-up by wake-up (``rocketalign bench-mavlink --profile-loop``).
+
+The end-to-end benchmark (:mod:`.mavlink`) gives one figure per run, and on a shared machine
+the same code gives figures 20-30 % apart an hour apart: it cannot tell where the time goes nor
+separate two versions of one piece. This runs the gateway's loop in this process against the
+benchmark's own sender (the paper run as HIGHRES_IMU, one datagram per sample), lets the
+alignment reach its coarse phase, then records every wake-up's thread CPU, classed by what it
+did:
+
+* ``read``: IMU datagrams read and decoded;
+* ``push``: samples handed to the core (with the carry's checks when a listen window opens);
+* ``out``: an output sent (the attitude at 50 Hz, the other streams riding along);
+* ``edge``: an epoch edge's work (the core's filters, the edge's estimates);
+* ``svc``: housekeeping; ``gcs``: a ground station's datagram.
+
+and, across all wake-ups, the thread CPU spent inside the core's entry points (push, peek,
+flush, solution_now) and inside the output's building and sending. Each figure is divided by
+the samples sent in the window: µs per message, comparable with the benchmark's. The wrappers
+that record this cost ~1-2 µs per wrapped call, so the totals read a few per cent above the
+end-to-end figure's. No I/O but the loopback sockets of the run.
+"""
+
+from __future__ import annotations
+
+import collections
+import socket
+import time
+from typing import Optional
+
+import numpy as np
+
+CLASSES = ("edge", "out", "push", "read", "gcs", "svc")
+
+
+def _flagging(obj, name: str, flags: set, key: str) -> None:
+    f = getattr(obj, name)
+
+    def wrapped(*a, **k):
+        flags.add(key)
+        return f(*a, **k)
+
+    setattr(obj, name, wrapped)
+
+
+def _timing(obj, name: str, key: str, acc: dict, stack: list) -> None:
+    """Add the thread CPU of calls to ``obj.name`` into ``acc[key]``, exclusive of the wrapped
+    calls they make (those count under their own keys; a call nested in one of its own key
+    counts once)."""
+    f = getattr(obj, name)
+    clock = time.thread_time_ns
+
+    def wrapped(*a, **k):
+        if stack and stack[-1][0] == key:
+            return f(*a, **k)
+        frame = [key, 0]  # (key, time of the wrapped calls inside)
+        stack.append(frame)
+        c0 = clock()
+        try:
+            return f(*a, **k)
+        finally:
+            dt = clock() - c0
+            stack.pop()
+            acc[key] += dt - frame[1]
+            if stack:
+                stack[-1][1] += dt
+
+    setattr(obj, name, wrapped)
+
+
+def profile_loop(rate_hz: float, duration_s: float, warmup_s: Optional[float] = None) -> dict:
+    """Profile the gateway's loop for ``duration_s`` at ``rate_hz`` after ``warmup_s`` (default:
+    the end-to-end benchmark's, by when the attitude goes out)."""
+    from ...config import Config
+    from ...gateway.loop import Gateway
+    from ..cli.common import align_config_for
+    from .mavlink import WARMUP_S, _stream, make_frames
+
+    warmup_s = WARMUP_S if warmup_s is None else warmup_s
+
+    sc, _, frames, hb = make_frames(rate_hz, duration_s + warmup_s + 1.0)
+    cfg = Config()
+    cfg.align = align_config_for(sc.replace(duration_s=900.0))
+    gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    gcs.bind(("127.0.0.1", 0))
+    gw = Gateway(cfg, imu_specs=["udpin:127.0.0.1:0"], gcs_specs=[f"udpout:127.0.0.1:{gcs.getsockname()[1]}"])
+    sender = None
+    try:
+        port = int(gw.addresses()["imu"][0].rsplit(":", 1)[1])
+        flags: set = set()
+        al, vehicle = gw.aligner, gw.vehicle
+        for obj, name, key in ((gw.inputs, "read_source", "read"), (al, "push", "push"), (al, "peek", "push"),
+                               (gw, "broadcast", "out"), (al, "flush", "edge"), (gw, "_service", "svc"),
+                               (gw, "_read_gcs", "gcs")):
+            _flagging(obj, name, flags, key)
+        # thread CPU inside the pieces, each exclusive of the others inside it
+        parts, stack = dict.fromkeys(("core", "output", "read", "take", "wait"), 0), []
+        for obj, names, key in ((al, ("push", "peek", "flush", "solution_now"), "core"),
+                                (vehicle, ("stream",), "output"), (gw, ("broadcast",), "output"),
+                                (gw.inputs, ("read_source",), "read"), (gw.inputs, ("take",), "take"),
+                                (gw, ("_wait",), "wait")):
+            for name in names:
+                _timing(obj, name, key, parts, stack)
+        cost = collections.defaultdict(list)
+        step, clock = gw.step, time.thread_time_ns
+
+        def recorded_step(*a, **k):
+            flags.clear()
+            c0 = clock()
+            step(*a, **k)
+            cost["+".join(c for c in CLASSES if c in flags) or "idle"].append(clock() - c0)
+
+        sender, _, _ = _stream(("127.0.0.1", port), frames, hb, rate_hz)
+        gw.run(warmup_s)
+        parts.update(dict.fromkeys(parts, 0))
+        gw.step = recorded_step
+        c0, w0 = time.process_time(), time.monotonic()
+        gw.run(duration_s)
+        cpu, wall = time.process_time() - c0, time.monotonic() - w0
+        phase = gw.aligner.solution().phase
+    finally:
+        if sender is not None:
+            sender.join(duration_s + warmup_s + 5.0)
+            if sender.is_alive():
+                sender.terminate()
+        gw.close()
+        gcs.close()
+    n = max(int(round(wall * rate_hz)), 1)
+    us = lambda ns: ns / n / 1e3  # noqa: E731  (ns over the window -> µs per message)
+    wakes = {}
+    for key, v in sorted(cost.items(), key=lambda kv: -sum(kv[1])):
+        a = np.asarray(v, dtype=float)
+        wakes[key] = {"per_s": a.size / wall, "median_us": float(np.median(a)) / 1e3, "mean_us": float(a.mean()) / 1e3,
+                      "us_per_message": us(a.sum())}
+    return {
+        "rate_hz": rate_hz, "window_s": wall, "phase": phase,
+        "process_cpu_us_per_message": cpu / n * 1e6,
+        "wakes_per_s": sum(len(v) for v in cost.values()) / wall,
+        "loop_us_per_message": us(sum(sum(v) for v in cost.values())),
+        # (the core: push, peek, flush, solution_now; output: streams built, packed and sent;
+        # read: IMU sockets read and frames decoded; take: decoded rows into arrays; wait: the
+        # select() calls, their return from sleep included)
+        "parts_us_per_message": {k: us(v) for k, v in parts.items()},
+        "wakes": wakes,
+    }
+
+
+def format_profile(p: dict) -> str:
+    parts = p["parts_us_per_message"]
+    rest = p["loop_us_per_message"] - sum(parts.values())
+    lines = [f"loop profile at {p['rate_hz']:g} Hz over {p['window_s']:.0f} s ({p['phase']} phase): "
+             f"{p['process_cpu_us_per_message']:.1f} µs/message of process CPU, {p['wakes_per_s']:.0f} wake-ups/s",
+             f"  of the loop's {p['loop_us_per_message']:.1f} µs/message: "
+             + ", ".join(f"{k} {v:.1f}" for k, v in parts.items()) + f", the rest (scheduling, bookkeeping) {rest:.1f}"]
+    for key, w in p["wakes"].items():
+        lines.append(f"  {key:24s} {w['per_s']:7.1f}/s  median {w['median_us']:7.1f} µs  mean {w['mean_us']:7.1f} µs"
+                     f"  -> {w['us_per_message']:5.1f} µs/message")
+    return "\n".join(lines)
