@@ -15,7 +15,9 @@ did:
 
 and, across all wake-ups, the thread CPU spent inside the core's entry points (push, peek,
 flush, solution_now) and inside the output's building and sending. Each figure is divided by
-the samples sent in the window: µs per message, comparable with the benchmark's. The wrappers
+the samples sent in the window: µs per message, comparable with the benchmark's. And the
+gateway's own latency: from a sample leaving the sender to the attitude carried to it leaving
+the gateway (the end-to-end figure adds the listener's wake-up and parse). The wrappers
 that record this cost ~1-2 µs per wrapped call, so the totals read a few per cent above the
 end-to-end figure's. No I/O but the loopback sockets of the run.
 """
@@ -77,7 +79,7 @@ def profile_loop(rate_hz: float, duration_s: float, warmup_s: Optional[float] = 
 
     warmup_s = WARMUP_S if warmup_s is None else warmup_s
 
-    sc, _, frames, hb = make_frames(rate_hz, duration_s + warmup_s + 1.0)
+    sc, t_sample, frames, hb = make_frames(rate_hz, duration_s + warmup_s + 1.0)
     cfg = Config()
     cfg.align = align_config_for(sc.replace(duration_s=900.0))
     gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -100,18 +102,37 @@ def profile_loop(rate_hz: float, duration_s: float, warmup_s: Optional[float] = 
                                 (gw, ("_wait",), "wait")):
             for name in names:
                 _timing(obj, name, key, parts, stack)
+        # the gateway's own latency: from the sample leaving the sender to the first datagram of
+        # the output carried to it leaving the gateway (one clock: the sender is forked)
+        sent_at, last_out, latency = [], [None], []
+        send_all, pc = gw._send_all, time.perf_counter
+
+        def timed_send_all(data):
+            if not sent_at:
+                sent_at.append((pc(), gw._sol))
+            return send_all(data)
+
+        gw._send_all = timed_send_all
         cost = collections.defaultdict(list)
         step, clock = gw.step, time.thread_time_ns
 
         def recorded_step(*a, **k):
             flags.clear()
+            sent_at.clear()
             c0 = clock()
             step(*a, **k)
             cost["+".join(c for c in CLASSES if c in flags) or "idle"].append(clock() - c0)
+            if "out" in flags and sent_at and sent_at[0][1] is not None and sent_at[0][1].time_s != last_out[0]:
+                at, sol = sent_at[0]
+                last_out[0] = sol.time_s
+                j = int(np.searchsorted(t_sample, sol.time_s - 1e-6))
+                if j < t_sample.size and abs(t_sample[j] - sol.time_s) < 1e-6 and np.isfinite(send_times[j]):
+                    latency.append(at - send_times[j])
 
-        sender, _, _ = _stream(("127.0.0.1", port), frames, hb, rate_hz)
+        sender, send_times, _ = _stream(("127.0.0.1", port), frames, hb, rate_hz)
         gw.run(warmup_s)
         parts.update(dict.fromkeys(parts, 0))
+        latency.clear()
         gw.step = recorded_step
         c0, w0 = time.process_time(), time.monotonic()
         gw.run(duration_s)
@@ -141,6 +162,9 @@ def profile_loop(rate_hz: float, duration_s: float, warmup_s: Optional[float] = 
         # select() calls, their return from sleep included)
         "parts_us_per_message": {k: us(v) for k, v in parts.items()},
         "wakes": wakes,
+        "outputs_timed": len(latency),
+        "latency_in_gateway_ms": {f"p{q:g}": float(np.percentile(latency, q)) * 1e3 if latency else None
+                                  for q in (50, 90, 99)},
     }
 
 
@@ -151,6 +175,10 @@ def format_profile(p: dict) -> str:
              f"{p['process_cpu_us_per_message']:.1f} µs/message of process CPU, {p['wakes_per_s']:.0f} wake-ups/s",
              f"  of the loop's {p['loop_us_per_message']:.1f} µs/message: "
              + ", ".join(f"{k} {v:.1f}" for k, v in parts.items()) + f", the rest (scheduling, bookkeeping) {rest:.1f}"]
+    lat = p["latency_in_gateway_ms"]
+    if lat["p50"] is not None:
+        lines.append(f"  sample leaving the sender to its attitude leaving the gateway ({p['outputs_timed']} outputs): "
+                     + ", ".join(f"{k} {v:.2f} ms" for k, v in lat.items()))
     for key, w in p["wakes"].items():
         lines.append(f"  {key:24s} {w['per_s']:7.1f}/s  median {w['median_us']:7.1f} µs  mean {w['mean_us']:7.1f} µs"
                      f"  -> {w['us_per_message']:5.1f} µs/message")

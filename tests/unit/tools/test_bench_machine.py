@@ -39,4 +39,9 @@ def test_loop_profile_classes_every_wake_up_and_accounts_for_the_loop():
     assert sum(parts.values()) <= p["loop_us_per_message"] * 1.0001
     assert p["loop_us_per_message"] <= p["process_cpu_us_per_message"] * 1.05
     assert sum(w["us_per_message"] for w in wakes.values()) == pytest.approx(p["loop_us_per_message"])
-    assert "core" in format_profile(p) and "out+push+read" in format_profile(p)
+    # the gateway's own latency, sample to attitude, timed on most outputs of the window
+    assert p["outputs_timed"] >= 0.8 * out * p["window_s"], p["outputs_timed"]
+    lat = p["latency_in_gateway_ms"]
+    assert 0.0 < lat["p50"] <= lat["p90"] <= lat["p99"] < 1000.0 / 500.0 + 50.0, lat
+    text = format_profile(p)
+    assert "core" in text and "out+push+read" in text and "leaving the gateway" in text
