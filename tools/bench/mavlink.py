@@ -63,8 +63,9 @@ def add_arguments(p):
                    help="gateway runs per rate; the run of median CPU is reported, with every run's figures "
                         "(a shared VM varies by 20 %% from run to run)")
     p.add_argument("--profile-loop", action="store_true",
-                   help="instead: the gateway's loop in this process at each rate for --duration s, each wake-up's "
-                        "CPU classed by what it did (read, push, out, edge), and the core's and the outputs' share")
+                   help="instead: the gateway's loop in this process at each rate for --duration s: each wake-up's "
+                        "CPU classed by what it did (read, push, out, edge), the CPU in the core, the outputs, the "
+                        "reads, the batch take and the wait, and the gateway's own latency")
     p.add_argument("--json", metavar="OUT.json", help="write the figures as JSON")
 
 
