@@ -17,8 +17,9 @@ against hostile input:
 
 An IMU link may pass ``fast_imu``: plain HIGHRES_IMU frames (MAVLink 2, no incompatibility
 flags, so unsigned, on a link that does not require signing; a known payload length; the right
-CRC) at the start of the bytes are then checked and handed over as raw bytes, without building
-a pymavlink message: at kHz rates the message objects cost more than the rest of the path.
+CRC) at the start of the bytes are then checked and decoded in C (``_highres_imu.c``) straight
+into the IMU's rows, without building a pymavlink message: at kHz rates the message objects,
+and the Python per frame, cost more than the rest of the path.
 Everything else (a bad CRC, a truncated or signed frame, other messages, the bytes after the
 first one that is not plain) goes through the general parser above, so every rule for hostile
 input is written once.
@@ -85,39 +86,16 @@ class FrameDecoder:
         self._unknown_cls = self.ml.MAVLink_unknown
         self._reset_len = self.ml.HEADER_LEN_V1 + 2
         self._budget = 0
-        # fast_imu(data, offset, payload_len): a plain HIGHRES_IMU frame at data[offset:]
+        # fast_imu: the HIGHRES_IMU rows in C (_highres_imu.HighresImuRows) that check and take
+        # the plain frames at the start of the bytes
         self.fast_imu = fast_imu
-        hri = self.ml.MAVLink_highres_imu_message
-        self._hri_id = hri.id
-        self._hri_len = hri.unpacker.size
-        self._hri_extra = bytes([hri.crc_extra])
 
     def _fast(self, data) -> int:
         """Check and hand over the plain HIGHRES_IMU frames at the start of ``data``; returns the
         offset of the first byte that is not one (the general parser takes it from there)."""
         if self.policy.required:
             return 0  # unsigned frames are rejected there, with their counts
-        n, o = len(data), 0
-        c, tap, hand = self.counters, self.tap, self.fast_imu
-        want_id, max_len, extra, crc = self._hri_id, self._hri_len, self._hri_extra, _mcrf4xx
-        view = memoryview(data)
-        while n - o > HEADER_LEN_V2 + 2:
-            # magic, len, incompat, compat, seq, sys, comp, id (3 bytes, little endian)
-            if data[o] != MAGIC_V2 or data[o + 2] or data[o + 7] != want_id or data[o + 8] or data[o + 9]:
-                break
-            length = data[o + 1]
-            end = o + HEADER_LEN_V2 + length + 2
-            if length > max_len or end > n:
-                break
-            if crc(extra, crc(view[o + 1:end - 2], 0xFFFF)) != data[end - 2] | (data[end - 1] << 8):
-                break  # the general parser counts it and rescans behind it
-            c["frames"] += 1
-            c["accepted"] += 1
-            if tap is not None:
-                tap(data[o:end])
-            hand(data, o, length)
-            o = end
-        return o
+        return self.fast_imu.scan(data, 0, self.counters, self.tap)
 
     def _rewind(self, frame: bytes) -> None:
         """Continue parsing at the byte after the bad frame's start marker."""
@@ -310,18 +288,13 @@ class StreamDecoders:
         dec = self._decoders.get(None)
         if dec is None or dec.fast_imu is None or dec.mav.buf_index < len(dec.mav.buf):
             return i
-        fast, n, start, min_len = dec._fast, len(chunks), i, HEADER_LEN_V2 + 2
-        while i < n:
-            s, data = chunks[i]
-            size = len(data)
-            # (a datagram of exactly one frame: _fast takes a whole frame or nothing, so all or none)
-            if s != sid or size <= min_len or size != min_len + data[1] or fast(data) != size:
-                break
-            i += 1
-        if i > start:
+        if self.policy.required:
+            return i  # unsigned frames are rejected by the general parser, with their counts
+        end = dec.fast_imu.scan_datagrams(chunks, i, sid, self.counters, dec.tap)
+        if end > i:
             dec._resync = False
             link.admit(sid)
-        return i
+        return end
 
     def read(self, link) -> list:
         """Everything the link has now, decoded; streams that sent a valid frame admitted."""

@@ -22,8 +22,6 @@ transport. All samples decoded from one ``read`` go out as one batch.
 
 from __future__ import annotations
 
-import math
-import struct
 import time
 from typing import Optional
 
@@ -32,12 +30,12 @@ import numpy as np
 from ...align.aligner import ImuBatch
 from ...align.frames import FRD_TO_RFU_INDEX, FRD_TO_RFU_SIGN
 from . import dialect
+from ._highres_imu import HighresImuRows
 from ..imu_source import ImuSource, source_event
 from .codec import LinkPolicy, Packer, StreamDecoders, new_counters
 from .link import open_link
 from ..settings import GatewaySettings
 
-FIELDS_GYRO_ACCEL = 0x3F  # HIGHRES_IMU_UPDATED_XACC .. _ZGYRO
 # Chunks from streams (peers, connections) other than the one the locked IMU's samples come
 # from are decoded at most at this rate (bursts up to OTHER_BURST); the rest is dropped
 # undecoded and counted (over_budget): a flood at the IMU port costs a read per datagram, not
@@ -54,32 +52,14 @@ def gateway_settings(settings) -> GatewaySettings:
     return getattr(settings, "gateway", settings)
 
 
-#: HIGHRES_IMU's payload as it is on the wire (little endian, fields in wire order)
-HIGHRES_IMU_ROW = np.dtype({"names": ["time_usec", "acc", "gyro", "fields_updated", "id"],
-                            "formats": ["<u8", ("<f4", 3), ("<f4", 3), "<u2", "u1"],
-                            "offsets": [0, 8, 20, 60, 62], "itemsize": 63})
-_PAYLOAD = 10  # MAVLink 2 header length: the payload starts here
-_T_OFF = HIGHRES_IMU_ROW.fields["time_usec"][1]
-_ACC_OFF = HIGHRES_IMU_ROW.fields["acc"][1]
-assert HIGHRES_IMU_ROW.fields["gyro"][1] == _ACC_OFF + 12  # acc then gyro, six float32 in a row
-# columns of the six (acc xyz, gyro xyz, FRD) that give gyro xyz then accel xyz in RFU
-_GA_INDEX = np.array([3 + i for i in FRD_TO_RFU_INDEX] + list(FRD_TO_RFU_INDEX))
-_GA_SIGN = np.array(FRD_TO_RFU_SIGN * 2)
-# Up to this many rows a batch is converted in plain floats (a listen window's one or two
-# samples at every output, a 50 Hz period's backlog at 1 kHz): numpy's per-call cost, paid cold
-# there, is more than the work (20 rows cold: 140-146 us against 177-183 measured).
-# The same conversions (float32 -> float64 is exact, the signs are +-1), so the same bits.
-SMALL_BATCH_ROWS = 24
-_T_ACC_GYRO = struct.Struct("<Q6f")  # time_usec, acc xyz, gyro xyz: the start of the payload
-assert _T_OFF == 0 and _ACC_OFF == 8
-
-
 class HighresImuDecoder:
     """HIGHRES_IMU messages -> samples of one IMU (seconds, rad/s and m/s^2, body RFU).
 
-    Accepted payloads are copied as raw bytes into one preallocated block (:data:`HIGHRES_IMU_ROW`)
-    and converted with numpy once per batch: :meth:`add_frame` takes a plain frame's bytes
-    straight from the datagram (the codec's fast path), :meth:`add` a decoded message."""
+    The rows live in C (:class:`~._highres_imu.HighresImuRows`, :attr:`fast`): the codec's
+    fast path checks and decodes plain frames straight into them (``fast.scan``,
+    ``fast.scan_datagrams``), :meth:`add` puts in a message the general parser decoded, and
+    :meth:`take_batch` turns what waits into one batch. Which IMU is locked on and what is
+    reported about the others is decided here, in Python, once per IMU."""
 
     COUNTERS = ("samples", "foreign_imu", "incomplete", "seq_lost", "seq_reordered", "seq_repeats",
                 "gyro_nonfinite", "accel_nonfinite")
@@ -87,20 +67,33 @@ class HighresImuDecoder:
     def __init__(self, settings: Optional[GatewaySettings] = None):
         s = settings or GatewaySettings()
         self.want = (s.imu_system_id, s.imu_component_id, s.imu_instance)
-        self.require_fields = s.require_fields_updated
-        self.locked = None  # (sysid, compid, instance)
-        self._lock_sys = self._lock_comp = self._lock_id = -1
-        self.counters = {k: 0 for k in self.COUNTERS}
+        self.msg_class = hri = dialect.load().MAVLink_highres_imu_message
+        self.fast = HighresImuRows(hri.id, hri.unpacker.size, hri.crc_extra, FRD_TO_RFU_INDEX, FRD_TO_RFU_SIGN,
+                                   bool(s.require_fields_updated), self._on_ident)
+        self.foreign_imu = 0
         self.events: list = []  # Event (source_event) for the owner to report
         self._foreign: set = set()
-        self._last_seq = None
-        self.msg_class = dialect.load().MAVLink_highres_imu_message
-        self._pack = self.msg_class.unpacker.pack_into
-        self._row = HIGHRES_IMU_ROW.itemsize
-        self._block = bytearray(self._row * 1024)
-        self._zeros = bytes(self._row)
-        self._n = 0
-        self.rows = 0  # samples accepted so far (all batches)
+
+    @property
+    def locked(self) -> Optional[tuple]:
+        """(system id, component id, HIGHRES_IMU id) of the IMU locked on, or None."""
+        return self.fast.lock
+
+    @property
+    def counters(self) -> dict:
+        c = self.fast.counters()
+        c["foreign_imu"] = self.foreign_imu
+        return {k: c[k] for k in self.COUNTERS}
+
+    @property
+    def rows(self) -> int:
+        """Samples accepted so far (all batches)."""
+        return self.fast.rows
+
+    @property
+    def waiting(self) -> int:
+        """Samples decoded and not taken yet."""
+        return self.fast.waiting
 
     def _accepts(self, ident) -> bool:
         ws, wc, wi = self.want
@@ -109,124 +102,44 @@ class HighresImuDecoder:
     def _lock(self, ident) -> bool:
         """A HIGHRES_IMU of an IMU other than the locked one: lock on to it (the first one that
         fits the configuration) or count it as foreign. True if it is now the locked IMU."""
-        if self.locked is None and self._accepts(ident):
-            self.locked = ident
-            self._lock_sys, self._lock_comp, self._lock_id = ident
+        if self.fast.lock is None and self._accepts(ident):
+            self.fast.lock = ident
             self.events.append(source_event("info", "IMU %d/%d id %d locked on" % ident))
             return True
-        self.counters["foreign_imu"] += 1
+        self.foreign_imu += 1
         if ident not in self._foreign and len(self._foreign) < MAX_REPORTED_FOREIGN:
             self._foreign.add(ident)
             self.events.append(source_event("fault", "2nd IMU %d/%d id %d ignored" % ident))
         return False
 
-    def _slot(self) -> int:
-        """Byte offset of the next row in the block (the block doubles when full)."""
-        off = self._n * self._row
-        if off + self._row > len(self._block):
-            self._block.extend(bytes(len(self._block)))
-        self._n += 1
-        self.rows += 1
-        return off
-
-    def add_frame(self, data, o: int, length: int) -> None:
-        """A plain, CRC-checked HIGHRES_IMU frame at ``data[o:]`` with a ``length``-byte payload
-        (MAVLink 2 drops trailing zero bytes: the missing ones are zero)."""
-        p = o + _PAYLOAD
-        inst = data[p + 62] if length > 62 else 0
-        if data[o + 5] != self._lock_sys or data[o + 6] != self._lock_comp or inst != self._lock_id:
-            if not self._lock((data[o + 5], data[o + 6], inst)):
-                return
-        self.note_seq(data[o + 4])
-        if self.require_fields and ((data[p + 60] if length > 60 else 0) & FIELDS_GYRO_ACCEL) != FIELDS_GYRO_ACCEL:
-            self.counters["incomplete"] += 1
-            return
-        off = self._slot()
-        blk, row = self._block, self._row
-        blk[off:off + length] = data[p:p + length]
-        if length < row:
-            blk[off + length:off + row] = self._zeros[length:]
+    def _on_ident(self, system_id: int, component_id: int, instance: int) -> bool:
+        return self._lock((system_id, component_id, instance))
 
     def add(self, m) -> None:
+        """A HIGHRES_IMU message the general parser decoded."""
         hdr = m._header
         ident = (hdr.srcSystem, hdr.srcComponent, m.id)
-        if ident != self.locked and not self._lock(ident):
+        if ident != self.fast.lock and not self._lock(ident):
             return
-        self.note_seq(hdr.seq)
-        if self.require_fields and (m.fields_updated & FIELDS_GYRO_ACCEL) != FIELDS_GYRO_ACCEL:
-            self.counters["incomplete"] += 1
-            return
-        self._pack(self._block, self._slot(), m.time_usec, m.xacc, m.yacc, m.zacc, m.xgyro, m.ygyro, m.zgyro,
-                   m.xmag, m.ymag, m.zmag, m.abs_pressure, m.diff_pressure, m.pressure_alt, m.temperature,
-                   m.fields_updated, m.id)
+        self.fast.add(hdr.seq, m.fields_updated, m.time_usec, m.xacc, m.yacc, m.zacc, m.xgyro, m.ygyro, m.zgyro)
 
     def note_seq(self, seq: int) -> None:
         """Sequence number of a frame from the locked IMU (any message: they share the counter)."""
-        if self._last_seq is None:
-            self._last_seq = seq
-            return
-        d = (seq - self._last_seq - 1) & 0xFF
-        if d == 0:
-            self._last_seq = seq
-        elif d == 0xFF:
-            self.counters["seq_repeats"] += 1
-        elif d >= 128:  # behind the newest: it came late (its slot was counted lost)
-            self.counters["seq_reordered"] += 1
-            if self.counters["seq_lost"]:
-                self.counters["seq_lost"] -= 1
-        else:
-            self.counters["seq_lost"] += d
-            self._last_seq = seq
+        self.fast.note_seq(seq)
 
     def note_other(self, m) -> None:
         hdr = m._header
-        if self.locked is not None and hdr.srcSystem == self.locked[0] and hdr.srcComponent == self.locked[1]:
-            self.note_seq(hdr.seq)
-
-    @property
-    def waiting(self) -> int:
-        """Samples decoded into the block and not taken yet."""
-        return self._n
+        lock = self.fast.lock
+        if lock is not None and hdr.srcSystem == lock[0] and hdr.srcComponent == lock[1]:
+            self.fast.note_seq(hdr.seq)
 
     def take_batch(self) -> Optional[ImuBatch]:
-        n = self._n
+        n = self.fast.waiting
         if not n:
             return None
-        self._n = 0
-        blk, row = self._block, self._row
-        if n <= SMALL_BATCH_ROWS:
-            return self._take_small(n)
-        # strided views of the packed rows (no structured-array field copies): time_usec, and
-        # acc + gyro as six float32 in wire order; FRD -> RFU and to float64 in one step
-        # (frames.FRD_TO_RFU_*), gyro first; the views die here, so the block may grow again
-        t = np.ndarray((n,), "<u8", blk, _T_OFF, (row,)) * 1e-6
-        ga = np.ndarray((n, 6), "<f4", blk, _ACC_OFF, (row, 4))[:, _GA_INDEX] * _GA_SIGN
-        self.counters["samples"] += n
-        with np.errstate(invalid="ignore"):  # (inf - inf in the sum: a NaN, counted below)
-            total = float(ga.sum())
-        if not math.isfinite(total):
-            bad = ~np.isfinite(ga)
-            self.counters["gyro_nonfinite"] += int(bad[:, :3].any(axis=1).sum())
-            self.counters["accel_nonfinite"] += int(bad[:, 3:].any(axis=1).sum())
-        return ImuBatch(t, ga[:, :3], ga[:, 3:])
-
-    def _take_small(self, n: int) -> ImuBatch:
-        """:meth:`take_batch` of ``n`` <= SMALL_BATCH_ROWS rows, in plain floats."""
-        unpack, blk, row = _T_ACC_GYRO.unpack_from, self._block, self._row
-        (i0, i1, i2), (s0, s1, s2) = FRD_TO_RFU_INDEX, FRD_TO_RFU_SIGN
-        ts, gyro, accel = [], [], []
-        isfinite, c = math.isfinite, self.counters
-        for k in range(n):
-            tu, *v = unpack(blk, k * row)
-            a, g = v[:3], v[3:]
-            ts.append(tu * 1e-6)
-            gyro.append((s0 * g[i0], s1 * g[i1], s2 * g[i2]))
-            accel.append((s0 * a[i0], s1 * a[i1], s2 * a[i2]))
-            if not all(map(isfinite, v)):
-                c["gyro_nonfinite"] += not all(map(isfinite, g))
-                c["accel_nonfinite"] += not all(map(isfinite, a))
-        c["samples"] += n
-        return ImuBatch(ts, gyro, accel)
+        rows = np.empty((n, 7))  # t, gyro xyz, accel xyz (RFU), per sample
+        self.fast.take(rows)
+        return ImuBatch(rows[:, 0], rows[:, 1:4], rows[:, 4:7])
 
 
 class MavlinkImuSource(ImuSource):
@@ -247,7 +160,7 @@ class MavlinkImuSource(ImuSource):
         self.tap_in = None
         self.tap_out = None
         self.streams = StreamDecoders(self.decoder_counters, self.policy, None, self.rejected_types,
-                                      fast_imu=self.imu.add_frame)
+                                      fast_imu=self.imu.fast)
         self._hri = self.ml.MAVLink_highres_imu_message
         self._hb = self.ml.MAVLink_heartbeat_message
         self.other_messages: dict = {}

@@ -32,7 +32,7 @@ def cold_episode_probe(pauses_s=(0.001, 0.02), reps: int = 200) -> dict:
     def episode() -> float:
         c0 = clock()
         for f in frames:
-            dec.add_frame(f, 0, f[1])
+            dec.fast.scan(f, 0, None, None)
         dec.take_batch()
         return clock() - c0
 

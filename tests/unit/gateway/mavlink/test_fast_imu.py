@@ -1,5 +1,6 @@
-"""The HIGHRES_IMU fast path of the codec gives exactly what the general decoder gives, on
-clean and on hostile datagrams (same samples bit for bit, same counters)."""
+"""The HIGHRES_IMU fast path of the codec (in C, gateway/mavlink/_highres_imu.c) gives exactly
+what the general decoder (pymavlink's parser) gives, on clean and on hostile datagrams (same
+samples bit for bit, same counters, same tlog), and its rows are the arrays the core expects."""
 
 import math
 import random
@@ -65,7 +66,7 @@ def _run(datagrams, fast, policy=None, datagram=True):
     imu = HighresImuDecoder(GatewaySettings())
     taps = []
     sd = StreamDecoders(policy=policy, tap=lambda f: taps.append(bytes(f)),
-                        fast_imu=imu.add_frame if fast else None)
+                        fast_imu=imu.fast if fast else None)
     hri = ml.MAVLink_highres_imu_message
     for d in datagrams:
         for m in sd.feed("peer", d, datagram):
@@ -99,13 +100,17 @@ def test_fast_path_is_off_where_signing_is_required():
 
 
 def test_fast_path_takes_the_plain_frames():
+    """Most datagrams never reach pymavlink's parser, short (zero-trimmed) payloads included."""
     imu = HighresImuDecoder(GatewaySettings())
-    calls = []
-    sd = StreamDecoders(fast_imu=lambda d, o, n: (calls.append(n), imu.add_frame(d, o, n)))
+    sd = StreamDecoders(fast_imu=imu.fast)
     dgs = _datagrams(5, 300)
+    fast_lengths = []
     for d in dgs:
-        sd.feed("p", d, True)
-    assert len(calls) > 0.7 * len(dgs) and min(calls) < 63  # short (zero-trimmed) payloads among them
+        before = imu.rows
+        msgs = sd.feed("p", d, True)
+        if imu.rows > before and not msgs:
+            fast_lengths.append(d[1])
+    assert len(fast_lengths) > 0.7 * len(dgs) and min(fast_lengths) < 63
 
 
 def _source_run(datagrams, plain: bool, monkeypatch):
@@ -157,26 +162,93 @@ def test_run_fast_path_of_a_udp_source_equals_the_general_decoder(seed, monkeypa
     assert sum(len(b) for b in fast) > 400
 
 
-def test_a_small_batch_in_plain_floats_equals_the_array_conversion(monkeypatch):
-    """take_batch of up to SMALL_BATCH_ROWS rows (plain floats) against the numpy conversion
-    of the same rows: the same bits, NaN/inf counted per sensor the same way."""
-    from rocketalign.gateway.mavlink import source
+def test_rows_are_the_payloads_turned_into_the_cores_axes_bit_for_bit():
+    """take_batch against the reference conversion of the same frames: pymavlink's decode of
+    each, then frames.FRD_TO_RFU_INDEX/SIGN as an array operation; the same bits (NaN payloads
+    and -0.0 too), NaN/inf counted per sensor, for batches of 1 to 300 rows."""
+    from rocketalign.align.frames import FRD_TO_RFU_INDEX, FRD_TO_RFU_SIGN
 
     rng = random.Random(9)
-    packer = Packer(1, 1)
-    for n in range(1, source.SMALL_BATCH_ROWS + 1):
-        for _ in range(20):
-            frames = [_frame(packer, rng.randrange(2 ** 40), rng) for _ in range(n)]
-            got = []
-            for limit in (source.SMALL_BATCH_ROWS, 0):
-                monkeypatch.setattr(source, "SMALL_BATCH_ROWS", limit)
-                imu = HighresImuDecoder(GatewaySettings())
-                for f in frames:
-                    imu.add_frame(f, 0, f[1])
-                got.append((imu.take_batch(), dict(imu.counters)))
-            (small, c_small), (arrays, c_arrays) = got
-            assert c_small == c_arrays and c_small["samples"] == n
-            for name in ("t", "gyro", "accel"):
-                a, b = getattr(small, name), getattr(arrays, name)
-                assert a.dtype == b.dtype == np.float64 and a.shape == b.shape
-                assert a.tobytes() == b.tobytes()  # (bit for bit: NaN payloads and -0.0 too)
+    packer, mav = Packer(1, 1), dialect.new_mavlink()
+    for n in list(range(1, 25)) + [100, 300]:
+        frames = [_frame(packer, rng.randrange(2 ** 52), rng) for _ in range(n)]
+        frames[rng.randrange(n)] = bytearray(frames[0])  # (scan takes any bytes-like object)
+        imu = HighresImuDecoder(GatewaySettings())
+        for f in frames:
+            assert imu.fast.scan(f, 0, None, None) == len(f)
+        got = imu.take_batch()
+        msgs = [mav.parse_char(bytes(f)) for f in frames]
+        t = np.array([m.time_usec for m in msgs], dtype=np.uint64) * 1e-6
+        acc = np.array([[m.xacc, m.yacc, m.zacc] for m in msgs])
+        gyro = np.array([[m.xgyro, m.ygyro, m.zgyro] for m in msgs])
+        idx, sign = list(FRD_TO_RFU_INDEX), np.array(FRD_TO_RFU_SIGN)
+        for name, want in (("t", t), ("gyro", gyro[:, idx] * sign), ("accel", acc[:, idx] * sign)):
+            a = getattr(got, name)
+            assert a.dtype == np.float64 and a.shape == want.shape
+            assert a.tobytes() == np.ascontiguousarray(want).tobytes()
+        c = imu.counters
+        assert c["samples"] == n and imu.waiting == 0 and imu.take_batch() is None
+        assert c["gyro_nonfinite"] == int((~np.isfinite(gyro)).any(axis=1).sum())
+        assert c["accel_nonfinite"] == int((~np.isfinite(acc)).any(axis=1).sum())
+
+
+def test_c_crc_is_mavlinks():
+    from fastcrc.crc16 import mcrf4xx
+
+    from rocketalign.gateway.mavlink._highres_imu import crc_x25
+
+    rng = random.Random(3)
+    for n in (0, 1, 2, 7, 63, 280):
+        data = bytes(rng.randrange(256) for _ in range(n))
+        assert crc_x25(data) == mcrf4xx(data, 0xFFFF)
+        assert crc_x25(data[1:], crc_x25(data[:1])) == mcrf4xx(data, 0xFFFF)
+
+
+def test_scan_stops_at_what_is_not_a_plain_frame_and_counts_what_it_took():
+    packer, rng = Packer(1, 1), random.Random(4)
+    f1, f2 = _frame(packer, 1, rng), _frame(packer, 2, rng)
+    imu = HighresImuDecoder(GatewaySettings())
+    counters, taps = {"frames": 0, "accepted": 0}, []
+    data = f1 + f2 + b"\xfd\x05junk"
+    assert imu.fast.scan(data, 0, counters, taps.append) == len(f1) + len(f2)
+    assert counters == {"frames": 2, "accepted": 2} and taps == [f1, f2] and imu.waiting == 2
+    assert imu.fast.scan(data, len(f1), None, None) == len(f1) + len(f2)  # from an offset
+    bad = bytearray(f1)
+    bad[20] ^= 0x10
+    assert imu.fast.scan(bytes(bad), 0, counters, None) == 0  # a bad CRC: left to the general parser
+    assert imu.fast.scan(f1[:-1], 0, counters, None) == 0  # truncated
+    assert imu.fast.scan(b"", 0, counters, None) == 0 and imu.fast.scan(f1, 10 ** 6, None, None) == 10 ** 6
+    assert counters == {"frames": 2, "accepted": 2} and imu.waiting == 3
+
+
+def test_a_failing_tap_is_counted_like_python_would_and_raises():
+    """The tlog tap raising: the frame counted (it was parsed), not added, the error raised."""
+    packer, rng = Packer(1, 1), random.Random(5)
+    frames = [_frame(packer, k, rng) for k in range(3)]
+    imu = HighresImuDecoder(GatewaySettings())
+    counters, seen = {"frames": 0, "accepted": 0}, []
+
+    def tap(f):
+        seen.append(f)
+        if len(seen) == 2:
+            raise OSError("disk full")
+
+    with pytest.raises(OSError):
+        imu.fast.scan_datagrams([("p", f) for f in frames], 0, "p", counters, tap)
+    assert counters == {"frames": 2, "accepted": 2} and imu.waiting == 1
+
+
+def test_rows_reject_bad_arguments():
+    from rocketalign.gateway.mavlink._highres_imu import HighresImuRows
+
+    imu = HighresImuDecoder(GatewaySettings())
+    with pytest.raises(ValueError):
+        imu.fast.lock = (1, 300, 0)
+    with pytest.raises(ValueError):
+        HighresImuRows(105, 64, 93, (1, 0, 2), (1.0, 1.0, -1.0))
+    rng = random.Random(6)
+    imu.fast.scan(_frame(Packer(1, 1), 1, rng), 0, None, None)
+    for out in (np.empty(6), np.empty(7, dtype=np.float32), bytes(56)):
+        with pytest.raises((ValueError, TypeError, BufferError)):
+            imu.fast.take(out)
+    assert imu.waiting == 1  # (nothing taken by a failed call)
