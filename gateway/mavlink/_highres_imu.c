@@ -258,11 +258,13 @@ static PyObject *Rows_scan_datagrams(Rows *self, PyObject *args)
     Py_ssize_t i;
     if (!PyArg_ParseTuple(args, "O!nOOO", &PyList_Type, &chunks, &i, &sid, &counters, &tap))
         return NULL;
-    Py_ssize_t n = PyList_GET_SIZE(chunks), k = 0;
+    Py_ssize_t k = 0;
     int err = 0;
     if (i < 0)
         i = 0;
-    for (; i < n; i++) {
+    /* (the list's size is read at every step and the chunk held while the tap and on_ident
+     * run: a callback that changed the list cannot make this read freed memory) */
+    for (; i < PyList_GET_SIZE(chunks); i++) {
         PyObject *c = PyList_GET_ITEM(chunks, i);
         if (!PyTuple_Check(c) || PyTuple_GET_SIZE(c) != 2)
             break;
@@ -284,7 +286,10 @@ static PyObject *Rows_scan_datagrams(Rows *self, PyObject *args)
         if (size <= HEADER_LEN_V2 + CRC_LEN || size != HEADER_LEN_V2 + CRC_LEN + p[1] || plain_frame(self, p, size) != size)
             break;
         k++;
-        if (call_tap(tap, data, p, size, size) < 0 || add_frame(self, p, p[1]) < 0) {
+        Py_INCREF(c);
+        int bad = call_tap(tap, data, p, size, size) < 0 || add_frame(self, p, p[1]) < 0;
+        Py_DECREF(c);
+        if (bad) {
             err = 1;
             i++;
             break;
