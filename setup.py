@@ -1,15 +1,15 @@
-"""The one thing pyproject.toml cannot declare: the C extension of the HIGHRES_IMU fast path
-(gateway/mavlink/_highres_imu.c). It needs a C compiler and Python's headers at install time."""
+"""The one thing pyproject.toml cannot declare: the C extensions of the IMU's hot path
+(gateway/mavlink/_highres_imu.c: plain HIGHRES_IMU frames into rows; _datagrams.c: every waiting
+UDP datagram in one call). They need a C compiler and Python's headers at install time."""
 
 from setuptools import Extension, setup
 
+FLAGS = ["-O2", "-std=c11", "-D_DEFAULT_SOURCE", "-Wall", "-Wextra", "-Wno-unused-parameter",
+         "-Wno-missing-field-initializers"]
+
 setup(
     ext_modules=[
-        Extension(
-            "rocketalign.gateway.mavlink._highres_imu",
-            ["gateway/mavlink/_highres_imu.c"],
-            extra_compile_args=["-O2", "-std=c11", "-Wall", "-Wextra", "-Wno-unused-parameter",
-                                "-Wno-missing-field-initializers"],
-        )
+        Extension(f"rocketalign.gateway.mavlink.{name}", [f"gateway/mavlink/{name}.c"], extra_compile_args=FLAGS)
+        for name in ("_highres_imu", "_datagrams")
     ],
 )

@@ -251,10 +251,12 @@ class Inputs:
 
     # ------------------------------------------------------------------ housekeeping
     def service(self, now: float) -> None:
-        """The sources' own housekeeping (those a pump thread does not read)."""
+        """The sources' own housekeeping (those a pump thread does not read), and what it found
+        (kernel drops, reconnects) said now, not at the next read."""
         for i, src in enumerate(self.sources):
             if i not in self._pumped:
                 src.service(now)
+                self._source_events(i, src)
 
     def check_lost(self, now: float) -> bool:
         """The lost-IMU rule; True when the active source has just been declared lost."""

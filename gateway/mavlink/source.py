@@ -193,6 +193,7 @@ class MavlinkImuSource(ImuSource):
     # ------------------------------------------------------------------ input
     def read(self, timeout_s: float = 0.0) -> list:
         self.link.wait(timeout_s)
+        self.service(time.monotonic())
         self.poll()
         batch = self.imu.take_batch()
         return [] if batch is None else [batch]
@@ -202,10 +203,10 @@ class MavlinkImuSource(ImuSource):
         return [] if batch is None else [batch]
 
     def poll(self) -> int:
-        """Decode what the link has into the decoder's block (the rows wait there as raw
-        payloads: no arrays are built per datagram); the number of samples waiting."""
+        """Decode what the link has into the decoder's rows (no arrays are built per datagram);
+        the number of samples waiting. The link's housekeeping is :meth:`service`'s, at the
+        owner's pace (the gateway's: 20 Hz), not at every read: at kHz that is ~100 reads a second."""
         now = time.monotonic()
-        self.service(now)
         self._tokens = min(OTHER_BURST, self._tokens + (now - self._tokens_t) * OTHER_CHUNKS_PER_S)
         self._tokens_t = now
         n = self.imu.waiting

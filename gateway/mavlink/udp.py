@@ -12,12 +12,12 @@ sequence gap says a sample was lost, this says it was lost here, not on the netw
 from __future__ import annotations
 
 import collections
-import errno
 import os
 import socket
 from typing import Optional
 
 from ..imu_source import kernel_drops_event
+from ._datagrams import recv_all
 from .link import Endpoint, Link, resolve, setting, tune_socket
 
 MAX_DATAGRAMS_PER_RECV = 4096  # one recv() takes what a 20 ms poll of a flooded IMU port holds, bounded
@@ -93,29 +93,18 @@ class _UdpLink(Link):
             self.counters["send_errors"] += 1
 
     def _recv_all(self):
-        out = []
-        budget = self.recv_budget
-        for _ in range(MAX_DATAGRAMS_PER_RECV if budget is None else budget):
-            try:
-                data, addr = self.sock.recvfrom(65535)
-            except (BlockingIOError, InterruptedError):
-                break
-            except ConnectionRefusedError:
-                self.counters["refused"] += 1
-                continue
-            except OSError as e:
-                if e.errno in (errno.EAGAIN, errno.EWOULDBLOCK):
-                    break
-                self.counters["send_errors"] += 1
-                break
-            out.append((addr, data))
-        else:
-            if budget is not None:
-                self._drop_waiting()
+        budget = MAX_DATAGRAMS_PER_RECV if self.recv_budget is None else self.recv_budget
+        out, nbytes, refused, error, full = recv_all(self.sock.fileno(), budget)
+        c = self.counters
+        if refused:
+            c["refused"] += refused
+        if error:
+            c["send_errors"] += 1
+        elif full and self.recv_budget is not None:
+            self._drop_waiting()
         if out:  # (counted once per read, not per datagram)
-            c = self.counters
             c["chunks_in"] += len(out)
-            c["bytes_in"] += sum(len(d) for _, d in out)
+            c["bytes_in"] += nbytes
         return out
 
     def _drop_waiting(self) -> None:

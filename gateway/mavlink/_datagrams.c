@@ -1,0 +1,126 @@
+/* Every datagram waiting on a non-blocking UDP socket, in one call.
+ *
+ * What ``socket.recvfrom`` does per datagram, in a loop, without the interpreter per datagram:
+ * at kHz rates the Python loop around the system call cost as much as the call (6.5 us per
+ * datagram against ~3 measured cold). The address of each datagram is given as Python's socket
+ * module gives it (AF_INET: (host, port); AF_INET6: (host, port, flowinfo, scope_id)), and the
+ * same tuple object is handed out again while the sender stays the same: a stream's datagrams
+ * then share one key.
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <arpa/inet.h>
+#include <errno.h>
+#include <netinet/in.h>
+#include <string.h>
+#include <sys/socket.h>
+
+#define MAX_DATAGRAM 65535
+
+static PyObject *address(const struct sockaddr_storage *a, socklen_t len)
+{
+    char host[INET6_ADDRSTRLEN];
+    if (a->ss_family == AF_INET && len >= (socklen_t)sizeof(struct sockaddr_in)) {
+        const struct sockaddr_in *s = (const struct sockaddr_in *)a;
+        if (!inet_ntop(AF_INET, &s->sin_addr, host, sizeof host))
+            return PyErr_SetFromErrno(PyExc_OSError);
+        return Py_BuildValue("(si)", host, (int)ntohs(s->sin_port));
+    }
+    if (a->ss_family == AF_INET6 && len >= (socklen_t)sizeof(struct sockaddr_in6)) {
+        const struct sockaddr_in6 *s = (const struct sockaddr_in6 *)a;
+        if (!inet_ntop(AF_INET6, &s->sin6_addr, host, sizeof host))
+            return PyErr_SetFromErrno(PyExc_OSError);
+        return Py_BuildValue("(siII)", host, (int)ntohs(s->sin6_port), (unsigned)ntohl(s->sin6_flowinfo),
+                             (unsigned)s->sin6_scope_id);
+    }
+    PyErr_SetString(PyExc_ValueError, "recv_all: an address family other than AF_INET/AF_INET6");
+    return NULL;
+}
+
+PyDoc_STRVAR(recv_all_doc,
+"recv_all(fd, max_datagrams) -> (datagrams, nbytes, refused, error_errno, full)\n\n"
+"Up to max_datagrams datagrams from the non-blocking socket fd: a list of (address, bytes).\n"
+"refused: ICMP port-unreachable reports met on the way (ECONNREFUSED; skipped, as\n"
+"socket.recvfrom raises them one by one); error_errno: the errno that ended the read when it was\n"
+"not 'nothing more waiting' (0 otherwise); full: max_datagrams tries were made, errors included\n"
+"(more may wait).");
+
+static PyObject *recv_all(PyObject *mod, PyObject *args)
+{
+    int fd;
+    Py_ssize_t max_n;
+    if (!PyArg_ParseTuple(args, "in", &fd, &max_n))
+        return NULL;
+    PyObject *out = PyList_New(0);
+    if (!out)
+        return NULL;
+    static char buf[MAX_DATAGRAM];
+    struct sockaddr_storage a, last_a;
+    socklen_t last_len = 0;
+    PyObject *last_addr = NULL;
+    Py_ssize_t nbytes = 0, refused = 0, n = 0, tries;
+    int error = 0;
+    /* (every try counts against max_datagrams, as each recvfrom of the Python loop did: an
+     * endless run of errors cannot hold the loop here) */
+    for (tries = 0; tries < max_n; tries++) {
+        socklen_t alen = sizeof a;
+        /* non-blocking and short: the GIL stays held, so the one buffer is never shared */
+        ssize_t r = recvfrom(fd, buf, sizeof buf, MSG_DONTWAIT, (struct sockaddr *)&a, &alen);
+        if (r < 0) {
+            if (errno == ECONNREFUSED) {
+                refused++;
+                continue;
+            }
+            if (errno == EINTR) { /* (as socket.recvfrom: retried unless a signal handler raised) */
+                if (PyErr_CheckSignals() < 0)
+                    goto fail;
+                continue;
+            }
+            if (errno != EAGAIN && errno != EWOULDBLOCK)
+                error = errno;
+            break;
+        }
+        PyObject *addr;
+        if (last_addr && alen == last_len && memcmp(&a, &last_a, alen) == 0) {
+            addr = last_addr;
+            Py_INCREF(addr);
+        } else {
+            addr = address(&a, alen);
+            if (!addr)
+                goto fail;
+            Py_XDECREF(last_addr);
+            last_addr = addr;
+            Py_INCREF(last_addr);
+            memcpy(&last_a, &a, alen);
+            last_len = alen;
+        }
+        PyObject *data = PyBytes_FromStringAndSize(buf, r);
+        PyObject *item = data ? PyTuple_Pack(2, addr, data) : NULL;
+        Py_DECREF(addr);
+        Py_XDECREF(data);
+        if (!item || PyList_Append(out, item) < 0) {
+            Py_XDECREF(item);
+            goto fail;
+        }
+        Py_DECREF(item);
+        nbytes += r;
+        n++;
+    }
+    Py_XDECREF(last_addr);
+    return Py_BuildValue("(NnniO)", out, nbytes, refused, error, tries >= max_n ? Py_True : Py_False);
+fail:
+    Py_XDECREF(last_addr);
+    Py_DECREF(out);
+    return NULL;
+}
+
+static PyMethodDef module_methods[] = {
+    {"recv_all", recv_all, METH_VARARGS, recv_all_doc},
+    {NULL},
+};
+
+static struct PyModuleDef module = {
+    PyModuleDef_HEAD_INIT, "_datagrams", "Every datagram waiting on a UDP socket, in one call.", -1, module_methods,
+};
+
+PyMODINIT_FUNC PyInit__datagrams(void) { return PyModule_Create(&module); }

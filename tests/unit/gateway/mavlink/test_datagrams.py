@@ -1,0 +1,125 @@
+"""recv_all (gateway/mavlink/_datagrams.c) against socket.recvfrom: the same datagrams, in order,
+with the same addresses, one tuple per sender while it stays the same; bounded by its budget;
+port-unreachable reports counted and skipped. Loopback only, every loop bounded."""
+
+import socket
+import time
+
+import pytest
+
+from rocketalign.gateway.mavlink._datagrams import recv_all
+
+
+def _pair(family=socket.AF_INET, host="127.0.0.1"):
+    rx = socket.socket(family, socket.SOCK_DGRAM)
+    rx.bind((host, 0))
+    rx.setblocking(False)
+    return rx, rx.getsockname()
+
+
+def _wait_readable(sock, timeout_s=2.0):
+    import select
+
+    select.select([sock], [], [], timeout_s)
+    time.sleep(0.02)  # (loopback delivers in order; let the rest of the burst land)
+
+
+def test_same_datagrams_and_addresses_as_recvfrom():
+    rx, addr = _pair()
+    tx1, tx2 = socket.socket(socket.AF_INET, socket.SOCK_DGRAM), socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    tx1.bind(("127.0.0.1", 0))
+    tx2.bind(("127.0.0.1", 0))
+    try:
+        tx1.sendto(b"first", addr)  # (read by Python's own recvfrom: the reference address)
+        _wait_readable(rx)
+        ref = rx.recvfrom(65535)
+        sent = []
+        for k in range(30):
+            tx = tx1 if k % 4 else tx2
+            d = bytes([k]) * (k + 1) if k != 7 else b""  # (an empty datagram is a datagram too)
+            tx.sendto(d, addr)
+            sent.append((tx.getsockname(), d))
+        big = bytes(range(256)) * 200  # 51200 bytes
+        tx1.sendto(big, addr)
+        sent.append((tx1.getsockname(), big))
+        _wait_readable(rx)
+        got, nbytes, refused, error, full = recv_all(rx.fileno(), 4096)
+        assert [(a, d) for a, d in got] == sent and nbytes == sum(len(d) for _, d in sent)
+        assert ref == (b"first", tx1.getsockname()) and type(got[1][0]) is type(ref[1])
+        assert refused == 0 and error == 0 and full is False
+        by_sender = {}
+        for a, _ in got:
+            by_sender.setdefault(a, set()).add(id(a))
+        # a sender's datagrams in one run share the tuple (runs of one sender: 3 in a row here)
+        assert all(len(ids) < 10 for ids in by_sender.values())
+        assert recv_all(rx.fileno(), 4096)[0] == []  # nothing more waiting: no block, no error
+    finally:
+        for s in (rx, tx1, tx2):
+            s.close()
+
+
+def test_ipv6_addresses_as_recvfrom():
+    try:
+        rx, addr = _pair(socket.AF_INET6, "::1")
+    except OSError:
+        pytest.skip("no IPv6 loopback here")
+    tx = socket.socket(socket.AF_INET6, socket.SOCK_DGRAM)
+    tx.bind(("::1", 0))
+    try:
+        tx.sendto(b"0", addr)
+        _wait_readable(rx)
+        ref = rx.recvfrom(16)[1]
+        tx.sendto(b"a", addr)
+        tx.sendto(b"b", addr)
+        _wait_readable(rx)
+        got = recv_all(rx.fileno(), 16)[0]
+        assert [d for _, d in got] == [b"a", b"b"]
+        assert got[0][0] == ref == tx.getsockname() and got[0][0] is got[1][0]
+    finally:
+        rx.close()
+        tx.close()
+
+
+def test_budget_bounds_one_call():
+    rx, addr = _pair()
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        for k in range(10):
+            tx.sendto(bytes([k]), addr)
+        _wait_readable(rx)
+        got, _, _, _, full = recv_all(rx.fileno(), 4)
+        assert [d for _, d in got] == [bytes([k]) for k in range(4)] and full is True
+        got, _, _, _, full = recv_all(rx.fileno(), 100)
+        assert [d for _, d in got] == [bytes([k]) for k in range(4, 10)] and full is False
+        assert recv_all(rx.fileno(), 0)[0] == []
+    finally:
+        rx.close()
+        tx.close()
+
+
+def test_port_unreachable_is_counted_and_skipped():
+    """A connected socket that sent to a port nobody listens on gets ECONNREFUSED from its next
+    receive (Linux reports the ICMP error there); the datagrams behind it are still read."""
+    dead = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    dead.bind(("127.0.0.1", 0))
+    dead_addr = dead.getsockname()
+    dead.close()
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    s.setblocking(False)
+    s.connect(dead_addr)
+    try:
+        s.send(b"x")
+        time.sleep(0.05)
+        got, _, refused, error, _ = recv_all(s.fileno(), 8)
+        assert got == [] and refused == 1 and error == 0
+    finally:
+        s.close()
+
+
+def test_a_bad_descriptor_is_an_error_not_a_crash():
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    fd = s.fileno()
+    s.close()
+    got, _, _, error, _ = recv_all(fd, 8)
+    assert got == [] and error != 0
