@@ -34,6 +34,17 @@ class ImuBatch:
     def __len__(self):
         return self.t.size
 
+    @classmethod
+    def from_rows(cls, rows: np.ndarray) -> "ImuBatch":
+        """A batch as views of one float64 block of shape (n, 7): per sample t, gyro xyz, accel
+        xyz (the layout a decoder fills in one pass). Only the block's shape and type are checked,
+        in three comparisons: the per-field conversions of the constructor are not needed."""
+        if rows.ndim != 2 or rows.shape[1] != 7 or rows.dtype != np.float64:
+            raise ValueError(f"ImuBatch.from_rows needs a float64 block (n, 7), got {rows.dtype} {rows.shape}")
+        b = object.__new__(cls)
+        b.t, b.gyro, b.accel = rows[:, 0], rows[:, 1:4], rows[:, 4:7]
+        return b
+
 
 class _FastBatch:
     """Already-checked arrays (the hot path of small pushes skips ImuBatch's conversions)."""

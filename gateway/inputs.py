@@ -201,11 +201,12 @@ class Inputs:
                 self.pending_since = time.monotonic()
             self.pending.append(b)
             self.pending_n += len(b)
-            g = b.gyro[-1]
-            if np.isfinite(g).all():
+            g = b.gyro[-1].tolist()  # (plain floats: numpy's per-call cost, paid cold ~100 times a second)
+            if all(map(math.isfinite, g)):
                 self.last_gyro = g
-            if math.isfinite(b.t[-1]):
-                self.last_pushed_t = float(b.t[-1])  # follows the source's clock, also across a clock reset
+            t_last = float(b.t[-1])
+            if math.isfinite(t_last):
+                self.last_pushed_t = t_last  # follows the source's clock, also across a clock reset
         self.ever_had_samples = True
 
     @property

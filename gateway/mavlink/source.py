@@ -139,7 +139,7 @@ class HighresImuDecoder:
             return None
         rows = np.empty((n, 7))  # t, gyro xyz, accel xyz (RFU), per sample
         self.fast.take(rows)
-        return ImuBatch(rows[:, 0], rows[:, 1:4], rows[:, 4:7])
+        return ImuBatch.from_rows(rows)
 
 
 class MavlinkImuSource(ImuSource):

@@ -406,3 +406,21 @@ def test_flush_leaves_the_edge_estimate_to_no_output(run, monkeypatch):
         if sol.phase in ("coarse", "fine"):
             assert len(made) == before, f"an output computed the edge estimate ({sol.phase})"
     assert {"coarse", "fine"} <= phases
+
+
+def test_imu_batch_from_rows_is_the_constructor_on_views_of_one_block():
+    rng = np.random.default_rng(3)
+    rows = rng.normal(size=(40, 7))
+    rows[:, 0] = np.arange(40) * 0.01
+    b, ref = ImuBatch.from_rows(rows), ImuBatch(rows[:, 0], rows[:, 1:4], rows[:, 4:7])
+    for name in ("t", "gyro", "accel"):
+        np.testing.assert_array_equal(getattr(b, name), getattr(ref, name))
+        assert np.shares_memory(getattr(b, name), rows)  # (views: no copy)
+    assert len(b) == 40 and isinstance(b, ImuBatch)
+    a1, a2 = Aligner(), Aligner()
+    a1.push(b)
+    a2.push(ref)
+    assert a1.solution().counters == a2.solution().counters
+    for bad in (rows[:, :6], rows.astype(np.float32), rows[0]):
+        with pytest.raises(ValueError):
+            ImuBatch.from_rows(bad)
