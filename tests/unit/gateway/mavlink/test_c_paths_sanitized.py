@@ -1,0 +1,118 @@
+"""The C fast path (gateway/mavlink/_highres_imu.c, _datagrams.c) under AddressSanitizer and UBSan:
+the modules built again with the sanitizers and fed hostile input in a child process (mutated,
+truncated and padded frames, datagram lists that a tap empties under the scan; datagrams of any
+size from 0 to 65507 bytes from several senders, read with budgets from 0 up). Any out-of-bounds
+access, use after free or undefined behaviour aborts the child. Skips where there is no C
+compiler or no sanitizer runtime."""
+
+import os
+import shutil
+import subprocess
+import sys
+import sysconfig
+from pathlib import Path
+
+import pytest
+
+SOURCES = Path(__file__).resolve().parents[4] / "gateway" / "mavlink"
+
+HARNESS = r'''
+import importlib.util, random, sys
+import numpy as np
+spec = importlib.util.spec_from_file_location("_highres_imu", sys.argv[1])
+h = importlib.util.module_from_spec(spec); spec.loader.exec_module(h)
+from rocketalign.gateway.mavlink import dialect
+from rocketalign.gateway.mavlink.codec import Packer
+ml = dialect.load(); hri = ml.MAVLink_highres_imu_message
+rng = random.Random(int(sys.argv[2]))
+pk = Packer(1, 1)
+def frame(k):
+    vals = [rng.gauss(0, 1) for _ in range(6)]
+    tail = [0.0] * 7 if rng.random() < 0.5 else [rng.random() for _ in range(7)]
+    return pk.pack(hri(k, *vals, *tail, rng.choice([0x3F, 0x1FFF, 0]), rng.choice([0, 0, 1])))
+rows = 0
+for it in range(int(sys.argv[3])):
+    r = h.HighresImuRows(hri.id, hri.unpacker.size, hri.crc_extra, (1, 0, 2), (1.0, 1.0, -1.0),
+                         rng.random() < 0.5, lambda s, c, i: rng.random() < 0.5)
+    if rng.random() < 0.5:
+        r.lock = (1, 1, 0)
+    data = bytearray(b"".join(frame(k) for k in range(rng.randrange(1, 5))))
+    for _ in range(rng.randrange(0, 4)):
+        op = rng.random()
+        if op < 0.4 and data:
+            data[rng.randrange(len(data))] = rng.randrange(256)
+        elif op < 0.7:
+            data = data[:rng.randrange(0, len(data) + 1)]
+        else:
+            data += bytes(rng.randrange(256) for _ in range(rng.randrange(0, 30)))
+    c = {"frames": 0, "accepted": 0}
+    end = r.scan(bytes(data), rng.randrange(0, 3), c, (lambda f: None) if rng.random() < 0.5 else None)
+    assert 0 <= end <= max(len(data), 2)
+    chunks = [("a" if rng.random() < 0.9 else "b", bytes(x))
+              for x in (data, frame(1), frame(2)[:rng.randrange(0, 60)], b"", b"\xfd")]
+    rng.shuffle(chunks)
+    def tap(f):
+        if rng.random() < 0.1:
+            chunks.clear()  # a callback that changes the list under the scan
+    assert 0 <= r.scan_datagrams(chunks, 0, "a", c, tap) <= 5
+    assert c["frames"] == c["accepted"]
+    w = r.waiting
+    out = np.empty((w, 7))
+    assert r.take(out) == w
+    rows += w
+print("ok", rows)
+'''
+
+DATAGRAMS_HARNESS = r'''
+import importlib.util, random, socket, sys, time
+spec = importlib.util.spec_from_file_location("_datagrams", sys.argv[1])
+d = importlib.util.module_from_spec(spec); spec.loader.exec_module(d)
+rng = random.Random(int(sys.argv[2]))
+rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+rx.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
+rx.bind(("127.0.0.1", 0)); rx.setblocking(False)
+txs = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(3)]
+got = sent = 0
+for it in range(int(sys.argv[3])):
+    for _ in range(rng.randrange(0, 5)):  # (<= 4 x 64 KiB waiting: within any receive buffer)
+        n = rng.choice([0, 1, 12, 75, 1500, rng.randrange(65508)])
+        rng.choice(txs).sendto(rng.randbytes(n), rx.getsockname())
+        sent += 1
+    out, nbytes, refused, error, full = d.recv_all(rx.fileno(), rng.choice([0, 1, 3, 4096]))
+    assert error == 0 and nbytes == sum(len(x) for _, x in out) and all(a[0] == "127.0.0.1" for a, _ in out)
+    got += len(out)
+    time.sleep(0.001)
+    got += len(d.recv_all(rx.fileno(), 1 << 20)[0])
+time.sleep(0.05)
+got += len(d.recv_all(rx.fileno(), 1 << 20)[0])
+assert got == sent, (got, sent)
+print("ok", got)
+'''
+
+
+def _runtime(name: str):
+    cc = shutil.which("gcc")
+    if cc is None:
+        return None
+    p = subprocess.run([cc, f"-print-file-name={name}"], capture_output=True, text=True).stdout.strip()
+    return p if os.path.isabs(p) and os.path.exists(p) else None
+
+
+def test_c_paths_are_clean_under_address_and_undefined_behaviour_sanitizers(tmp_path):
+    asan, ubsan = _runtime("libasan.so"), _runtime("libubsan.so")
+    include = sysconfig.get_paths()["include"]
+    if asan is None or ubsan is None or not (Path(include) / "Python.h").exists():
+        pytest.skip("needs gcc with libasan and libubsan, and Python's headers")
+    env = dict(os.environ, LD_PRELOAD=f"{asan}:{ubsan}", ASAN_OPTIONS="detect_leaks=0:abort_on_error=1")
+    for name, harness_text, iterations in (("_highres_imu", HARNESS, "4000"), ("_datagrams", DATAGRAMS_HARNESS, "600")):
+        so = tmp_path / (name + sysconfig.get_config_var("EXT_SUFFIX"))
+        subprocess.run(["gcc", "-O1", "-g", "-fsanitize=address,undefined", "-fno-sanitize-recover=undefined",
+                        "-fno-omit-frame-pointer", "-std=c11", "-D_DEFAULT_SOURCE", "-fPIC", "-shared", f"-I{include}",
+                        str(SOURCES / f"{name}.c"), "-o", str(so)], check=True)
+        harness = tmp_path / f"{name}_harness.py"
+        harness.write_text(harness_text)
+        for seed in (1, 2):
+            r = subprocess.run([sys.executable, str(harness), str(so), str(seed), iterations], env=env,
+                               capture_output=True, text=True, timeout=300)
+            assert r.returncode == 0 and r.stdout.startswith("ok"), (name, r.stderr[-3000:])
+            assert int(r.stdout.split()[1]) > 1000  # (the fuzz reached the rows / datagrams, not only rejections)
