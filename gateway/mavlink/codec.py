@@ -43,7 +43,6 @@ from fastcrc.crc16 import mcrf4xx as _mcrf4xx  # pymavlink's own CRC backend (a 
 MAGIC_V1 = 0xFE
 MAGIC_V2 = 0xFD
 IFLAG_SIGNED = 0x01
-HEADER_LEN_V2 = 10
 _MAGICS = (MAGIC_V1, MAGIC_V2)
 _MAGIC_RE = re.compile(rb"[\xfd\xfe]")
 

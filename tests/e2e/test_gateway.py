@@ -66,6 +66,15 @@ def test_vehicle_seen_within_3_s(rig):
 
 def test_attitude_at_the_configured_rate_in_mavlink_frames(rig):
     cl = rig["cl"]
+    # the heading checked below is the i_b0 fit's: wait (bounded) for the coarse phase, so the
+    # test does not depend on how long the tests before it took
+    coarse = dialect.PHASE_CODE["coarse"]
+    deadline = time.monotonic() + 20.0
+    while time.monotonic() < deadline:
+        st = cl.wait_for(dialect.ALIGN_STATUS, 3.0)
+        if st is not None and st.phase >= coarse:
+            break
+    assert st is not None and st.phase >= coarse
     assert 44.0 <= rate(cl, "ATTITUDE_QUATERNION", 2.0) <= 55.0
     aq, att = cl.last["ATTITUDE_QUATERNION"], cl.last["ATTITUDE"]
     assert abs(aq.q1 ** 2 + aq.q2 ** 2 + aq.q3 ** 2 + aq.q4 ** 2 - 1.0) < 1e-5
