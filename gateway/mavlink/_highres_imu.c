@@ -196,6 +196,10 @@ static int count_frames(PyObject *counters, Py_ssize_t k)
     static const char *names[] = {"frames", "accepted"};
     if (!k || counters == Py_None)
         return 0;
+    if (!PyDict_Check(counters)) {
+        PyErr_SetString(PyExc_TypeError, "counters: a dict (or None)");
+        return -1;
+    }
     for (int i = 0; i < 2; i++) {
         PyObject *old = PyDict_GetItemString(counters, names[i]); /* borrowed */
         long long v = old ? PyLong_AsLongLong(old) : 0;
@@ -209,6 +213,28 @@ static int count_frames(PyObject *counters, Py_ssize_t k)
         Py_DECREF(nv);
     }
     return 0;
+}
+
+/* The frames taken counted, also when a callback raised (as the Python loop counted each frame
+ * before its tap): that exception is set aside while counting, then raised. NULL when err or
+ * the counting failed, else the end offset / index. */
+static PyObject *finish(PyObject *counters, Py_ssize_t k, int err, Py_ssize_t end)
+{
+    PyObject *et = NULL, *ev = NULL, *tb = NULL;
+    if (err)
+        PyErr_Fetch(&et, &ev, &tb);
+    int bad = count_frames(counters, k) < 0;
+    if (err) {
+        if (bad) { /* (the counting's own error wins; the callback's is dropped) */
+            Py_XDECREF(et);
+            Py_XDECREF(ev);
+            Py_XDECREF(tb);
+        } else {
+            PyErr_Restore(et, ev, tb);
+        }
+        return NULL;
+    }
+    return bad ? NULL : PyLong_FromSsize_t(end);
 }
 
 PyDoc_STRVAR(scan_doc,
@@ -242,9 +268,7 @@ static PyObject *Rows_scan(Rows *self, PyObject *args)
         o += len;
     }
     PyBuffer_Release(&buf);
-    if (count_frames(counters, k) < 0 || err)
-        return NULL;
-    return PyLong_FromSsize_t(o);
+    return finish(counters, k, err, o);
 }
 
 PyDoc_STRVAR(scan_datagrams_doc,
@@ -295,9 +319,7 @@ static PyObject *Rows_scan_datagrams(Rows *self, PyObject *args)
             break;
         }
     }
-    if (count_frames(counters, k) < 0 || err)
-        return NULL;
-    return PyLong_FromSsize_t(i);
+    return finish(counters, k, err, i);
 }
 
 PyDoc_STRVAR(add_doc,

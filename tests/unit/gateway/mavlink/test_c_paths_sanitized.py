@@ -46,15 +46,26 @@ for it in range(int(sys.argv[3])):
         else:
             data += bytes(rng.randrange(256) for _ in range(rng.randrange(0, 30)))
     c = {"frames": 0, "accepted": 0}
-    end = r.scan(bytes(data), rng.randrange(0, 3), c, (lambda f: None) if rng.random() < 0.5 else None)
-    assert 0 <= end <= max(len(data), 2)
+    def raising_tap(f):
+        if rng.random() < 0.1:
+            raise ValueError("tap")
+    try:
+        end = r.scan(bytes(data), rng.randrange(0, 3), c, raising_tap if rng.random() < 0.5 else None)
+        assert 0 <= end <= max(len(data), 2)
+    except ValueError:
+        pass
     chunks = [("a" if rng.random() < 0.9 else "b", bytes(x))
               for x in (data, frame(1), frame(2)[:rng.randrange(0, 60)], b"", b"\xfd")]
     rng.shuffle(chunks)
     def tap(f):
         if rng.random() < 0.1:
             chunks.clear()  # a callback that changes the list under the scan
-    assert 0 <= r.scan_datagrams(chunks, 0, "a", c, tap) <= 5
+        if rng.random() < 0.05:
+            raise ValueError("tap")
+    try:
+        assert 0 <= r.scan_datagrams(chunks, 0, "a", c, tap) <= 5
+    except ValueError:
+        pass
     assert c["frames"] == c["accepted"]
     w = r.waiting
     out = np.empty((w, 7))

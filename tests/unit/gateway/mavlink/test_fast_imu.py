@@ -236,6 +236,12 @@ def test_a_failing_tap_is_counted_like_python_would_and_raises():
     with pytest.raises(OSError):
         imu.fast.scan_datagrams([("p", f) for f in frames], 0, "p", counters, tap)
     assert counters == {"frames": 2, "accepted": 2} and imu.waiting == 1
+    seen.clear()
+    with pytest.raises(OSError):  # the same in one stream's bytes
+        imu.fast.scan(b"".join(frames), 0, counters, tap)
+    assert counters == {"frames": 4, "accepted": 4} and imu.waiting == 2
+    with pytest.raises(TypeError):
+        imu.fast.scan(frames[0], 0, ["not", "a", "dict"], None)
 
 
 def test_rows_reject_bad_arguments():
