@@ -58,7 +58,7 @@ static PyObject *recv_all(PyObject *mod, PyObject *args)
     struct sockaddr_storage a, last_a;
     socklen_t last_len = 0;
     PyObject *last_addr = NULL;
-    Py_ssize_t nbytes = 0, refused = 0, n = 0, tries;
+    Py_ssize_t nbytes = 0, refused = 0, tries;
     int error = 0;
     /* (every try counts against max_datagrams, as each recvfrom of the Python loop did: an
      * endless run of errors cannot hold the loop here) */
@@ -104,7 +104,6 @@ static PyObject *recv_all(PyObject *mod, PyObject *args)
         }
         Py_DECREF(item);
         nbytes += r;
-        n++;
     }
     Py_XDECREF(last_addr);
     return Py_BuildValue("(NnniO)", out, nbytes, refused, error, tries >= max_n ? Py_True : Py_False);
