@@ -40,7 +40,7 @@ from . import coarse, earth, floors
 from .carry import EdgeEstimate, carry
 from .config import AlignConfig
 from .rotations import dcm_from_rotvec, quat_from_rotvec, quat_mul, quat_propagate, quat_to_dcm, rotvec_from_dcm
-from .imu_batch import ImuBatch, _FastBatch
+from .imu_batch import ImuBatch
 from .input_gate import InputGate
 from .levelling import UNKNOWN_HEADING_SIGMA_RAD, fuse_heading
 from .solution import PHASES, Event, Solution
@@ -223,7 +223,7 @@ class Aligner:
             and isinstance(accel, np.ndarray) and gyro.shape == (t.size, 3) and accel.shape == (t.size, 3)
             and t.dtype == np.float64 and gyro.dtype == np.float64 and accel.dtype == np.float64
         ):
-            b = _FastBatch(t, gyro, accel)
+            b = ImuBatch.checked(t, gyro, accel)
         else:
             if gyro is None or accel is None:
                 raise TypeError("push needs an ImuBatch or t, gyro, accel")

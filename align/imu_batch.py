@@ -41,18 +41,12 @@ class ImuBatch:
         in three comparisons: the per-field conversions of the constructor are not needed."""
         if rows.ndim != 2 or rows.shape[1] != 7 or rows.dtype != np.float64:
             raise ValueError(f"ImuBatch.from_rows needs a float64 block (n, 7), got {rows.dtype} {rows.shape}")
+        return cls.checked(rows[:, 0], rows[:, 1:4], rows[:, 4:7])
+
+    @classmethod
+    def checked(cls, t, gyro, accel) -> "ImuBatch":
+        """A batch of arrays the caller has already checked (float64, t (n,), gyro and accel
+        (n, 3)), without the constructor's conversions: the hot path of small pushes."""
         b = object.__new__(cls)
-        b.t, b.gyro, b.accel = rows[:, 0], rows[:, 1:4], rows[:, 4:7]
+        b.t, b.gyro, b.accel = t, gyro, accel
         return b
-
-
-class _FastBatch:
-    """Already-checked arrays (the hot path of small pushes skips ImuBatch's conversions)."""
-
-    __slots__ = ("t", "gyro", "accel")
-
-    def __init__(self, t, gyro, accel):
-        self.t, self.gyro, self.accel = t, gyro, accel
-
-    def __len__(self):
-        return self.t.size

@@ -12,8 +12,8 @@
  *
  * Accepted frames of the locked IMU (system, component, HIGHRES_IMU ``id``) become rows:
  * sensor time [s] and the six raw FRD values as doubles. A frame of any other IMU goes to the
- * ``on_ident(sys, comp, id)`` callback (Python: lock on or count it foreign, report it), which
- * returns True when that IMU is now the locked one. ``take`` turns the rows into the core's
+ * ``on_ident(sys, comp, id)`` callback (Python: lock on, setting ``lock``, or count it foreign,
+ * report it), which returns True when that IMU is now the locked one. ``take`` turns the rows into the core's
  * columns (t, gyro RFU, accel RFU; frames.FRD_TO_RFU_INDEX/SIGN, given at construction) and
  * counts non-finite values per sensor.
  *
@@ -155,11 +155,10 @@ static int add_frame(Rows *self, const unsigned char *f, Py_ssize_t length)
         Py_DECREF(r);
         if (now_locked < 0)
             return -1;
-        if (!now_locked)
+        /* (on_ident sets the lock when it locks on: one writer; a frame is added only if it now
+         * is the locked IMU's) */
+        if (!now_locked || sys != self->lock_sys || comp != self->lock_comp || inst != self->lock_id)
             return 0;
-        self->lock_sys = sys;
-        self->lock_comp = comp;
-        self->lock_id = inst;
     }
     uint64_t tu = 0;
     for (int i = 7; i >= 0; i--)

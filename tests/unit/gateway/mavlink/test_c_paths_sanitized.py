@@ -32,8 +32,13 @@ def frame(k):
     return pk.pack(hri(k, *vals, *tail, rng.choice([0x3F, 0x1FFF, 0]), rng.choice([0, 0, 1])))
 rows = 0
 for it in range(int(sys.argv[3])):
+    def on_ident(s, c, i):  # (the contract: lock on by setting ``lock``, then say True)
+        if rng.random() < 0.5:
+            r.lock = (s, c, i)
+            return True
+        return rng.random() < 0.1  # (a True that did not lock: nothing may be added)
     r = h.HighresImuRows(hri.id, hri.unpacker.size, hri.crc_extra, (1, 0, 2), (1.0, 1.0, -1.0),
-                         rng.random() < 0.5, lambda s, c, i: rng.random() < 0.5)
+                         rng.random() < 0.5, on_ident)
     if rng.random() < 0.5:
         r.lock = (1, 1, 0)
     data = bytearray(b"".join(frame(k) for k in range(rng.randrange(1, 5))))
