@@ -220,6 +220,10 @@ class Ib0Stage:
         # filtered row i is delayed epoch j_f[i]; valid once the FIR has seen a full window
         # (rows are consecutive epochs: the valid ones are those from n_skip on)
         n_skip = max(self.warmup_epochs - k0, 0)
+        # the raw loci take the epochs up to the one at which the filtered loci come to hold
+        # MIN_COARSE_DATA_S (then they are frozen: see `loci`), counted epoch by epoch, so
+        # that where they stop does not depend on how the epochs were cut into pushes
+        n_raw = kn if self.loci_fir is None else self._raw_epochs(n_skip, j_f[n_skip:])
         out = None
         if n_skip < kn:
             jv, av = j_f[n_skip:], a_f[n_skip:]
@@ -227,14 +231,26 @@ class Ib0Stage:
             out = (jv, av, qv[:-1], qv[1:])
             if self.loci_fir is not None:
                 self.loci_fir.accumulate(jv, av)
-        if self.loci_fir is None or self.loci_fir.data_s < MIN_COARSE_DATA_S:
-            # (once the filtered loci are in use the raw ones are never read again)
-            self.loci_raw.accumulate(real_idx, a_raw)
+        if n_raw:
+            self.loci_raw.accumulate(real_idx[:n_raw], a_raw[:n_raw])
         keep = self.delay + 2
         if self._qbuf.shape[0] > keep:
             self._qbuf = self._qbuf[-keep:]
         self._qbuf_first = self.k + 1 - self._qbuf.shape[0]
         return out
+
+    def _raw_epochs(self, n_skip: int, jv) -> int:
+        """How many of a push's epochs go into the raw loci: those after which the filtered
+        loci (before this push's delayed epochs ``jv``, the FIR's valid output from the
+        push's epoch ``n_skip`` on, are added) still hold less than MIN_COARSE_DATA_S."""
+        f = self.loci_fir
+        if f.data_s >= MIN_COARSE_DATA_S:
+            return 0
+        if jv.size == 0:
+            return n_skip
+        j_start = f.j_start if f.j_start is not None else int(jv[0])
+        # (the same product as Loci.data_s: the count is that of edge-by-edge pushes)
+        return n_skip + int(np.count_nonzero((jv + 1 - j_start) * self.dt < MIN_COARSE_DATA_S))
 
     @property
     def loci(self) -> "Loci":

@@ -79,6 +79,35 @@ def test_one_sample_pushes_equal_one_push_equal_random_chunks(run):
     assert [e[1] for e in ev(big) if e[0] == "phase"] == ["phase warmup", "phase coarse", "phase fine", "phase aligned"]
 
 
+def test_the_coarse_fit_between_its_loci_does_not_depend_on_the_pushes(run):
+    """The raw loci feed the coarse fit until the filtered ones hold as much data (~72 s here)
+    and stop taking epochs once the filtered ones hold MIN_COARSE_DATA_S (~41 s): where they
+    stop is counted epoch by epoch, so one push, a push per edge and pushes of five edges give
+    the same fit in between (a push of several edges once carried the raw loci on to its end:
+    6" off in pushes of five edges, 5.8' in one push, at 60 s)."""
+    imu, d = run
+    for t_s in (45.0, 65.0):
+        n = int(t_s * SC.rate_hz)
+        t, g, a = d.t[:n], d.gyro[:n], d.accel[:n]
+        big = Aligner(cfg_short())
+        big.push(t, g, a)
+        sols = []
+        for block_s in (0.1, 0.5):
+            al, m = Aligner(cfg_short()), int(round(block_s * SC.rate_hz))
+            for i in range(0, n, m):
+                al.push(t[i:i + m], g[i:i + m], a[i:i + m])
+                al.flush()
+            assert al.ib0.loci_raw.j == big.ib0.loci_raw.j
+            sols.append(al.solution())
+        sb = big.solution()
+        assert sb.phase == "coarse" and sb.attitude_source == "ib0"
+        assert big.ib0.loci is big.ib0.loci_raw  # (the raw loci still feed the fit)
+        for s in sols:
+            assert s.time_s == sb.time_s
+            assert ang(s.c_b_n, sb.c_b_n) < SAME_RAD
+            assert np.allclose(s.attitude_sigma_rad, sb.attitude_sigma_rad, rtol=1e-9, atol=0)
+
+
 def test_nan_and_inf_rows_are_dropped_counted_and_bridged(run):
     imu, d = run
     g, a = d.gyro.copy(), d.accel.copy()
