@@ -85,9 +85,13 @@ def _clean_rows(ts, gyro, max_gap_s: float, max_rate_rad_s: float) -> bool:
 class Aligner:
     """Streaming swaying-base alignment. ``push`` samples, read ``solution()`` at any time."""
 
-    def __init__(self, config: Optional[AlignConfig] = None):
+    def __init__(self, config: Optional[AlignConfig] = None, inbox_samples: Optional[int] = None):
         self.config = config or AlignConfig()
         self.config.validate()
+        if inbox_samples is not None and (isinstance(inbox_samples, bool) or not isinstance(inbox_samples, int) or inbox_samples < 1):
+            raise ValueError(f"inbox_samples must be a positive integer, got {inbox_samples!r}")
+        # (a caller that processes several epochs per flush needs an inbox that holds them)
+        self.inbox_samples = self.INBOX_SAMPLES if inbox_samples is None else inbox_samples
         self._counters = {n: 0 for n in COUNTER_NAMES}
         self._inbox: list = []  # small pushes wait here and are checked as one block
         self._inbox_n = 0
@@ -130,12 +134,18 @@ class Aligner:
             self.gate.reset(cfg, self.ib0.g)
 
     #: pushes smaller than this wait in an inbox and are processed together (results are the
-    #: same as pushing them one by one: every step is order-preserving and chunk-invariant)
+    #: same as pushing them one by one: every step is order-preserving and chunk-invariant);
+    #: the default of ``inbox_samples``
     INBOX_SAMPLES = 128
 
     @property
     def phase(self) -> str:
         self._flush()
+        return self._phase
+
+    @property
+    def phase_processed(self) -> str:
+        """The phase as of the samples processed so far (the inbox left waiting)."""
         return self._phase
 
     @property
@@ -152,13 +162,14 @@ class Aligner:
         self._flush()
         self.edge_estimate()
 
-    def edge_waiting(self) -> bool:
-        """True when the samples waiting in the inbox reach the next epoch edge: processing
-        them does the edge's work (filters, phase changes). A scheduling hint for a gateway
-        that does that work between its outputs; the stamps are not checked yet here."""
+    def edge_waiting(self, edges: int = 1) -> bool:
+        """True when the samples waiting in the inbox reach the next ``edges`` epoch edges (or
+        start the alignment's epoch grid): processing them does those edges' work (filters,
+        phase changes). A scheduling hint for a gateway that does that work between its
+        outputs, one edge or a block of them at a time; the stamps are not checked yet here."""
         if not self._inbox or self.t0 is None:
             return bool(self._inbox) and self.t0 is None
-        return self._inbox_last_t >= self.next_edge_time()
+        return self._inbox_last_t >= self.next_edge_time() + (edges - 1) * self.dt_epoch
 
     def next_edge_time(self) -> Optional[float]:
         """Sensor time [s] of the next epoch edge not processed yet (None before the first
@@ -236,7 +247,7 @@ class Aligner:
         if len(b) == 0:
             return
         self._counters["samples_in"] += len(b)
-        if not self._inbox and len(b) >= self.INBOX_SAMPLES:
+        if not self._inbox and len(b) >= self.inbox_samples:
             self._accept(b.t, b.gyro, b.accel)
             return
         # copies: the caller may reuse its buffers before the inbox is processed
@@ -245,7 +256,7 @@ class Aligner:
         t_last = float(b.t[-1])
         if t_last == t_last:  # (NaN: keep the last finite stamp)
             self._inbox_last_t = t_last
-        if self._inbox_n >= self.INBOX_SAMPLES:
+        if self._inbox_n >= self.inbox_samples:
             self._flush()
 
     def _accept(self, t, g, a):
@@ -558,23 +569,30 @@ class Aligner:
         sig[2] = math.sqrt(fit_var + floor_var)
         return c, sig
 
-    def solution_now(self) -> Solution:
-        """:meth:`solution` ``(latest=True)``, equal to it bit for bit, without processing the
-        samples waiting in the inbox when no epoch edge lies among them: the estimates of the
-        last processed edge, carried with the gyros to the newest sample pushed. Then no epoch
+    def solution_now(self, edges_behind: int = 0) -> Solution:
+        """The solution at the newest sample pushed, without processing the samples waiting in
+        the inbox when no more than ``edges_behind`` epoch edges lie among them: the estimates
+        of the last processed edge, carried with the gyros to the newest sample. Then no epoch
         work (filters, phase changes, recomputes) runs here and a low-latency output is not held
         up by it; the next :meth:`flush` (or any reader) processes the waiting samples as usual.
-        When an edge does wait, it is processed first: carrying past it would lag by that edge's
-        update (up to 0.7" of heading during the coarse phase, measured), and an output never
-        differs from what the alignment holds. The carry uses only the waiting rows that pass
-        the cheap checks (finite, within full scale, later than the last one, no gap)."""
+
+        With ``edges_behind=0`` (the default) it equals :meth:`solution` ``(latest=True)`` bit
+        for bit: an edge that waits is processed first. With ``edges_behind=k`` the estimates
+        (the i_b0 fit, the filter's correction, the sigmas, the phase) may be those of up to k
+        edges before the newest sample's, the attitude still carried by the gyros to it: an
+        older estimate with its own sigma, lagging by the refinement those edges bring (on the
+        paper run with k = 5: at most 0.01 sigma in the fine phase, up to 1.5 sigma of heading in
+        the coarse phase where the fit itself moves most; after alignment the edges only
+        propagate, as the carry does, and nothing lags). Samples processed later give the same
+        results either way. The carry uses only the waiting rows that pass the cheap checks (finite, within
+        full scale, later than the last one, no gap)."""
         box, n = self._inbox, self._inbox_n
         if not box or self.t0 is None:
             return self.solution(latest=True)
         last, rot = self._peek_inbox()
         k_done = self.ib0.k if self._nav is None else self._nav_k
-        if last >= self.t0 + (k_done + 1) * self.dt_epoch:  # (_integrate's own rule)
-            return self.solution(latest=True)  # an epoch edge waits: process it (see above)
+        if last >= self.t0 + (k_done + 1 + edges_behind) * self.dt_epoch:  # (_integrate's own rule)
+            return self.solution(latest=True)  # more edges wait than allowed: process them first
         sol = self._carried(rot)
         sol.counters["samples_in"] -= n  # (the counters, like the estimates, as processed so far)
         return sol

@@ -38,8 +38,16 @@ SERVICE_RIDE_S = 0.02
 PUSH_MAX_AGE_S = 0.02
 INPUT_POLL_S = 0.02  # between listen windows; with the attitude at >= 50 Hz the windows do all the reading
 EDGE_POLL_MARGIN_S = 0.002  # an epoch edge's sample is read this long after it is due (transport jitter)
-EDGE_WORK_S = 0.002  # an epoch edge's work, as the output schedule keeps clear of it (~1 ms measured)
+# a block of epoch edges' work, as the output schedule keeps clear of it (at 1 kHz, cold: one
+# edge 1.4-1.7 ms, five 2.1-2.5 ms measured)
+EDGE_WORK_S = 0.003
+# the aligner's inbox bound: a block of edges (GatewaySettings.alignment_update_s, at most 1 s)
+# waits there whole up to 8 kHz; beyond, the core processes what it holds sooner
+CORE_INBOX_SAMPLES = 8192
 PHASE_SHIFT_MIN_S = 10.0  # the attitude's phase moves off the edges at most this often
+# samples the core holds (a block of edges not complete) are processed once the active IMU has
+# been quiet this long: a source that stops leaves no reached edge unprocessed
+CORE_IDLE_FLUSH_S = 0.1
 SEVERITY = {"EMERGENCY": 0, "ALERT": 1, "CRITICAL": 2, "ERROR": 3, "WARNING": 4, "NOTICE": 5, "INFO": 6, "DEBUG": 7}
 MAX_DATAGRAM = 1400
 class Gateway:
@@ -65,7 +73,7 @@ class Gateway:
         self.packer = Packer(s.system_id, s.component_id, signing)
         self.tlog = TlogWriter(tlog_path) if tlog_path else None
         tap = self.tlog.write if self.tlog else None
-        self.aligner = Aligner(self.config.align)
+        self.aligner = Aligner(self.config.align, inbox_samples=CORE_INBOX_SAMPLES)
         self.mounting = tuple(self.config.gateway.mounting_deg)
         self._sol = None
         self._restarting = False
@@ -133,8 +141,23 @@ class Gateway:
         changes and their recomputes) holds the output up; it runs right after the output."""
         self._push_input()
         if self._sol is None:
-            self._sol = self.aligner.solution_now()
+            self._sol = self.aligner.solution_now(edges_behind=self._edges_per_update())
         return self._sol
+
+    def _core_due(self) -> bool:
+        """The core's work is due: a block of epoch edges (:meth:`_edges_per_update`) waits
+        among the samples pushed, or the core has events to say (phase changes, faults: at once)."""
+        al = self.aligner
+        return bool(self._core_waiting and al.edge_waiting(self._edges_per_update())) or al.events_waiting
+
+    def _edges_per_update(self) -> int:
+        """Epoch edges processed together (GatewaySettings.alignment_update_s; at least 1).
+        One at a time in the warm-up: the first attitude, levelled, goes out at the first edge,
+        and the levelling's tilt, unlike the fit's estimates, moves at every edge."""
+        al = self.aligner
+        if al.phase_processed in ("waiting", "warmup"):
+            return 1
+        return max(1, round(self.settings.alignment_update_s / al.dt_epoch))
 
     def _inputs_view(self) -> list:
         now = time.monotonic()
@@ -252,7 +275,7 @@ class Gateway:
         if fresh:
             self._sol = None
             if self.inputs.full():
-                self.flush_input()
+                self._push_input()  # (the core's inbox holds them until their edges are due)
         return fresh
 
     def _push_input(self) -> None:
@@ -327,6 +350,8 @@ class Gateway:
                 self.restart_alignment(f"IMU source switched from {old} to {j}")
             self._sol = None
         inp.update_rates(now)
+        if self._core_waiting and inp.states[inp.active].age_s(now) >= CORE_IDLE_FLUSH_S:
+            self.flush_input()
         for sev, text in self.vehicle.texts.flush(now):
             self._send_text(sev, text)
         if self.tlog is not None:
@@ -369,18 +394,19 @@ class Gateway:
         self._emit_due(now, fresh)
         if listen or polled:  # (after the output: the next poll is before the next window)
             self._next_input_poll = self._next_poll(now)
-        # Samples go into the core at each input poll (before the listen window, and when an
-        # epoch edge's sample is due: _next_poll), with each output, and at PUSH_MAX_AGE_S at
-        # the latest. The core's own work (the input checks as one block, an epoch edge's
-        # filters and phase changes) runs only when an epoch edge waits among them, and then at
-        # once: between outputs, so an output finds its edge done (only an edge in the listen
-        # window's own samples is done by solution_now), and between edges an output is a carry
-        # (align/carry.py).
+        # Samples go into the core at each input poll (before the listen window, and when the
+        # sample of a block's last epoch edge is due: _next_poll), with each output, and at
+        # PUSH_MAX_AGE_S at the latest. The core's own work (the input checks as one block, the
+        # edges' filters and phase changes) runs only when a block of edges (one in the warm-up,
+        # else GatewaySettings.alignment_update_s of them) waits among them, and then at once:
+        # between outputs, so an output finds the block done, and in between an output is a
+        # carry (align/carry.py) from the last processed edge (Aligner.solution_now with
+        # edges_behind: more waiting, which a late poll can leave, are processed for it).
         if inp.waiting and (polled or now - inp.pending_since >= PUSH_MAX_AGE_S):
             self._push_input()
         al = self.aligner
-        if (self._core_waiting and al.edge_waiting()) or al.events_waiting:
-            self.flush_input()  # (and the core's events: phase changes, faults, said at once)
+        if self._core_due():
+            self.flush_input()
         if polled and self._core_waiting:
             try:  # the carry's row checks and rotation over the backlog now, off the next output's latency
                 al.peek()
@@ -412,8 +438,10 @@ class Gateway:
         between outputs; INPUT_POLL_S after now at the latest."""
         nxt = now + INPUT_POLL_S
         sched = self.schedule
-        edge_t = self.aligner.next_edge_time()
+        al, k = self.aligner, self._edges_per_update()
+        edge_t = al.next_edge_time()  # (the edge that completes the next block of k)
         if edge_t is not None and self._sensor_clock is not None:
+            edge_t += (k - 1) * al.dt_epoch
             sensor_t, mono_t = self._sensor_clock
             edge_poll = mono_t + (edge_t - sensor_t) + EDGE_POLL_MARGIN_S
             # an edge whose work would fall on an attitude output (its sample due in the listen
@@ -424,7 +452,7 @@ class Gateway:
             due = sched.attitude_due()
             if (due is not None and edge_poll > now and now - self._last_shift >= PHASE_SHIFT_MIN_S
                     and sched.listen_at() - EDGE_WORK_S <= edge_poll <= due + EDGE_WORK_S
-                    and sched.shift_attitude_phase(self.aligner.dt_epoch, now)):
+                    and sched.shift_attitude_phase(k * al.dt_epoch, now)):
                 self.phase_shifts += 1
                 self._last_shift = now
             if edge_poll > now:  # (a sample already due is read by the rules below: never a busy wait)

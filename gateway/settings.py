@@ -15,6 +15,7 @@ from ..align.config import SettingsMixin
 SIGNING_POLICIES = ("required", "permissive")
 FAILOVER_MODES = ("restart", "seamless")
 INT32_MAX = 0x7FFFFFFF  # socket buffer sizes are C ints
+MAX_ALIGNMENT_UPDATE_S = 1.0
 
 
 @dataclass
@@ -27,6 +28,11 @@ class GatewaySettings(SettingsMixin):
     attitude_hz: float = 50.0  # ATTITUDE_QUATERNION and ATTITUDE
     drift_hz: float = 1.0  # ROCKETALIGN_DRIFT_ESTIMATE, NAMED_VALUE_FLOAT, DEBUG_VECT
     status_hz: float = 1.0  # SYS_STATUS, ROCKETALIGN_ALIGN_STATUS, ROCKETALIGN_INPUT_STATUS
+    # the alignment's epochs are processed in blocks this long (0: at every epoch edge); in
+    # between, the outputs carry the last processed edge's estimates with the gyros, so the
+    # refinement (fit, filter, sigmas, phase) they show lags by up to this much; the
+    # alignment's results are the same (README, "Speed and memory")
+    alignment_update_s: float = 0.5
     mounting_deg: tuple = (0.0, 0.0, 0.0)  # IMU -> vehicle, [pitch, roll, yaw] PSINS order
     bind_host: str = "127.0.0.1"  # servers written without a host (udpin::14550) bind this
     # endpoints used when the command line names none
@@ -75,6 +81,9 @@ class GatewaySettings(SettingsMixin):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and 0 <= v <= 1000):
                 raise ValueError(f"gateway.{name} must be in [0, 1000] Hz, got {v!r}")
+        v = self.alignment_update_s
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= v <= MAX_ALIGNMENT_UPDATE_S:
+            raise ValueError(f"gateway.alignment_update_s must be in [0, {MAX_ALIGNMENT_UPDATE_S:g}] s, got {v!r}")
         if len(self.mounting_deg) != 3 or not all(math.isfinite(float(x)) for x in self.mounting_deg):
             raise ValueError("gateway.mounting_deg must be three finite angles [pitch, roll, yaw]")
         v = self.imu_timeout_s

@@ -69,9 +69,11 @@ def _timing(obj, name: str, key: str, acc: dict, stack: list) -> None:
     setattr(obj, name, wrapped)
 
 
-def profile_loop(rate_hz: float, duration_s: float, warmup_s: Optional[float] = None) -> dict:
+def profile_loop(rate_hz: float, duration_s: float, warmup_s: Optional[float] = None,
+                 alignment_update_s: Optional[float] = None) -> dict:
     """Profile the gateway's loop for ``duration_s`` at ``rate_hz`` after ``warmup_s`` (default:
-    the end-to-end benchmark's, by when the attitude goes out)."""
+    the end-to-end benchmark's, by when the attitude goes out), with the gateway's
+    ``alignment_update_s`` (default: the setting's)."""
     from ...config import Config
     from ...gateway.loop import Gateway
     from ..cli.common import align_config_for
@@ -82,6 +84,8 @@ def profile_loop(rate_hz: float, duration_s: float, warmup_s: Optional[float] = 
     sc, t_sample, frames, hb = make_frames(rate_hz, duration_s + warmup_s + 1.0)
     cfg = Config()
     cfg.align = align_config_for(sc.replace(duration_s=900.0))
+    if alignment_update_s is not None:
+        cfg.gateway.alignment_update_s = alignment_update_s
     gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     gcs.bind(("127.0.0.1", 0))
     gw = Gateway(cfg, imu_specs=["udpin:127.0.0.1:0"], gcs_specs=[f"udpout:127.0.0.1:{gcs.getsockname()[1]}"])

@@ -35,8 +35,11 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Optional
 
 import numpy as np
+
+from ...gateway.settings import GatewaySettings
 
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 # sensor seconds not measured: the first attitudes (levelling, from the first second) and the
@@ -66,6 +69,9 @@ def add_arguments(p):
                    help="instead: the gateway's loop in this process at each rate for --duration s: each wake-up's "
                         "CPU classed by what it did (read, push, out, edge), the CPU in the core, the outputs, the "
                         "reads, the batch take and the wait, and the gateway's own latency")
+    p.add_argument("--alignment-update-s", type=number(0.0, 1.0), default=None, metavar="S",
+                   help="the gateway's [gateway] alignment_update_s for these runs (default: the setting's "
+                        "default; 0: every epoch edge)")
     p.add_argument("--json", metavar="OUT.json", help="write the figures as JSON")
 
 
@@ -148,7 +154,8 @@ def _stream(addr, frames, heartbeat, rate_hz, lead_s=0.5):
 
 
 # ---------------------------------------------------------------------------------- gateway run
-def bench_gateway(rate_hz: float, duration_s: float, workdir: Path, align_s: float = 900.0) -> dict:
+def bench_gateway(rate_hz: float, duration_s: float, workdir: Path, align_s: float = 900.0,
+                  alignment_update_s: Optional[float] = None) -> dict:
     from ...config import Config
     from ...gateway.mavlink.client import MavlinkClient
     from ..harness import GatewayProcess
@@ -158,6 +165,8 @@ def bench_gateway(rate_hz: float, duration_s: float, workdir: Path, align_s: flo
     sc, t, frames, hb = make_frames(rate_hz, duration_s + WARMUP_S)
     cfg = Config()
     cfg.align = align_config_for(sc.replace(duration_s=align_s))
+    if alignment_update_s is not None:
+        cfg.gateway.alignment_update_s = alignment_update_s
     cfg_path = workdir / f"gw_{int(rate_hz)}.toml"
     cfg.save(cfg_path)
     lis = MavlinkClient("udpin:127.0.0.1:0")
@@ -419,12 +428,14 @@ def bench_python_floor(rate_hz: float, duration_s: float, out_hz: float = 50.0, 
 def run_bench(args) -> dict:
     rates = [float(x) for x in args.rates.split(",") if x]
     out = {"machine": {"cpus": os.cpu_count(), "load_avg_start": os.getloadavg()}, "gateway": [], "ok": True}
+    upd = getattr(args, "alignment_update_s", None)
+    out["alignment_update_s"] = GatewaySettings.alignment_update_s if upd is None else upd
     if getattr(args, "profile_loop", False):
         from .loop_profile import format_profile, profile_loop
 
         for r in rates:
             print(f"loop profile: HIGHRES_IMU at {r:g} Hz, {WARMUP_S:g} s of warm-up then {args.duration:g} s ...", flush=True)
-            out.setdefault("loop_profile", []).append(res := profile_loop(r, args.duration))
+            out.setdefault("loop_profile", []).append(res := profile_loop(r, args.duration, alignment_update_s=upd))
             print(format_profile(res), flush=True)
         out["machine"]["load_avg_end"] = os.getloadavg()
         return out
@@ -462,7 +473,7 @@ def run_bench(args) -> dict:
             for i in range(repeat):
                 print(f"gateway: HIGHRES_IMU at {r:g} Hz for {args.duration:g} s"
                       + (f" (run {i + 1} of {repeat})" if repeat > 1 else "") + " ...", flush=True)
-                runs.append(bench_gateway(r, args.duration, work))
+                runs.append(bench_gateway(r, args.duration, work, alignment_update_s=upd))
                 print("  " + format_gateway(runs[-1]), flush=True)
             res = sorted(runs, key=lambda x: x["cpu_us_per_message"])[(len(runs) - 1) // 2]
             if repeat > 1:

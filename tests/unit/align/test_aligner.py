@@ -437,6 +437,68 @@ def test_flush_leaves_the_edge_estimate_to_no_output(run, monkeypatch):
     assert {"coarse", "fine"} <= phases
 
 
+def test_solution_now_edges_behind_carries_past_a_block_of_edges(run):
+    """solution_now(edges_behind=k) (the gateway's, processing its epochs in blocks of k):
+    while at most k edges wait nothing is processed, the estimates are those of the last
+    processed edge and the attitude is carried by the gyros to the newest sample. Such an
+    output is an older estimate, not a wrong one: against the truth it is as consistent with
+    its own sigma as a reader's that processes every edge. Against that reader it lags by the
+    refinement of those edges only (the most where the fit itself moves most: the coarse fit's
+    switch to the filtered loci; 1 % of sigma and a few arc-seconds in the fine phase); the
+    time is the newest sample's, and once every sample is processed the results are the same.
+    More edges waiting than allowed are processed first."""
+    imu, ch = run
+    k = 5
+    ref, al = Aligner(cfg_short()), Aligner(cfg_short(), inbox_samples=4096)
+    per = max(1, int(SC.rate_hz / 50))
+    rows = []  # (phase, time, lagged C_b^n, its sigma, the reader's C_b^n, its sigma)
+    for i in range(0, int(170.0 * SC.rate_hz), per):
+        b = ImuBatch(ch.t[i:i + per], ch.gyro[i:i + per], ch.accel[i:i + per])
+        ref.push(b)
+        al.push(b)
+        if ref.edge_waiting():
+            ref.flush()
+        kk = 1 if al.phase_processed in ("waiting", "warmup") else k
+        if al.edge_waiting(kk):
+            al.flush()
+        epochs = al._counters["epochs"]
+        now, want = al.solution_now(edges_behind=kk), ref.solution_now()
+        assert al._counters["epochs"] == epochs  # (nothing processed for the output)
+        assert now.time_s == want.time_s == ch.t[i + per - 1]
+        if now.c_b_n is not None and want.c_b_n is not None and want.phase in ("coarse", "fine"):
+            rows.append((want.phase, now.time_s, now.c_b_n, now.attitude_sigma_rad, want.c_b_n,
+                         want.attitude_sigma_rad, al._inbox_n > 0))
+    assert sum(r[6] for r in rows) > 1000  # (outputs carried past waiting samples)
+    truth = imu.truth_at(np.array([r[1] for r in rows]))[0]
+    for phase in ("coarse", "fine"):
+        sel = [(r, c) for r, c in zip(rows, truth) if r[0] == phase]
+        assert len(sel) > 500
+        lag = np.array([np.abs(rotvec_from_dcm(r[2] @ r[4].T)) / r[5] for r, _ in sel])
+        z_lagged = np.array([np.abs(rotvec_from_dcm(r[2] @ c.T)) / r[3] for r, c in sel])
+        z_ref = np.array([np.abs(rotvec_from_dcm(r[4] @ c.T)) / r[5] for r, c in sel])
+        assert lag.max() > 0.0  # (the lag is real: the test sees it)
+        assert z_lagged.max() <= 1.05 * z_ref.max() + 0.05, (phase, z_lagged.max(0), z_ref.max(0))
+        if phase == "coarse":
+            assert lag.max() < 2.0, lag.max(0)
+        else:
+            assert lag.max() < 0.02, lag.max(0)
+            h = [abs(rotvec_from_dcm(r[2] @ r[4].T)[2]) for r, _ in sel]
+            assert max(h) < math.radians(5.0 / 3600)
+    # more than k edges waiting: solution_now processes them, exactly what a reader gets
+    n0 = int(170.0 * SC.rate_hz)
+    n1 = n0 + int((k + 1.5) * al.dt_epoch * SC.rate_hz)
+    for a in (ref, al):
+        a.push(ImuBatch(ch.t[n0:n1], ch.gyro[n0:n1], ch.accel[n0:n1]))
+    now, want = al.solution_now(edges_behind=k), ref.solution(latest=True)
+    assert al._inbox_n == 0 and ang(now.c_b_n, want.c_b_n) < SAME_RAD
+    for a in (ref, al):
+        a.push(ImuBatch(ch.t[n1:], ch.gyro[n1:], ch.accel[n1:]))
+    sa, sr = al.solution(), ref.solution()
+    assert sa.phase == sr.phase == "aligned" and sa.time_s == sr.time_s
+    assert ang(sa.c_b_n, sr.c_b_n) < SAME_RAD and sa.counters == sr.counters
+    assert np.allclose(sa.gyro_drift_dph, sr.gyro_drift_dph, rtol=0, atol=1e-10)
+
+
 def test_imu_batch_from_rows_is_the_constructor_on_views_of_one_block():
     rng = np.random.default_rng(3)
     rows = rng.normal(size=(40, 7))

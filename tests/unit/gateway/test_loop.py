@@ -88,7 +88,52 @@ def test_attitude_first_and_alone_carried_to_the_newest_sample(gateway, monkeypa
     assert gw.sent == []
 
 
+def test_the_core_works_in_blocks_of_edges_and_outputs_carry_in_between(gateway):
+    """The loop's rule for the core's work, 20 ms of samples at a time as a 50 Hz output takes
+    them: one flush per epoch edge in the warm-up, one per alignment_update_s (0.5 s: five
+    edges) after it; an output in between processes nothing and is carried to the newest
+    sample; a source that goes quiet leaves nothing waiting (CORE_IDLE_FLUSH_S)."""
+    gw = gateway
+    assert gw.settings.alignment_update_s == 0.5
+    ch = SimulatedImu(preset("paper", duration_s=16.0), 0).next_chunk(10 ** 6)
+    al = gw.aligner
+    per = int(round(0.02 * preset("paper").rate_hz))
+    flushes = {"warmup": 0, "coarse": 0}
+    seconds = {"warmup": 0.0, "coarse": 0.0}
+    fed = 0
+    real_flush = al.flush
+
+    def counted_flush():
+        flushes[al.phase_processed] = flushes.get(al.phase_processed, 0) + 1
+        real_flush()
+
+    al.flush = counted_flush
+    for i in range(0, ch.t.size - per, per):
+        assert gw._fed(gw.inputs.on_batches(0, [ImuBatch(ch.t[i:i + per], ch.gyro[i:i + per], ch.accel[i:i + per])]))
+        fed += per
+        epochs = al._counters["epochs"]
+        sol = gw.solution()
+        assert al._counters["epochs"] == epochs and sol.time_s == ch.t[i + per - 1]
+        if gw._core_due():
+            gw.flush_input()
+        if al.phase_processed in seconds:
+            seconds[al.phase_processed] += 0.02
+    assert seconds["warmup"] > 8.0 and seconds["coarse"] > 4.0, seconds
+    assert 9.0 <= flushes["warmup"] / seconds["warmup"] <= 11.0, (flushes, seconds)
+    assert 1.5 <= flushes["coarse"] / seconds["coarse"] <= 2.5, (flushes, seconds)
+    assert al._inbox_n > 0  # (a block not complete yet)
+    now = time.monotonic()
+    gw.inputs.states[gw.inputs.active].last = now - 0.05
+    gw._service(now)
+    assert al._inbox_n > 0  # (quiet for less than CORE_IDLE_FLUSH_S: the block may still complete)
+    gw.inputs.states[gw.inputs.active].last = now - 0.2
+    gw._service(now)
+    assert al._inbox_n == 0 and gw._core_waiting == 0
+    assert al.solution().counters["samples_accepted"] == fed
+
+
 def test_parameters_applied_persisted_and_held_for_the_next_alignment(gateway):
+
     gw = gateway
     feed(gw)
     gw.ingest_gcs(0, "t", GCS.pack(GCS.mav.param_set_encode(1, 1, b"SR_ATT_HZ", 10.0, ml.MAV_PARAM_TYPE_REAL32)), True)
