@@ -118,7 +118,11 @@ def hostile_run(tmp_path_factory):
             if k % 20 == 0:
                 time.sleep(0.008)  # ~2500 samples/s
                 cl.poll(0)
-        aq = cl.wait_for(lambda m: m.get_type() == "ATTITUDE_QUATERNION" and m.time_boot_ms == 130000, 15)
+        aq_first = cl.wait_for(lambda m: m.get_type() == "ATTITUDE_QUATERNION" and m.time_boot_ms == 130000, 15)
+        # the IMU quiet for CORE_IDLE_FLUSH_S: the samples of a block not complete are processed,
+        # and the attitudes sent until the IMU is lost (imu_timeout_s) are of every sample
+        cl.run_for(0.35)
+        aq = cl.last.get("ATTITUDE_QUATERNION")
         alive = gw.alive()
         # and the ground-station links: garbage of every kind, then a valid request is still answered
         hostile = MavlinkClient(f"udpout:127.0.0.1:{gw.port('gcs', 1)}")
@@ -145,7 +149,7 @@ def hostile_run(tmp_path_factory):
         gw.stop()
     summary = gw.summary()
     cl.close()
-    return {"n": n, "valid": valid, "aq": aq, "alive": alive, "summary": summary, "cl": cl, "statuses": statuses,
+    return {"n": n, "valid": valid, "aq": aq, "aq_first": aq_first, "alive": alive, "summary": summary, "cl": cl, "statuses": statuses,
             "pv": pv, "pv_tcp": pv_tcp, "cfg": cfg, "sc": sc}
 
 
@@ -207,12 +211,17 @@ def offline(run):
 
 
 def test_alignment_not_corrupted(hostile_run):
-    """The live attitude equals the core fed with exactly the valid frames, offline."""
+    """The live attitude, once every sample is processed (the IMU quiet for 0.1 s), equals the
+    core fed with exactly the valid frames, offline; the first one carried to the last sample
+    (from the last processed block of epochs) is within the blocks' lag in the fine phase."""
     sol = offline(hostile_run).solution(latest=True)
-    aq = hostile_run["aq"]
+    aq, first = hostile_run["aq"], hostile_run["aq_first"]
+    assert aq is not None and aq.time_boot_ms == first.time_boot_ms == 130000
     c_live = internal_attitude_from_mavlink([aq.q1, aq.q2, aq.q3, aq.q4])
     d = report.attitude_errors(sol.c_b_n, c_live)
     assert abs(d["pitch_arcsec"]) < 0.1 and abs(d["roll_arcsec"]) < 0.1 and abs(d["heading_arcmin"]) < 0.01
+    d1 = report.attitude_errors(sol.c_b_n, internal_attitude_from_mavlink([first.q1, first.q2, first.q3, first.q4]))
+    assert abs(d1["pitch_arcsec"]) < 0.5 and abs(d1["roll_arcsec"]) < 0.5 and abs(d1["heading_arcmin"]) < 5.0 / 60
     c_true = SimulatedImu(hostile_run["sc"], 2).truth_at(130.0)[0][0]
     e = report.attitude_errors(c_live, c_true)
     assert abs(e["pitch_arcsec"]) < 10 and abs(e["roll_arcsec"]) < 10  # 10 s into the fine alignment
