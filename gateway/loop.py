@@ -137,8 +137,9 @@ class Gateway:
 
     def solution(self):
         """The solution carried to the newest sample, for an output now: the samples waiting are
-        pushed but not processed (Aligner.solution_now), so no epoch work (filters, phase
-        changes and their recomputes) holds the output up; it runs right after the output."""
+        pushed but not processed (Aligner.solution_now, from the last processed edge, with up to
+        a block of edges waiting), so no epoch work (filters, phase changes and their
+        recomputes) holds the output up; it runs right after the output."""
         self._push_input()
         if self._sol is None:
             self._sol = self.aligner.solution_now(edges_behind=self._edges_per_update())
