@@ -437,7 +437,25 @@ def test_flush_leaves_the_edge_estimate_to_no_output(run, monkeypatch):
     assert {"coarse", "fine"} <= phases
 
 
-def test_solution_now_edges_behind_carries_past_a_block_of_edges(run):
+@pytest.fixture(scope="module", params=["sim", "independent"])
+def stream_with_truth(request):
+    """The paper run's first 230 s with the attitude truth per sample: from sim/, and from the
+    independent generator (its own gravity, earth rate and numerically integrated truth) with
+    sim's sensor errors added, sample for sample (as tests/accuracy does)."""
+    from rocketalign.sim import independent
+
+    n = int(230.0 * SC.rate_hz) + 1
+    noisy = SimulatedImu(SC, 3).next_chunk(n)
+    if request.param == "sim":
+        return noisy.t, noisy.gyro, noisy.accel, noisy.c_b_n
+    ideal = SimulatedImu(preset("ideal", duration_s=SC.duration_s), 3).next_chunk(n)
+    pad = independent.IndependentPad(SC, 3)
+    g = pad.omega_ib_b(noisy.t) + (noisy.gyro - ideal.gyro)
+    a = pad.specific_force_b(noisy.t) + (noisy.accel - ideal.accel)
+    return noisy.t, g, a, pad.integrated_truth(noisy.t)
+
+
+def test_solution_now_edges_behind_carries_past_a_block_of_edges(stream_with_truth):
     """solution_now(edges_behind=k) (the gateway's, processing its epochs in blocks of k):
     while at most k edges wait nothing is processed, the estimates are those of the last
     processed edge and the attitude is carried by the gyros to the newest sample. Such an
@@ -447,13 +465,13 @@ def test_solution_now_edges_behind_carries_past_a_block_of_edges(run):
     switch to the filtered loci; 1 % of sigma and a few arc-seconds in the fine phase); the
     time is the newest sample's, and once every sample is processed the results are the same.
     More edges waiting than allowed are processed first."""
-    imu, ch = run
+    t, gyro, accel, c_true = stream_with_truth
     k = 5
     ref, al = Aligner(cfg_short()), Aligner(cfg_short(), inbox_samples=4096)
     per = max(1, int(SC.rate_hz / 50))
-    rows = []  # (phase, time, lagged C_b^n, its sigma, the reader's C_b^n, its sigma)
+    rows = []  # (phase, sample index, lagged C_b^n, its sigma, the reader's C_b^n, its sigma, carried)
     for i in range(0, int(170.0 * SC.rate_hz), per):
-        b = ImuBatch(ch.t[i:i + per], ch.gyro[i:i + per], ch.accel[i:i + per])
+        b = ImuBatch(t[i:i + per], gyro[i:i + per], accel[i:i + per])
         ref.push(b)
         al.push(b)
         if ref.edge_waiting():
@@ -464,12 +482,12 @@ def test_solution_now_edges_behind_carries_past_a_block_of_edges(run):
         epochs = al._counters["epochs"]
         now, want = al.solution_now(edges_behind=kk), ref.solution_now()
         assert al._counters["epochs"] == epochs  # (nothing processed for the output)
-        assert now.time_s == want.time_s == ch.t[i + per - 1]
+        assert now.time_s == want.time_s == t[i + per - 1]
         if now.c_b_n is not None and want.c_b_n is not None and want.phase in ("coarse", "fine"):
-            rows.append((want.phase, now.time_s, now.c_b_n, now.attitude_sigma_rad, want.c_b_n,
+            rows.append((want.phase, i + per - 1, now.c_b_n, now.attitude_sigma_rad, want.c_b_n,
                          want.attitude_sigma_rad, al._inbox_n > 0))
     assert sum(r[6] for r in rows) > 1000  # (outputs carried past waiting samples)
-    truth = imu.truth_at(np.array([r[1] for r in rows]))[0]
+    truth = c_true[[r[1] for r in rows]]
     for phase in ("coarse", "fine"):
         sel = [(r, c) for r, c in zip(rows, truth) if r[0] == phase]
         assert len(sel) > 500
@@ -488,11 +506,11 @@ def test_solution_now_edges_behind_carries_past_a_block_of_edges(run):
     n0 = int(170.0 * SC.rate_hz)
     n1 = n0 + int((k + 1.5) * al.dt_epoch * SC.rate_hz)
     for a in (ref, al):
-        a.push(ImuBatch(ch.t[n0:n1], ch.gyro[n0:n1], ch.accel[n0:n1]))
+        a.push(ImuBatch(t[n0:n1], gyro[n0:n1], accel[n0:n1]))
     now, want = al.solution_now(edges_behind=k), ref.solution(latest=True)
     assert al._inbox_n == 0 and ang(now.c_b_n, want.c_b_n) < SAME_RAD
     for a in (ref, al):
-        a.push(ImuBatch(ch.t[n1:], ch.gyro[n1:], ch.accel[n1:]))
+        a.push(ImuBatch(t[n1:], gyro[n1:], accel[n1:]))
     sa, sr = al.solution(), ref.solution()
     assert sa.phase == sr.phase == "aligned" and sa.time_s == sr.time_s
     assert ang(sa.c_b_n, sr.c_b_n) < SAME_RAD and sa.counters == sr.counters
