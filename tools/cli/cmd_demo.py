@@ -108,6 +108,7 @@ def final_errors(cl, sc, seed, mounting=(0.0, 0.0, 0.0)) -> dict:
 
 def demo_loopback(args):
     from ...config import Config
+    from ...gateway.loop import CORE_IDLE_FLUSH_S
     from ...gateway.mavlink.client import MavlinkClient
     from ..harness import GatewayProcess, spawn_sim_imu, stop_process
 
@@ -160,6 +161,9 @@ def demo_loopback(args):
                     aq = cl.last.get("ATTITUDE_QUATERNION")
                     last_t = sc.t0_s + sc.duration_s
                     if aq is not None and abs(aq.time_boot_ms / 1000.0 - last_t) < 1e-3:
+                        # the IMU quiet: the gateway processes the last block of epochs, and the
+                        # attitudes it sends until the IMU counts as lost are of every sample
+                        cl.run_for(3 * CORE_IDLE_FLUSH_S)
                         cl.request_message(cl.ml.MAVLINK_MSG_ID_ROCKETALIGN_ALIGN_STATUS)  # the final counters
                         break
             wall = time.perf_counter() - t_start
