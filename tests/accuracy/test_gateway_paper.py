@@ -14,6 +14,7 @@ import pytest
 from rocketalign.align.aligner import Aligner
 from rocketalign.align.frames import frd_to_rfu, internal_attitude_from_mavlink
 from rocketalign.config import Config
+from rocketalign.gateway.loop import CORE_IDLE_FLUSH_S
 from rocketalign.gateway.mavlink import dialect
 from rocketalign.gateway.mavlink.client import MavlinkClient
 from rocketalign.tools.harness import GatewayProcess, spawn_sim_imu, stop_process
@@ -55,6 +56,9 @@ def paper_run(tmp_path_factory):
             end_t = cl.wait_for(lambda m: m.get_type() == "ATTITUDE_QUATERNION" and m.time_boot_ms == 900000, 240)
             assert end_t is not None, "the final attitude never arrived"
             assert sim.wait(30) == 0
+            # the IMU quiet: the gateway processes its last block of epochs (the alignment's
+            # completion at the last sample among them) before the end state is asked for
+            cl.run_for(3 * CORE_IDLE_FLUSH_S)
             _, status = cl.request_message(ml.MAVLINK_MSG_ID_ROCKETALIGN_ALIGN_STATUS)
             _, dr = cl.request_message(ml.MAVLINK_MSG_ID_ROCKETALIGN_DRIFT_ESTIMATE)
             hb = cl.wait_for("HEARTBEAT", 3)
