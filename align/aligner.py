@@ -169,15 +169,16 @@ class Aligner:
         outputs, one edge or a block of them at a time; the stamps are not checked yet here."""
         if not self._inbox or self.t0 is None:
             return bool(self._inbox) and self.t0 is None
-        return self._inbox_last_t >= self.next_edge_time() + (edges - 1) * self.dt_epoch
+        return self._inbox_last_t >= self.next_edge_time(edges)
 
-    def next_edge_time(self) -> Optional[float]:
-        """Sensor time [s] of the next epoch edge not processed yet (None before the first
-        sample): a gateway can expect that edge's work once a sample at or after it arrived."""
+    def next_edge_time(self, n: int = 1) -> Optional[float]:
+        """Sensor time [s] of the n-th epoch edge not processed yet (None before the first
+        sample), by _integrate's own rule: a gateway can expect the work of the edges up to it
+        once a sample at or after it arrived."""
         if self.t0 is None:
             return None
         k_done = self.ib0.k if self._nav is None else self._nav_k
-        return self.t0 + (k_done + 1) * self.dt_epoch
+        return self.t0 + (k_done + n) * self.dt_epoch
 
     @property
     def events_waiting(self) -> bool:
@@ -590,8 +591,7 @@ class Aligner:
         if not box or self.t0 is None:
             return self.solution(latest=True)
         last, rot = self._peek_inbox()
-        k_done = self.ib0.k if self._nav is None else self._nav_k
-        if last >= self.t0 + (k_done + 1 + edges_behind) * self.dt_epoch:  # (_integrate's own rule)
+        if last >= self.next_edge_time(edges_behind + 1):
             return self.solution(latest=True)  # more edges wait than allowed: process them first
         sol = self._carried(rot)
         sol.counters["samples_in"] -= n  # (the counters, like the estimates, as processed so far)

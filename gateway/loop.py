@@ -440,9 +440,8 @@ class Gateway:
         nxt = now + INPUT_POLL_S
         sched = self.schedule
         al, k = self.aligner, self._edges_per_update()
-        edge_t = al.next_edge_time()  # (the edge that completes the next block of k)
+        edge_t = al.next_edge_time(k)  # (the edge that completes the next block of k)
         if edge_t is not None and self._sensor_clock is not None:
-            edge_t += (k - 1) * al.dt_epoch
             sensor_t, mono_t = self._sensor_clock
             edge_poll = mono_t + (edge_t - sensor_t) + EDGE_POLL_MARGIN_S
             # an edge whose work would fall on an attitude output (its sample due in the listen
