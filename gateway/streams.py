@@ -102,7 +102,12 @@ class OutputSchedule:
         return self._hold
 
     def _update_hold(self) -> None:
-        iv = [st for st in self.streams.values() if st.sync and st.interval is not None]
+        # the streams that are on, and the attitude streams among them, in the dict's order:
+        # the loop asks when to listen and wake several times per wake-up (~100 a second at
+        # 1 kHz), and the intervals change only through update_intervals
+        self._on = [st for st in self.streams.values() if st.interval is not None]
+        self._sync_on = [st for st in self._on if st.sync]
+        iv = self._sync_on
         fastest = min(iv, key=lambda st: st.interval) if iv else None
         ok = fastest is not None and fastest.interval <= RIDE_ALONG_MAX_S
         self._hold = fastest.interval + fastest.sync_wait_s() if ok else None
@@ -114,9 +119,9 @@ class OutputSchedule:
         (:data:`RIDE_ALONG_MAX_S`)."""
         out = []
         hold = self._ride_hold_s()
-        for st in self.streams.values():  # (the attitude streams come first)
+        for st in self._on:  # (the attitude streams come first)
             iv = st.interval
-            if iv is None or now < st.next_due:
+            if now < st.next_due:
                 continue
             if st.sync and not fresh_sample and now < st.next_due + st.sync_wait_s():
                 continue
@@ -131,14 +136,13 @@ class OutputSchedule:
     def listen_at(self) -> float:
         """When the loop should start waking on every IMU datagram."""
         t = math.inf
-        for st in self.streams.values():
-            if st.sync and st.interval is not None:
-                t = min(t, st.next_due - PREPUSH_S)
+        for st in self._sync_on:
+            t = min(t, st.next_due - PREPUSH_S)
         return t
 
     def attitude_due(self) -> Optional[float]:
         """When the next attitude output is due (None while the attitude streams are off)."""
-        due = [st.next_due for st in self.streams.values() if st.sync and st.interval is not None]
+        due = [st.next_due for st in self._sync_on]
         return min(due) if due else None
 
     def shift_attitude_phase(self, period_s: float, now: float) -> bool:
@@ -146,7 +150,7 @@ class OutputSchedule:
         ``period_s`` (the epoch edges'): then the edges' work keeps clear of them from now on. A
         rate that does not divide it would meet the edges again and again: left alone. True if
         moved."""
-        att = [st for st in self.streams.values() if st.sync and st.interval is not None]
+        att = self._sync_on
         if not att:
             return False
         iv = min(st.interval for st in att)
@@ -159,8 +163,8 @@ class OutputSchedule:
 
     def attitude_soon(self, now: float) -> bool:
         """An attitude output falls due within PREPUSH_S."""
-        for st in self.streams.values():
-            if st.sync and st.interval is not None and st.next_due - now < PREPUSH_S:
+        for st in self._sync_on:
+            if st.next_due - now < PREPUSH_S:
                 return True
         return False
 
@@ -168,7 +172,6 @@ class OutputSchedule:
         """The earliest time an output may have to go out."""
         t = math.inf
         hold = self._ride_hold_s() or 0.0
-        for st in self.streams.values():
-            if st.interval is not None:
-                t = min(t, st.next_due + (st.sync_wait_s() if st.sync else hold))
+        for st in self._on:
+            t = min(t, st.next_due + (st.sync_wait_s() if st.sync else hold))
         return t
