@@ -292,10 +292,13 @@ def bench_router(rate_hz: float, duration_s: float, workdir: Path) -> dict:
     exe = shutil.which("mavlink-routerd")
     if exe is None:
         return {"skipped": ROUTER_MISSING}
-    conf = workdir / "router.conf"
+    # its own configuration only: an installed router would also read /etc/mavlink-router's
+    # main.conf and config.d (endpoints of its own); no TCP server, no statistics, no logs
+    conf, conf_d = workdir / "router.conf", workdir / "router.conf.d"
     conf.write_text("[General]\nTcpServerPort = 0\nReportStats = false\n")
-    return bench_forwarder(lambda port, out: [exe, "-c", str(conf), "-e", f"127.0.0.1:{out}", f"127.0.0.1:{port}"],
-                           rate_hz, duration_s, cwd=workdir)
+    conf_d.mkdir(exist_ok=True)
+    return bench_forwarder(lambda port, out: [exe, "-c", str(conf), "-d", str(conf_d), "-e", f"127.0.0.1:{out}",
+                                              f"127.0.0.1:{port}"], rate_hz, duration_s, cwd=workdir)
 
 
 def bench_forwarder(command, rate_hz: float, duration_s: float, cwd=None, env=None) -> dict:
