@@ -284,7 +284,8 @@ def bench_mavproxy(rate_hz: float, duration_s: float, workdir: Path) -> dict:
 
 
 ROUTER_MISSING = ("mavlink-routerd not on PATH (Debian has no mavlink-router package: `apt-cache policy "
-                  "mavlink-router` shows no candidate; build it from github.com/mavlink-router/mavlink-router)")
+                  "mavlink-router` shows no candidate; build it from github.com/mavlink-router/mavlink-router: "
+                  "git clone --recurse-submodules, meson setup build ., ninja -C build; then build/src on PATH)")
 
 
 def bench_router(rate_hz: float, duration_s: float, workdir: Path) -> dict:
