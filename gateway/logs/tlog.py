@@ -16,7 +16,7 @@ import time
 from pathlib import Path
 from typing import Iterator, Optional
 
-from ..mavlink.codec import MAGIC_V1, MAGIC_V2, FrameDecoder, LinkPolicy, new_counters
+from ..mavlink.codec import MAGIC_V1, MAGIC_V2, FrameDecoder, LinkPolicy, frame_crc_ok, new_counters
 from ..settings import GatewaySettings
 
 _TS = struct.Struct(">Q")
@@ -157,9 +157,53 @@ def _frame_len(data: bytes, i: int) -> int:
     return 0
 
 
+# after damage, a position is taken for a record when its frame's checksum holds. A log of
+# message ids the dialect does not know (another dialect's) has none: there, when this many
+# records chain from it (each header's length leading to the next one's frame start, or to the
+# end of the log). A weak test: a lone start byte (0xFD/0xFE) in garbage or in a payload is a
+# frame start 1 time in ~128, and a false record's length that ends on a real record's start
+# chains on through the real records
+RESYNC_CHAIN = 3
+
+
+def _chains(data: bytes, i: int, records: int) -> bool:
+    """``records`` records follow one another from data[i] (the log's end, even mid-record, ends
+    a chain well)."""
+    n = len(data)
+    for _ in range(records):
+        if i + 8 >= n:
+            return True
+        flen = _frame_len(data, i + 8)
+        if not flen:
+            return False
+        i += 8 + flen
+    return True
+
+
+def _next_record(data: bytes, k: int) -> int:
+    """The first position from ``k`` where a whole record starts (its frame fits and its
+    checksum holds; failing any, where :data:`RESYNC_CHAIN` records chain); the log's length
+    if none does."""
+    n = len(data)
+    view = memoryview(data)
+    for known in (True, False):
+        for i in range(k, n - 8):
+            flen = _frame_len(data, i + 8)
+            if not flen or i + 8 + flen > n:
+                continue
+            ok = frame_crc_ok(view[i + 8:i + 8 + flen])
+            if ok if known else (ok is None and _chains(data, i, RESYNC_CHAIN)):
+                return i
+    return n
+
+
 def iter_frames(path, counters: Optional[dict] = None) -> Iterator[tuple]:
-    """``(time_s, frame_bytes)`` of a tlog. Damage (a cut-off end, garbage between records) is
-    skipped by searching for the next plausible record and counted in ``counters``."""
+    """``(time_s, frame_bytes)`` of a tlog. Damage (a cut-off end, garbage inside or between
+    records) is skipped by searching for the next position where a whole record starts
+    (:func:`_next_record`), and counted in ``counters``. A record whose checksum fails is given
+    (the decoder counts it), but the search for the next one starts right after its start:
+    garbage inside its header may have given it a length that runs over the real records after
+    it."""
     data = Path(path).read_bytes()
     c = counters if counters is not None else {}
     c.setdefault("records", 0)
@@ -167,25 +211,30 @@ def iter_frames(path, counters: Optional[dict] = None) -> Iterator[tuple]:
     c.setdefault("skipped_bytes", 0)
     c.setdefault("truncated_end", 0)
     i, n = 0, len(data)
+    end = 0  # the bytes before it were given as records or counted as skipped
     while i + 8 < n:
         j = i + 8
         flen = _frame_len(data, j)
         if flen and j + flen <= n:
             (ts,) = _TS.unpack_from(data, i)
             c["records"] += 1
-            yield ts * 1e-6, data[j:j + flen]
-            i = j + flen
-            continue
-        if flen and j + flen > n:
+            frame = data[j:j + flen]
+            yield ts * 1e-6, frame
+            i = end = j + flen
+            ok = frame_crc_ok(frame)
+            if ok or (ok is None and _chains(data, i, RESYNC_CHAIN - 1)):
+                continue
+            start = j + 1
+        elif flen:
             c["truncated_end"] += 1
-            c["skipped_bytes"] += n - i
-            break
-        # not a record here: find the next position where a timestamp is followed by a frame start
+            c["skipped_bytes"] += n - max(i, end)
+            return
+        else:
+            start = i + 1
+        # not a record here (or a damaged one given): the next position where one starts
         c["resyncs"] += 1
-        k = i + 1
-        while k + 8 < n and data[k + 8] not in (MAGIC_V1, MAGIC_V2):
-            k += 1
-        c["skipped_bytes"] += (k - i) if k + 8 < n else (n - i)
+        k = _next_record(data, start)
+        c["skipped_bytes"] += max(k - max(i, end), 0)
         i = k
 
 

@@ -308,6 +308,29 @@ _CRC = struct.Struct("<H")
 _SIGN_TAIL = struct.Struct("<BQ")
 
 
+def frame_crc_ok(frame) -> Optional[bool]:
+    """Whether a whole frame's checksum holds (MAVLink 1 or 2, with the dialect's CRC_EXTRA of
+    its message id); None for a message id the dialect does not know. For finding frames in
+    stored bytes (a tlog after damage), not for a link: a link's frames go through the decoder."""
+    n = len(frame)
+    if n >= 10 and frame[0] == MAGIC_V2:
+        end, mid = 10 + frame[1], frame[7] | frame[8] << 8 | frame[9] << 16
+    elif n >= 6 and frame[0] == MAGIC_V1:
+        end, mid = 6 + frame[1], frame[5]
+    else:
+        return False
+    if end + 2 > n:
+        return False
+    cls = dialect.load().mavlink_map.get(mid)
+    if cls is None:
+        return None
+    crc = _mcrf4xx(_CRC_EXTRA_BYTE[cls.crc_extra], _mcrf4xx(memoryview(frame)[1:end], 0xFFFF))
+    return crc == (frame[end] | frame[end + 1] << 8)
+
+
+_CRC_EXTRA_BYTE = [bytes([x]) for x in range(256)]
+
+
 class Payload(NamedTuple):
     """A message given as its packed payload: what a periodic output at 50 Hz builds instead of
     a pymavlink message object (whose construction and ``pack`` cost more than the rest of the

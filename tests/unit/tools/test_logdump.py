@@ -115,7 +115,7 @@ def test_damaged_log_is_shown_and_counted(gateway_tlog, capsys, tmp_path):
     out, err = run(capsys, bad, "--show-types")
     assert "resyncs" in err and "truncated end" in err
     shown = sum(int(ln.split()[1]) for ln in out.splitlines())
-    assert len(frames) - 5 <= shown < len(frames)
+    assert len(frames) - 2 <= shown < len(frames)  # (the record the junk is in, the one cut off)
 
 
 def test_a_decoder_without_our_dialect_still_shows_attitude_and_the_copies(gateway_tlog):

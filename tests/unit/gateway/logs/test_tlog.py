@@ -101,8 +101,51 @@ def test_damaged_tlog_is_read_around_the_damage(tmp_path):
     r = read_imu_batches(q)
     n = sum(len(b) for b in r)
     rep = r.status()
-    assert 495 <= n <= 500
+    assert n == 500  # (all but the cut-off last record: the garbage is between two)
     assert rep["records"]["resyncs"] >= 1 and rep["records"]["truncated_end"] == 1
+
+
+def test_garbage_anywhere_costs_at_most_the_record_it_lands_in(tmp_path):
+    """Garbage inserted at every offset of three records, once with a false frame start and
+    length in it and once random (seeded): every record but the one it lands in (none when it
+    lands between two, or in a timestamp) comes back whole. A false start byte, in the garbage or in a payload,
+    once took up to four real records with it (its length running over them); the CRC tells."""
+    import random
+
+    p = tmp_path / "run.tlog"
+    write_sim_tlog(p, seconds=2.0)
+    data = p.read_bytes()
+    orig = [f for _, f in iter_frames(p)]
+    rec = 8 + len(orig[0])
+    assert len(data) == rec * len(orig)
+    rng = random.Random(7)
+    q = tmp_path / "bad.tlog"
+    for junk_kind in ("false frame start", "random"):
+        for off in range(rec * 50, rec * 53):
+            junk = (b"\x00garbage\xfd\x09" if junk_kind != "random"
+                    else bytes(rng.randrange(256) for _ in range(rng.randrange(1, 300))))
+            q.write_bytes(data[:off] + junk + data[off:])
+            c = {}
+            got = {f for _, f in iter_frames(q, c)}
+            lost = [k for k, f in enumerate(orig) if f not in got]
+            # the record it lands in (in its timestamp its frame survives); none on a boundary
+            allowed = ([],) if off % rec == 0 else ([], [off // rec])
+            assert lost in allowed, (junk_kind, off, lost)
+            assert c["resyncs"] >= 1, (junk_kind, off, c)
+
+
+def test_frame_crc_ok_knows_the_dialect_ids():
+    from rocketalign.gateway.mavlink.codec import frame_crc_ok
+
+    f = MavlinkImuStreamer(_Null()).encode(1.0, [0.1, 0.2, 0.3], [0, 0, -9.8])
+    assert frame_crc_ok(f) is True
+    bad = bytearray(f)
+    bad[15] ^= 0x01
+    assert frame_crc_ok(bytes(bad)) is False
+    assert frame_crc_ok(f[:-1]) is False
+    unknown = bytearray(f)
+    unknown[7:10] = (0xFFFFFF).to_bytes(3, "little")  # (no dialect has message id 16777215)
+    assert frame_crc_ok(bytes(unknown)) is None
 
 
 def test_replay_command_aligns_from_a_tlog(tmp_path, capsys):
