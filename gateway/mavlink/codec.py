@@ -308,6 +308,15 @@ _CRC = struct.Struct("<H")
 _SIGN_TAIL = struct.Struct("<BQ")
 
 
+_CRC_EXTRA_BYTE = [bytes([x]) for x in range(256)]
+
+
+def _checksum(body, crc_extra: int) -> int:
+    """MAVLink's checksum of a frame's ``body`` (the bytes after the start byte, up to the end
+    of the payload) with the message's CRC_EXTRA: what the frame carries after the payload."""
+    return _mcrf4xx(_CRC_EXTRA_BYTE[crc_extra], _mcrf4xx(body, 0xFFFF))
+
+
 def frame_crc_ok(frame) -> Optional[bool]:
     """Whether a whole frame's checksum holds (MAVLink 1 or 2, with the dialect's CRC_EXTRA of
     its message id); None for a message id the dialect does not know. For finding frames in
@@ -324,11 +333,7 @@ def frame_crc_ok(frame) -> Optional[bool]:
     cls = dialect.load().mavlink_map.get(mid)
     if cls is None:
         return None
-    crc = _mcrf4xx(_CRC_EXTRA_BYTE[cls.crc_extra], _mcrf4xx(memoryview(frame)[1:end], 0xFFFF))
-    return crc == (frame[end] | frame[end + 1] << 8)
-
-
-_CRC_EXTRA_BYTE = [bytes([x]) for x in range(256)]
+    return _checksum(memoryview(frame)[1:end], cls.crc_extra) == (frame[end] | frame[end + 1] << 8)
 
 
 class Payload(NamedTuple):
@@ -360,7 +365,7 @@ class Payload(NamedTuple):
         mid = self.cls.id
         buf = (_HEADER_V2.pack(MAGIC_V2, n, IFLAG_SIGNED if sign else 0, 0, mav.seq, mav.srcSystem,
                                mav.srcComponent, mid & 0xFFFF, mid >> 16) + payload[:n])
-        buf += _CRC.pack(_mcrf4xx(bytes([self.cls.crc_extra]), _mcrf4xx(memoryview(buf)[1:], 0xFFFF)))
+        buf += _CRC.pack(_checksum(memoryview(buf)[1:], self.cls.crc_extra))
         if sign:
             sg = mav.signing
             buf += _SIGN_TAIL.pack(sg.link_id, sg.timestamp)[:7]
