@@ -31,6 +31,7 @@ Input rules (every outcome counted in ``counters`` and reported as an event):
 from __future__ import annotations
 
 import collections
+import itertools
 import math
 from typing import Optional
 
@@ -79,7 +80,10 @@ def _clean_rows(ts, gyro, max_gap_s: float, max_rate_rad_s: float) -> bool:
     for a, b in zip(ts, ts[1:]):
         if not 0.0 < b - a <= max_gap_s:
             return False
-    return all(abs(w) <= max_rate_rad_s for row in gyro for w in row)
+    # every |rate| within full scale: the sum is NaN or inf when any rate is, and once all are
+    # finite the extremes decide (three passes in C instead of one Python step per rate)
+    w = list(itertools.chain.from_iterable(gyro))
+    return not w or (math.isfinite(sum(w)) and max(w) <= max_rate_rad_s and min(w) >= -max_rate_rad_s)
 
 
 class Aligner:

@@ -372,11 +372,11 @@ def test_the_carry_row_check_in_floats_equals_the_array_check(monkeypatch):
         last = float(rng.choice([t[0] - 0.001, -math.inf, t[0] + 0.01, t[0] - 2 * cfg.max_gap_s]))
         r = rng.random()
         if r < 0.15:
-            g[rng.integers(n), rng.integers(3)] = rng.choice([np.nan, np.inf])
+            g[rng.integers(n), rng.integers(3)] = rng.choice([np.nan, np.inf, -np.inf])
         elif r < 0.3:
             t[rng.integers(n)] = rng.choice([np.nan, t[0] - 1.0])
         elif r < 0.4:
-            g[rng.integers(n), rng.integers(3)] = 2.0 * cfg.max_rate_rad_s
+            g[rng.integers(n), rng.integers(3)] = rng.choice([2.0, -2.0, 0.999]) * cfg.max_rate_rad_s
         elif r < 0.5 and n > 1:
             t[rng.integers(1, n):] += 2.0 * cfg.max_gap_s
         got = []
