@@ -1,12 +1,14 @@
 /* Every datagram waiting on a non-blocking UDP socket, in one call.
  *
- * What ``socket.recvfrom`` does per datagram, in a loop, without the interpreter per datagram:
+ * What ``socket.recvfrom`` does per datagram, in a loop, without the interpreter per datagram
+ * (and with one recvmmsg system call per batch of datagrams):
  * at kHz rates the Python loop around the system call cost as much as the call (6.5 us per
  * datagram against ~3 measured cold). The address of each datagram is given as Python's socket
  * module gives it (AF_INET: (host, port); AF_INET6: (host, port, flowinfo, scope_id)), and the
  * same tuple object is handed out again while the sender stays the same: a stream's datagrams
  * then share one key.
  */
+#define _GNU_SOURCE /* recvmmsg */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
 #include <arpa/inet.h>
@@ -45,6 +47,11 @@ PyDoc_STRVAR(recv_all_doc,
 "not 'nothing more waiting' (0 otherwise); full: max_datagrams tries were made, errors included\n"
 "(more may wait).");
 
+/* Datagrams per recvmmsg call: a 20 ms poll of a 1-2 kHz IMU holds 20-40. One system call per
+ * batch instead of one per datagram (and none to learn that nothing more waits when the batch
+ * comes back short): 20 datagrams 33 -> 19 us measured here. */
+#define BATCH 32
+
 static PyObject *recv_all(PyObject *mod, PyObject *args)
 {
     int fd;
@@ -54,56 +61,80 @@ static PyObject *recv_all(PyObject *mod, PyObject *args)
     PyObject *out = PyList_New(0);
     if (!out)
         return NULL;
-    static char buf[MAX_DATAGRAM];
-    struct sockaddr_storage a, last_a;
+    /* non-blocking and short: the GIL stays held, so the buffers are never shared */
+    static char bufs[BATCH][MAX_DATAGRAM + 1];
+    static struct sockaddr_storage addrs[BATCH];
+    struct mmsghdr h[BATCH];
+    struct iovec iov[BATCH];
+    struct sockaddr_storage last_a;
     socklen_t last_len = 0;
     PyObject *last_addr = NULL;
-    Py_ssize_t nbytes = 0, refused = 0, tries;
+    Py_ssize_t nbytes = 0, refused = 0, tries = 0;
     int error = 0;
-    /* (every try counts against max_datagrams, as each recvfrom of the Python loop did: an
-     * endless run of errors cannot hold the loop here) */
-    for (tries = 0; tries < max_n; tries++) {
-        socklen_t alen = sizeof a;
-        /* non-blocking and short: the GIL stays held, so the one buffer is never shared */
-        ssize_t r = recvfrom(fd, buf, sizeof buf, MSG_DONTWAIT, (struct sockaddr *)&a, &alen);
+    /* (every datagram and every error counts against max_datagrams, as each recvfrom of a
+     * Python loop would: an endless run of errors cannot hold the loop here) */
+    while (tries < max_n) {
+        int want = max_n - tries < BATCH ? (int)(max_n - tries) : BATCH;
+        for (int i = 0; i < want; i++) {
+            iov[i].iov_base = bufs[i];
+            iov[i].iov_len = sizeof bufs[i];
+            memset(&h[i].msg_hdr, 0, sizeof h[i].msg_hdr);
+            h[i].msg_hdr.msg_iov = &iov[i];
+            h[i].msg_hdr.msg_iovlen = 1;
+            h[i].msg_hdr.msg_name = &addrs[i];
+            h[i].msg_hdr.msg_namelen = sizeof addrs[i];
+        }
+        int r = recvmmsg(fd, h, (unsigned)want, MSG_DONTWAIT, NULL);
         if (r < 0) {
             if (errno == ECONNREFUSED) {
                 refused++;
+                tries++;
                 continue;
             }
             if (errno == EINTR) { /* (as socket.recvfrom: retried unless a signal handler raised) */
                 if (PyErr_CheckSignals() < 0)
                     goto fail;
+                tries++;
                 continue;
             }
             if (errno != EAGAIN && errno != EWOULDBLOCK)
                 error = errno;
             break;
         }
-        PyObject *addr;
-        if (last_addr && alen == last_len && memcmp(&a, &last_a, alen) == 0) {
-            addr = last_addr;
-            Py_INCREF(addr);
-        } else {
-            addr = address(&a, alen);
-            if (!addr)
+        for (int i = 0; i < r; i++) {
+            const struct sockaddr_storage *a = &addrs[i];
+            socklen_t alen = h[i].msg_hdr.msg_namelen;
+            PyObject *addr;
+            if (last_addr && alen == last_len && memcmp(a, &last_a, alen) == 0) {
+                addr = last_addr;
+                Py_INCREF(addr);
+            } else {
+                addr = address(a, alen);
+                if (!addr)
+                    goto fail;
+                Py_XDECREF(last_addr);
+                last_addr = addr;
+                Py_INCREF(last_addr);
+                memcpy(&last_a, a, alen);
+                last_len = alen;
+            }
+            PyObject *data = PyBytes_FromStringAndSize(bufs[i], (Py_ssize_t)h[i].msg_len);
+            PyObject *item = data ? PyTuple_Pack(2, addr, data) : NULL;
+            Py_DECREF(addr);
+            Py_XDECREF(data);
+            if (!item || PyList_Append(out, item) < 0) {
+                Py_XDECREF(item);
                 goto fail;
-            Py_XDECREF(last_addr);
-            last_addr = addr;
-            Py_INCREF(last_addr);
-            memcpy(&last_a, &a, alen);
-            last_len = alen;
+            }
+            Py_DECREF(item);
+            nbytes += h[i].msg_len;
         }
-        PyObject *data = PyBytes_FromStringAndSize(buf, r);
-        PyObject *item = data ? PyTuple_Pack(2, addr, data) : NULL;
-        Py_DECREF(addr);
-        Py_XDECREF(data);
-        if (!item || PyList_Append(out, item) < 0) {
-            Py_XDECREF(item);
-            goto fail;
-        }
-        Py_DECREF(item);
-        nbytes += r;
+        tries += r;
+        /* a short batch: nothing more was waiting (or an error came after the datagrams, which
+         * the kernel keeps for the next read: the socket stays readable, so the next wake-up
+         * meets it) */
+        if (r < want)
+            break;
     }
     Py_XDECREF(last_addr);
     return Py_BuildValue("(NnniO)", out, nbytes, refused, error, tries >= max_n ? Py_True : Py_False);
