@@ -69,6 +69,10 @@ def add_arguments(p):
                    help="instead: the gateway's loop in this process at each rate for --duration s: each wake-up's "
                         "CPU classed by what it did (read, push, out, edge), the CPU in the core, the outputs, the "
                         "reads, the batch take and the wait, and the gateway's own latency")
+    p.add_argument("--hot-period", action="store_true",
+                   help="instead: one output period's work at each rate on a warm cache, piece by piece (read, "
+                        "push, solution, state, attitude, send; a block of edges), median over 300 periods: "
+                        "whether a change removed work, without the run-to-run noise of a shared machine")
     p.add_argument("--alignment-update-s", type=number(0.0, 1.0), default=None, metavar="S",
                    help="the gateway's [gateway] alignment_update_s for these runs (default: the setting's "
                         "default; 0: every epoch edge)")
@@ -434,6 +438,13 @@ def run_bench(args) -> dict:
     out = {"machine": {"cpus": os.cpu_count(), "load_avg_start": os.getloadavg()}, "gateway": [], "ok": True}
     upd = getattr(args, "alignment_update_s", None)
     out["alignment_update_s"] = GatewaySettings.alignment_update_s if upd is None else upd
+    if getattr(args, "hot_period", False):
+        from .hot_period import format_hot_period, hot_period
+
+        for r in rates:
+            out.setdefault("hot_period", []).append(res := hot_period(r))
+            print(format_hot_period(res), flush=True)
+        return out
     if getattr(args, "profile_loop", False):
         from .loop_profile import format_profile, profile_loop
 

@@ -45,3 +45,18 @@ def test_loop_profile_classes_every_wake_up_and_accounts_for_the_loop():
     assert 0.0 < lat["p50"] <= lat["p90"] <= lat["p99"] < 1000.0 / 500.0 + 50.0, lat
     text = format_profile(p)
     assert "core" in text and "out+push+read" in text and "leaving the gateway" in text
+
+
+def test_hot_period_times_every_piece_of_a_period_that_lost_nothing():
+    """bench-mavlink --hot-period on a short 500 Hz run: every datagram of every period read,
+    the coarse phase reached, each piece timed, the blocks of edges at their rate (the times
+    themselves are machine facts: not asserted)."""
+    from rocketalign.tools.bench.hot_period import PIECES, format_hot_period, hot_period
+
+    r = hot_period(500.0, periods=60)
+    assert r["samples_per_period"] == 10 and r["phase"] == "coarse"
+    assert r["samples_taken"] == r["samples_sent"] == 10 * (600 + 60)
+    assert all(r["hot_us"][k] > 0 for k in PIECES) and r["hot_us"]["flush"] > 0
+    assert r["flushes_per_period"] == pytest.approx(2 / 50, abs=0.02)  # (alignment_update_s 0.5)
+    assert r["period_us"] == pytest.approx(sum(r["hot_us"][k] for k in PIECES))
+    assert "per message with the edges" in format_hot_period(r)
