@@ -68,15 +68,18 @@ def mavlink_attitude(c_b_n, mounting_deg=(0.0, 0.0, 0.0)):
     ATTITUDE_QUATERNION and ATTITUDE define them (aerospace Z-Y-X Euler angles, rad,
     yaw clockwise from north in (-pi, pi]); for one attitude q is a tuple of floats.
     """
-    if np.shape(c_b_n) == (3, 3):
+    if (c_b_n.shape if type(c_b_n) is np.ndarray else np.shape(c_b_n)) == (3, 3):
         # one attitude (every output, 50 Hz): the same products in plain floats, since numpy's
         # per-call cost (paid cold at each output) is many times the arithmetic. C_veh^n =
         # C_imu^n M^T, then P_SWAP C P_SWAP^T: entry (i, j) is s_i s_j C[idx_i][idx_j]
         rows = np.asarray(c_b_n, dtype=float).tolist()
-        m = mounting_rows(tuple(mounting_deg))
+        m = mounting_rows(mounting_deg if type(mounting_deg) is tuple else tuple(mounting_deg))
         v = [[a0 * b0 + a1 * b1 + a2 * b2 for (b0, b1, b2) in m] for (a0, a1, a2) in rows]
-        idx, sg = FRD_TO_RFU_INDEX, FRD_TO_RFU_SIGN
-        c = [[sg[i] * sg[j] * v[idx[i]][idx[j]] for j in range(3)] for i in range(3)]
+        (i0, i1, i2), (s0, s1, s2) = FRD_TO_RFU_INDEX, FRD_TO_RFU_SIGN
+        r0, r1, r2 = v[i0], v[i1], v[i2]
+        c = ((s0 * s0 * r0[i0], s0 * s1 * r0[i1], s0 * s2 * r0[i2]),
+             (s1 * s0 * r1[i0], s1 * s1 * r1[i1], s1 * s2 * r1[i2]),
+             (s2 * s0 * r2[i0], s2 * s1 * r2[i1], s2 * s2 * r2[i2]))
         (c00, _, _), (c10, _, _), (c20, c21, c22) = c
         return (quat_from_dcm_rows(c), math.atan2(c21, c22), -math.asin(min(1.0, max(-1.0, c20))),
                 math.atan2(c10, c00))

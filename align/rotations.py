@@ -201,9 +201,10 @@ def quat_from_dcm_rows(rows):
     else:
         s = math.sqrt(max(1.0 + c22 - c00 - c11, 1e-300)) * 2
         q = ((c10 - c01) / s, (c02 + c20) / s, (c12 + c21) / s, 0.25 * s)
-    n = math.sqrt(sum(x * x for x in q))
-    sign = -1.0 if q[0] < 0.0 else 1.0
-    return tuple(sign * x / n for x in q)
+    q0, q1, q2, q3 = q
+    n = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
+    sign = -1.0 if q0 < 0.0 else 1.0
+    return (sign * q0 / n, sign * q1 / n, sign * q2 / n, sign * q3 / n)
 
 
 def dcm_to_quat(c):

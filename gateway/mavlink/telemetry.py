@@ -165,9 +165,12 @@ class Telemetry:
         g = s.last_gyro
         if g is None:
             return 0.0, 0.0, 0.0
-        gx, gy, gz = (float(v) for v in g)
-        xyz = [a * gx + b * gy + c * gz for a, b, c in mounting_rows(tuple(s.mounting))]  # (plain floats: 50 Hz)
-        return tuple(FRD_TO_RFU_SIGN[i] * xyz[j] for i, j in enumerate(FRD_TO_RFU_INDEX))  # frd_to_rfu
+        gx, gy, gz = g
+        gx, gy, gz = float(gx), float(gy), float(gz)
+        m = s.mounting
+        xyz = [a * gx + b * gy + c * gz for a, b, c in mounting_rows(m if type(m) is tuple else tuple(m))]  # (plain floats: 50 Hz)
+        (i0, i1, i2), (s0, s1, s2) = FRD_TO_RFU_INDEX, FRD_TO_RFU_SIGN
+        return s0 * xyz[i0], s1 * xyz[i1], s2 * xyz[i2]  # frd_to_rfu
 
     def _mavlink_attitude(self, s: VehicleState, sol):
         """(q, roll, pitch, yaw, rates) of a solution, computed once for both attitude messages."""
