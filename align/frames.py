@@ -73,7 +73,7 @@ def mavlink_attitude(c_b_n, mounting_deg=(0.0, 0.0, 0.0)):
         # per-call cost (paid cold at each output) is many times the arithmetic. C_veh^n =
         # C_imu^n M^T, then P_SWAP C P_SWAP^T: entry (i, j) is s_i s_j C[idx_i][idx_j]
         rows = np.asarray(c_b_n, dtype=float).tolist()
-        m = mounting_rows(mounting_deg if type(mounting_deg) is tuple else tuple(mounting_deg))
+        m = mounting_rows(tuple(mounting_deg))
         v = [[a0 * b0 + a1 * b1 + a2 * b2 for (b0, b1, b2) in m] for (a0, a1, a2) in rows]
         (i0, i1, i2), (s0, s1, s2) = FRD_TO_RFU_INDEX, FRD_TO_RFU_SIGN
         r0, r1, r2 = v[i0], v[i1], v[i2]

@@ -49,7 +49,7 @@ PyDoc_STRVAR(recv_all_doc,
 
 /* Datagrams per recvmmsg call: a 20 ms poll of a 1-2 kHz IMU holds 20-40. One system call per
  * batch instead of one per datagram (and none to learn that nothing more waits when the batch
- * comes back short): 20 datagrams 33 -> 19 us measured here. */
+ * comes back short): 20 HIGHRES_IMU datagrams 31-33 -> 21.5 us measured here, hot. */
 #define BATCH 32
 
 static PyObject *recv_all(PyObject *mod, PyObject *args)

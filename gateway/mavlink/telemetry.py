@@ -167,8 +167,7 @@ class Telemetry:
             return 0.0, 0.0, 0.0
         gx, gy, gz = g
         gx, gy, gz = float(gx), float(gy), float(gz)
-        m = s.mounting
-        xyz = [a * gx + b * gy + c * gz for a, b, c in mounting_rows(m if type(m) is tuple else tuple(m))]  # (plain floats: 50 Hz)
+        xyz = [a * gx + b * gy + c * gz for a, b, c in mounting_rows(tuple(s.mounting))]  # (plain floats: 50 Hz)
         (i0, i1, i2), (s0, s1, s2) = FRD_TO_RFU_INDEX, FRD_TO_RFU_SIGN
         return s0 * xyz[i0], s1 * xyz[i1], s2 * xyz[i2]  # frd_to_rfu
 
