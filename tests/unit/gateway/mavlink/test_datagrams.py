@@ -123,3 +123,28 @@ def test_a_bad_descriptor_is_an_error_not_a_crash():
     s.close()
     got, _, _, error, _ = recv_all(fd, 8)
     assert got == [] and error != 0
+
+
+def test_more_than_one_batch_in_one_call_and_a_budget_across_batches():
+    """recv_all takes datagrams in batches (one recvmmsg each): more than a batch waiting comes
+    back whole and in order in one call, a budget that ends inside the second batch stops
+    exactly there, and a sender's tuple is shared across the batches."""
+    rx, addr = _pair()
+    rx.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+    tx1, tx2 = socket.socket(socket.AF_INET, socket.SOCK_DGRAM), socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        sent = []
+        for k in range(150):
+            tx = tx1 if (k // 50) % 2 == 0 else tx2  # runs of 50 from one sender
+            tx.sendto(k.to_bytes(2, "big"), addr)
+            sent.append(k.to_bytes(2, "big"))
+        _wait_readable(rx)
+        got, nbytes, _, error, full = recv_all(rx.fileno(), 40)
+        assert [d for _, d in got] == sent[:40] and nbytes == 80 and full is True and error == 0
+        assert len({id(a) for a, _ in got}) == 1  # one run of one sender: one tuple
+        got, _, _, _, full = recv_all(rx.fileno(), 4096)
+        assert [d for _, d in got] == sent[40:] and full is False
+        assert len({id(a) for a, _ in got}) == 3  # (the first run's rest, the second, the third)
+    finally:
+        for s in (rx, tx1, tx2):
+            s.close()
