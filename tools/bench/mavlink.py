@@ -7,8 +7,9 @@
    (default 60) after it.
    Reported: messages lost (sent - taken by the gateway, and the kernel's drop count),
    IMU-to-ATTITUDE_QUATERNION latency p50/p99 (from the sample leaving the sender to the
-   attitude that includes it arriving at the listener; the attitude's ``time_boot_ms`` is the
-   sample's sensor time), gateway CPU % of one core, CPU per message.
+   listener reading the attitude that includes it, and to that attitude's arrival at the
+   listener's socket, the kernel's stamp; the attitude's ``time_boot_ms`` is the sample's
+   sensor time), gateway CPU % of one core, CPU per message.
 2. The same 1 kHz stream through MAVProxy forwarding it (``--master udpin --out udpout``) and,
    when ``mavlink-routerd`` is on PATH, through mavlink-router (C++): messages lost and CPU per
    message, printed beside the gateway's with the ratios.
@@ -26,9 +27,12 @@ All traffic stays on 127.0.0.1; every loop is bounded; only processes started he
 from __future__ import annotations
 
 import json
+import math
 import multiprocessing as mp
 import os
+import select
 import shutil
+import socket
 import struct
 import subprocess
 import sys
@@ -121,8 +125,6 @@ def make_frames(rate_hz: float, duration_s: float):
 
 def _sender(addr, frames, heartbeat, rate_hz, send_times, start_evt, t_start):
     """Child process: one datagram per sample at ``rate_hz``, send times into shared memory."""
-    import socket
-
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     s.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 1 << 20)
     start_evt.wait(30)
@@ -158,10 +160,61 @@ def _stream(addr, frames, heartbeat, rate_hz, lead_s=0.5):
 
 
 # ---------------------------------------------------------------------------------- gateway run
+class StampedListener:
+    """The benchmark's ground station: a UDP socket that keeps the kernel's receive stamp of
+    every datagram (SO_TIMESTAMPNS), so that an attitude's latency is told both to its arrival
+    at the listener and to this process reading it. On a two-core machine that also runs the
+    sender and the gateway, the second adds this process's own wake-up, which is not the
+    gateway's. ``on_message(msg, read_at, arrival)``: both on the ``time.perf_counter`` clock
+    (arrival None if the kernel gave no stamp)."""
+
+    SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)  # (Linux's value; the module lacks the name)
+
+    def __init__(self, on_message):
+        from ...gateway.mavlink import dialect
+
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+        self.sock.setsockopt(socket.SOL_SOCKET, self.SO_TIMESTAMPNS, 1)
+        self.sock.setblocking(False)
+        self.mav = dialect.new_mavlink(255, 190)
+        self.on_message = on_message
+
+    @property
+    def port(self) -> int:
+        return self.sock.getsockname()[1]
+
+    def poll(self, timeout_s: float) -> None:
+        select.select([self.sock], [], [], timeout_s)
+        pc = time.perf_counter
+        for _ in range(10_000):
+            try:
+                data, anc, _, _ = self.sock.recvmsg(65536, 256)
+            except (BlockingIOError, InterruptedError):
+                return
+            read_at = pc()
+            arrival = None
+            for level, kind, cdata in anc:
+                if level == socket.SOL_SOCKET and kind == self.SO_TIMESTAMPNS and len(cdata) >= 16:
+                    sec, ns = struct.unpack_from("qq", cdata)
+                    arrival = sec + 1e-9 * ns - (time.time() - pc())  # (the stamp is on the wall clock)
+            for m in self.mav.parse_buffer(data) or []:
+                self.on_message(m, read_at, arrival)
+
+    def run_for(self, seconds: float) -> None:
+        end = time.perf_counter() + seconds
+        while time.perf_counter() < end:
+            self.poll(min(0.05, max(end - time.perf_counter(), 0.0)))
+
+    def close(self) -> None:
+        self.sock.close()
+
+
 def bench_gateway(rate_hz: float, duration_s: float, workdir: Path, align_s: float = 900.0,
                   alignment_update_s: Optional[float] = None) -> dict:
     from ...config import Config
-    from ...gateway.mavlink.client import MavlinkClient
+    from ...gateway.mavlink import dialect
     from ..harness import GatewayProcess
     from ..cli.common import align_config_for
 
@@ -173,21 +226,21 @@ def bench_gateway(rate_hz: float, duration_s: float, workdir: Path, align_s: flo
         cfg.gateway.alignment_update_s = alignment_update_s
     cfg_path = workdir / f"gw_{int(rate_hz)}.toml"
     cfg.save(cfg_path)
-    lis = MavlinkClient("udpin:127.0.0.1:0")
-    q_recv, q_tms = [], []
-    aq_cls = lis.ml.MAVLink_attitude_quaternion_message
+    q_recv, q_arrival, q_tms = [], [], []
+    aq_cls = dialect.load().MAVLink_attitude_quaternion_message
     pc = time.perf_counter
 
     q_rates = []
 
-    def on_msg(m, _now):
+    def on_msg(m, read_at, arrival):
         if type(m) is aq_cls:
-            q_recv.append(pc())
+            q_recv.append(read_at)
+            q_arrival.append(math.nan if arrival is None else arrival)
             q_tms.append(m.time_boot_ms)
             q_rates.append((m.rollspeed, m.pitchspeed, m.yawspeed))
 
-    lis.on_message = on_msg
-    gw = GatewayProcess(["--imu", "udpin:127.0.0.1:0", "--gcs", f"udpout:{lis.address.split(':', 1)[1]}",
+    lis = StampedListener(on_msg)
+    gw = GatewayProcess(["--imu", "udpin:127.0.0.1:0", "--gcs", f"udpout:127.0.0.1:{lis.port}",
                          "--config", cfg_path, "--quiet"], workdir)
     try:
         imu_port = gw.port()
@@ -238,6 +291,8 @@ def bench_gateway(rate_hz: float, duration_s: float, workdir: Path, align_s: flo
     ok = (k >= 0) & (k < last_k) & (recv >= w0) & (recv <= w1)
     lat = (recv[ok] - st[k[ok]]) * 1e3
     lat = lat[np.isfinite(lat)]
+    arr = (np.asarray(q_arrival)[ok] - st[k[ok]]) * 1e3  # (to the attitude's arrival at the listener)
+    arr = arr[np.isfinite(arr)]
     wall = w1 - w0
     taken = int(src.get("samples", 0))
     # the worst 30 s window, and the attitudes within 1 s of the alignment's completion (sensor time)
@@ -258,6 +313,8 @@ def bench_gateway(rate_hz: float, duration_s: float, workdir: Path, align_s: flo
         "latency_ms_p99": float(np.percentile(lat, 99)) if lat.size else None,
         "latency_ms_max": float(lat.max()) if lat.size else None,
         "latency_ms_p999": float(np.percentile(lat, 99.9)) if lat.size else None,
+        "arrival_latency_ms_p50": float(np.percentile(arr, 50)) if arr.size else None,
+        "arrival_latency_ms_p99": float(np.percentile(arr, 99)) if arr.size else None,
         "latency_ms_max_per_30s": windows,
         "latency_ms_max_at_completion": float(at_done.max()) if at_done.size else None,
         "phase_end": summary.get("solution", {}).get("phase"),
@@ -314,8 +371,6 @@ def bench_forwarder(command, rate_hz: float, duration_s: float, cwd=None, env=No
 
     _, _, frames, hb = make_frames(rate_hz, duration_s)
     lis = MavlinkClient("udpin:127.0.0.1:0")
-    import socket
-
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     s.bind(("127.0.0.1", 0))
     port = s.getsockname()[1]
@@ -387,8 +442,6 @@ def bench_python_floor(rate_hz: float, duration_s: float, out_hz: float = 50.0, 
     attitude. What any Python process pays here, now, to wake, read and answer; the issue's
     targets were set where the recv alone was ~8.5 µs: divide by it to compare machines. With
     ``period_ms``: wake that often and read all that waits (the gateway's own pattern)."""
-    import socket
-
     from ...gateway.mavlink.client import MavlinkClient
     from ..harness import stop_process
 
@@ -550,6 +603,9 @@ def format_comparison(out: dict) -> str:
 def format_gateway(r: dict) -> str:
     p50, p99 = r["latency_ms_p50"], r["latency_ms_p99"]
     lat = "n/a" if p50 is None else f"p50 {p50:.2f} ms p99 {p99:.2f} ms (max {r['latency_ms_max']:.1f})"
+    a50, a99 = r.get("arrival_latency_ms_p50"), r.get("arrival_latency_ms_p99")
+    if a50 is not None:
+        lat += f"; to its arrival at the listener p50 {a50:.2f} ms p99 {a99:.2f} ms"
     return (f"sent {r['sent']} lost {r['lost']} (kernel drops {r['kernel_drops']}), latency {lat}, "
             f"ATTITUDE_QUATERNION {r['attitude_rate_hz']:.1f} Hz, gateway CPU {r['gateway_cpu_percent']:.1f}% "
             f"({r['cpu_us_per_message']:.1f} µs/message)")
