@@ -166,7 +166,13 @@ class StampedListener:
     at the listener and to this process reading it. On a two-core machine that also runs the
     sender and the gateway, the second adds this process's own wake-up, which is not the
     gateway's. ``on_message(msg, read_at, arrival)``: both on the ``time.perf_counter`` clock
-    (arrival None if the kernel gave no stamp)."""
+    (arrival None if the kernel gave no stamp, or stamps only at the read).
+
+    Linux turns receive stamping on lazily: when no socket on the machine wants stamps, the
+    first one to ask has it switched on by a deferred kernel work item, and until then each
+    datagram is stamped when it is *read* (``__sock_recv_timestamp`` stamps an unstamped skb).
+    A fresh CI machine showed it (an arrival 50 ms late, equal to the read). So the listener
+    probes itself until a datagram's stamp precedes its read, and says whether it got there."""
 
     SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)  # (Linux's value; the module lacks the name)
 
@@ -180,6 +186,36 @@ class StampedListener:
         self.sock.setblocking(False)
         self.mav = dialect.new_mavlink(255, 190)
         self.on_message = on_message
+        self.stamps_at_arrival = self._await_arrival_stamps(2.0)
+
+    def _await_arrival_stamps(self, timeout_s: float) -> bool:
+        """Send this socket empty datagrams until the kernel stamps one on arrival (its stamp
+        at least 1 ms before a read made 2 ms after the send); False after ``timeout_s``."""
+        tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        end = time.monotonic() + timeout_s
+        try:
+            while time.monotonic() < end:
+                tx.sendto(b"", self.sock.getsockname())
+                time.sleep(0.002)
+                arrival = read_at = None
+                for _ in range(100):  # (this probe's datagram and any earlier one)
+                    try:
+                        data, anc, _, _ = self.sock.recvmsg(65536, 256)
+                    except (BlockingIOError, InterruptedError):
+                        break
+                    read_at, arrival = time.time(), self._wall_stamp(anc)
+                if arrival is not None and read_at - arrival >= 0.001:
+                    return True
+        finally:
+            tx.close()
+        return False
+
+    def _wall_stamp(self, anc):
+        for level, kind, cdata in anc:
+            if level == socket.SOL_SOCKET and kind == self.SO_TIMESTAMPNS and len(cdata) >= 16:
+                sec, ns = struct.unpack_from("qq", cdata)
+                return sec + 1e-9 * ns
+        return None
 
     @property
     def port(self) -> int:
@@ -194,11 +230,8 @@ class StampedListener:
             except (BlockingIOError, InterruptedError):
                 return
             read_at = pc()
-            arrival = None
-            for level, kind, cdata in anc:
-                if level == socket.SOL_SOCKET and kind == self.SO_TIMESTAMPNS and len(cdata) >= 16:
-                    sec, ns = struct.unpack_from("qq", cdata)
-                    arrival = sec + 1e-9 * ns - (time.time() - pc())  # (the stamp is on the wall clock)
+            wall = self._wall_stamp(anc) if self.stamps_at_arrival else None
+            arrival = None if wall is None else wall - (time.time() - pc())  # (to the perf_counter clock)
             for m in self.mav.parse_buffer(data) or []:
                 self.on_message(m, read_at, arrival)
 

@@ -64,26 +64,31 @@ def test_hot_period_times_every_piece_of_a_period_that_lost_nothing():
 
 def test_the_benchmark_listener_keeps_each_datagrams_arrival():
     """StampedListener (bench-mavlink's ground station): every message of a datagram with the
-    datagram's kernel arrival, on the perf_counter clock, before this process read it."""
+    datagram's kernel arrival, on the perf_counter clock, before this process read it. Three
+    listeners one after the other: when the last stamping socket closes, the kernel turns
+    stamping off, and the next one's first datagrams were stamped at the read (a fresh CI
+    machine failed so), unless the listener waits for stamping on arrival as it now does."""
     import socket
     import time
 
     from rocketalign.gateway.mavlink.codec import Packer
     from rocketalign.tools.bench.mavlink import StampedListener
 
-    got = []
-    lis = StampedListener(lambda m, read_at, arrival: got.append((m.get_type(), read_at, arrival)))
-    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        p = Packer(1, 1)
-        hb = p.pack(p.mav.heartbeat_encode(0, 0, 0, 0, 0))
-        sent_at = time.perf_counter()
-        tx.sendto(hb + hb, ("127.0.0.1", lis.port))  # two frames, one datagram
-        time.sleep(0.05)  # read well after it arrived
-        lis.poll(1.0)
-    finally:
-        tx.close()
-        lis.close()
-    assert [g[0] for g in got] == ["HEARTBEAT", "HEARTBEAT"] and got[0][2] == got[1][2]
-    _, read_at, arrival = got[0]
-    assert arrival is not None and sent_at - 0.002 <= arrival <= sent_at + 0.01 and read_at - arrival >= 0.04
+    p = Packer(1, 1)
+    hb = p.pack(p.mav.heartbeat_encode(0, 0, 0, 0, 0))
+    for _ in range(3):
+        got = []
+        lis = StampedListener(lambda m, read_at, arrival: got.append((m.get_type(), read_at, arrival)))
+        tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            sent_at = time.perf_counter()
+            tx.sendto(hb + hb, ("127.0.0.1", lis.port))  # two frames, one datagram
+            time.sleep(0.05)  # read well after it arrived
+            lis.poll(1.0)
+        finally:
+            tx.close()
+            lis.close()
+        assert lis.stamps_at_arrival
+        assert [g[0] for g in got] == ["HEARTBEAT", "HEARTBEAT"] and got[0][2] == got[1][2]
+        _, read_at, arrival = got[0]
+        assert arrival is not None and sent_at - 0.002 <= arrival <= sent_at + 0.01 and read_at - arrival >= 0.04
