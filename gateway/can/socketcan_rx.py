@@ -16,6 +16,11 @@ guest whose CPU the host took away - then sees a stream with holes and no reason
 * the frames come back as :class:`CanFrame`, with the attributes of a python-can ``Message``
   that the decoders and the source read, so every decoder takes them unchanged.
 
+A frame's ``timestamp`` is the kernel's receive stamp, except for the first frames after the
+machine's first stamping socket opens: Linux switches stamping on by deferred work, and until
+then stamps a frame when it is read. The decoders use the stamp only as the time origin of a
+sensor that sends none, where a read's delay of a few ms is harmless.
+
 The frame layouts are ``struct can_frame`` (16 bytes) and ``struct canfd_frame`` (72 bytes) of
 ``linux/can.h``; the flag masking of identifiers is python-can's, so a frame reads the same
 whichever path it took.
