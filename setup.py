@@ -1,6 +1,7 @@
-"""The one thing pyproject.toml cannot declare: the C extensions of the IMU's hot path
+"""The one thing pyproject.toml cannot declare: the C extensions of the hot path
 (gateway/mavlink/_highres_imu.c: plain HIGHRES_IMU frames into rows; _datagrams.c: every waiting
-UDP datagram in one call). They need a C compiler and Python's headers at install time."""
+UDP datagram in one call; align/_carry_sums.c: the carry's per-sample checks and coning sums).
+They need a C compiler and Python's headers at install time."""
 
 from setuptools import Extension, setup
 
@@ -11,5 +12,8 @@ setup(
     ext_modules=[
         Extension(f"rocketalign.gateway.mavlink.{name}", [f"gateway/mavlink/{name}.c"], extra_compile_args=FLAGS)
         for name in ("_highres_imu", "_datagrams")
+    ] + [
+        # no fused multiply-add: the sums are those of the Python formulas to the bit
+        Extension("rocketalign.align._carry_sums", ["align/_carry_sums.c"], extra_compile_args=FLAGS + ["-ffp-contract=off"]),
     ],
 )

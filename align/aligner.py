@@ -31,13 +31,13 @@ Input rules (every outcome counted in ``counters`` and reported as an event):
 from __future__ import annotations
 
 import collections
-import itertools
 import math
 from typing import Optional
 
 import numpy as np
 
 from . import coarse, earth, floors
+from ._carry_sums import rows_clean
 from .carry import EdgeEstimate, carry
 from .config import AlignConfig
 from .rotations import dcm_from_rotvec, quat_from_rotvec, quat_mul, quat_propagate, quat_to_dcm, rotvec_from_dcm
@@ -67,23 +67,6 @@ COUNTER_NAMES = (
     "restarts",
     "epochs",
 )
-
-
-# a block of up to this many rows (an output period's at 1 kHz) is checked for the carry in plain
-# floats: numpy's per-call cost, paid cold at every output, is more than the comparisons
-SMALL_BLOCK_ROWS = 24
-
-
-def _clean_rows(ts, gyro, max_gap_s: float, max_rate_rad_s: float) -> bool:
-    """Every step of the times ``ts`` (the newest kept stamp first) positive and within
-    ``max_gap_s``, every rate within full scale (a NaN or inf fails these comparisons)."""
-    for a, b in zip(ts, ts[1:]):
-        if not 0.0 < b - a <= max_gap_s:
-            return False
-    # every |rate| within full scale: the sum is NaN or inf when any rate is, and once all are
-    # finite the extremes decide (three passes in C instead of one Python step per rate)
-    w = list(itertools.chain.from_iterable(gyro))
-    return not w or (math.isfinite(sum(w)) and max(w) <= max_rate_rad_s and min(w) >= -max_rate_rad_s)
 
 
 class Aligner:
@@ -636,16 +619,11 @@ class Aligner:
         """The rows of a waiting block the carry may use, after the newest stamp ``last``:
         finite, within full scale, later than every earlier one, up to a gap (then also
         True: carry no further). A clean block (every step positive and within max_gap_s,
-        every rate within full scale; a NaN or inf fails these comparisons) is used whole."""
+        every rate finite and within full scale) is used whole: the usual block, checked in one
+        C loop (numpy's per-call cost, paid cold at every output, is more than the comparisons)."""
         cfg = self.config
-        if t.size <= SMALL_BLOCK_ROWS:  # (an output period's rows: the same test in plain floats)
-            tl = t.tolist()
-            if _clean_rows([last] + tl, g.tolist(), cfg.max_gap_s, cfg.max_rate_rad_s):
-                return t, g, False
-        elif math.isfinite(last) and 0.0 < float(t[0]) - last <= cfg.max_gap_s:
-            step = t[1:] - t[:-1]
-            if (not step.size or (step.min() > 0.0 and step.max() <= cfg.max_gap_s)) and np.abs(g).max() <= cfg.max_rate_rad_s:
-                return t, g, False
+        if rows_clean(t, g, last, cfg.max_gap_s, cfg.max_rate_rad_s):
+            return t, g, False
         with np.errstate(invalid="ignore"):
             ok = np.isfinite(t) & np.isfinite(g).all(axis=1) & (np.abs(g).max(axis=1) <= cfg.max_rate_rad_s)
         t, g = t[ok], g[ok]

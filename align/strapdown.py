@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ._carry_sums import coning_sums
 from .lever_arm import lever_arm_centrifugal, lever_arm_velocity
 from .rotations import cross3, dcm_from_rotvec
 
@@ -126,8 +127,9 @@ class RotationSince:
     with the first node interpolated at ``t_from``. A low-latency output needs it for every
     block of ~20 samples: kept as running sums, an output costs the new samples only, and
     the result does not depend on how the samples were cut into blocks (bit for bit). The
-    sums run in plain floats: on a block that small numpy's per-call cost is ~3x the whole
-    loop's (the arithmetic and its order are those of the array formulas above).
+    sums run in C, one call per block (``_carry_sums.coning_sums``): on a block that small
+    numpy's per-call cost is ~3x the whole loop's, and a Python loop pays a step and a float
+    object per value (the arithmetic and its order are those of the array formulas above).
     """
 
     __slots__ = ("t_from", "_t", "_w", "_started", "_theta", "_coning", "t_last")
@@ -151,28 +153,21 @@ class RotationSince:
         """Add samples (increasing times, later than those already added) [s], [rad/s]."""
         if t.size == 0:
             return self
-        ts, ws = t.tolist(), gyro.tolist()
         if not self._started:
             i = int(np.searchsorted(t, self.t_from, side="right"))
             if i == 0 and self._t is None:
                 raise ValueError("the first sample must be at or before t_from")
             if i >= t.size:  # still before t_from: only the interpolation's left sample
-                self._t, self._w = ts[-1], ws[-1]
+                self._t, self._w = float(t[-1]), tuple(gyro[-1].tolist())
                 return self
-            t_p, w_p = (self._t, self._w) if i == 0 else (ts[i - 1], ws[i - 1])
-            f = (self.t_from - t_p) / (ts[i] - t_p)
-            self._t, self._w, self._started = self.t_from, [p + f * (q - p) for p, q in zip(w_p, ws[i])], True
-            ts, ws = ts[i:], ws[i:]
-        tp = self._t
-        px, py, pz = self._w
-        thx, thy, thz = self._theta
-        cx, cy, cz = self._coning
-        for tt, (wx, wy, wz) in zip(ts, ws):
-            d = tt - tp
-            ax, ay, az = 0.5 * (wx + px) * d, 0.5 * (wy + py) * d, 0.5 * (wz + pz) * d
-            cx, cy, cz = cx + (thy * az - thz * ay), cy + (thz * ax - thx * az), cz + (thx * ay - thy * ax)
-            thx, thy, thz = thx + ax, thy + ay, thz + az
-            tp, px, py, pz = tt, wx, wy, wz
+            t_p, w_p = (self._t, self._w) if i == 0 else (float(t[i - 1]), gyro[i - 1].tolist())
+            t_i, w_i = float(t[i]), gyro[i].tolist()
+            f = (self.t_from - t_p) / (t_i - t_p)
+            self._t, self._w, self._started = self.t_from, tuple(p + f * (q - p) for p, q in zip(w_p, w_i)), True
+            t, gyro = t[i:], gyro[i:]
+        # alpha_j = (w_j + w_{j-1})/2 (t_j - t_{j-1});  coning += theta x alpha_j;  theta += alpha_j
+        tp, px, py, pz, thx, thy, thz, cx, cy, cz = coning_sums(t, gyro, self._t, *self._w, *self._theta,
+                                                                *self._coning)
         self._t, self._w = tp, (px, py, pz)
         self._theta, self._coning = (thx, thy, thz), (cx, cy, cz)
         self.t_last = tp

@@ -356,37 +356,62 @@ def test_the_float_carry_equals_the_array_formulas_in_every_phase(run):
     assert {"coarse", "fine", "aligned"} <= phases, phases
 
 
-def test_the_carry_row_check_in_floats_equals_the_array_check(monkeypatch):
-    """_peek_rows on blocks of up to SMALL_BLOCK_ROWS rows (plain floats) and with the array
-    test: the same rows kept, the same stop at a gap, on clean and hostile blocks."""
+def test_the_carry_row_check_in_c_equals_the_array_check(monkeypatch):
+    """_peek_rows with its clean-block test (_carry_sums.rows_clean, one C loop) and with the
+    array path alone: the same rows kept, the same stop at a gap, on clean and hostile blocks
+    (NaN and inf rates and stamps, rates at and beyond full scale, stamps stepping back, gaps;
+    strided views of a decoder's (n, 7) block as well as plain arrays)."""
     from rocketalign.align import aligner as am
 
     al = Aligner(cfg_short())
     cfg = al.config
     rng = np.random.default_rng(4)
-    kinds, small_rows = 0, am.SMALL_BLOCK_ROWS
-    for trial in range(400):
-        n = int(rng.integers(1, small_rows + 1))
+    kinds = clean = 0
+    for trial in range(600):
+        n = int(rng.integers(1, 60))
         t = 100.0 + np.cumsum(np.full(n, 0.001))
         g = rng.normal(0.0, 0.01, (n, 3))
-        last = float(rng.choice([t[0] - 0.001, -math.inf, t[0] + 0.01, t[0] - 2 * cfg.max_gap_s]))
+        last = float(rng.choice([t[0] - 0.001, -math.inf, math.nan, t[0] + 0.01, t[0] - 2 * cfg.max_gap_s]))
         r = rng.random()
         if r < 0.15:
             g[rng.integers(n), rng.integers(3)] = rng.choice([np.nan, np.inf, -np.inf])
         elif r < 0.3:
-            t[rng.integers(n)] = rng.choice([np.nan, t[0] - 1.0])
+            t[rng.integers(n)] = rng.choice([np.nan, np.inf, t[0] - 1.0])
         elif r < 0.4:
-            g[rng.integers(n), rng.integers(3)] = rng.choice([2.0, -2.0, 0.999]) * cfg.max_rate_rad_s
+            g[rng.integers(n), rng.integers(3)] = rng.choice([2.0, -2.0, 1.0, -1.0, 0.999]) * cfg.max_rate_rad_s
         elif r < 0.5 and n > 1:
-            t[rng.integers(1, n):] += 2.0 * cfg.max_gap_s
-        got = []
-        for small in (small_rows, 0):
-            monkeypatch.setattr(am, "SMALL_BLOCK_ROWS", small)
+            t[rng.integers(1, n):] += rng.choice([2.0, 1.0]) * cfg.max_gap_s
+        if trial % 2:
+            block = np.zeros((n, 7))
+            block[:, 0], block[:, 1:4] = t, g
+            t, g = block[:, 0], block[:, 1:4]  # (strided views, as ImuBatch.from_rows gives)
+        with monkeypatch.context() as m:
+            got = [al._peek_rows(t.copy(), g.copy(), last)]
+            m.setattr(am, "rows_clean", lambda *a: False)
             got.append(al._peek_rows(t.copy(), g.copy(), last))
         (t1, g1, s1), (t2, g2, s2) = got
         assert s1 == s2 and t1.tobytes() == t2.tobytes() and g1.tobytes() == g2.tobytes()
         kinds += s1
-    assert kinds > 10  # (some blocks stopped at a gap)
+        clean += am.rows_clean(t, g, last, cfg.max_gap_s, cfg.max_rate_rad_s)
+    assert kinds > 10 and 30 < clean < 500  # (some blocks stopped at a gap; clean and unclean both met)
+
+
+def test_rows_clean_refuses_what_is_not_float64_rows():
+    from rocketalign.align._carry_sums import coning_sums, rows_clean
+
+    t, g = np.arange(3.0), np.zeros((3, 3))
+    for bad_t, bad_g in ((t.astype(np.float32), g), (t, g[:, :2]), (t[:2], g), (t.reshape(3, 1), g), (b"abc", g)):
+        with pytest.raises((ValueError, TypeError)):
+            rows_clean(bad_t, bad_g, 0.0, 1.0, 1.0)
+        with pytest.raises((ValueError, TypeError)):
+            coning_sums(bad_t, bad_g, *([0.0] * 10))
+    assert rows_clean(t[:0], g[:0], 0.0, 1.0, 1.0) and not rows_clean(t, g, 0.0, 1.0, 1.0)  # (step 0 at t[0])
+    # the bounds themselves: a step of exactly max_gap_s and a rate of exactly full scale are clean
+    t, g = np.array([0.5, 1.0, 1.5]), np.array([[0.25, -0.25, 0.0]] * 3)
+    assert rows_clean(t, g, 0.0, 0.5, 0.25) and not rows_clean(t, g, 0.0, 0.4999, 0.25)
+    assert not rows_clean(t, g, 0.0, 0.5, 0.2499) and rows_clean(t, g, 0.0, 0.5, math.inf)
+    g[1, 2] = math.inf
+    assert not rows_clean(t, g, 0.0, 0.5, math.inf)  # (an infinite rate is never within full scale)
 
 
 def test_peek_changes_no_result(run):

@@ -93,6 +93,41 @@ def test_epoch_increments_match_the_true_rotation_and_velocity():
     assert np.allclose(dv[0], dv_ref, atol=2e-7)
 
 
+def test_rotation_since_is_the_epoch_increment_whatever_the_blocks():
+    """RotationSince (the carry's rotation from the last edge to the newest sample, its sums
+    in C: _carry_sums.coning_sums) equals epoch_increments' dtheta over the same samples (an
+    epoch from t_from, between two samples, to the last one), and the true body rotation to
+    the method's O(dt^2); the same bits however the samples are cut into blocks, from plain
+    arrays or from strided views of a decoder's (n, 7) block."""
+    from rocketalign.align.strapdown import RotationSince
+
+    sc = preset("paper", duration_s=30.0)
+    ph = sc.phases(3)
+    t = 20.0 + np.arange(0.0, 0.2 + 1e-9, 0.001)  # (sway: 2-3 deg at ~0.1-0.5 Hz)
+    kin = kinematics(t, sc, ph)
+    w, f = kin.omega_ib_b, kin.f_b
+    rng = np.random.default_rng(11)
+    lat, lon = math.radians(sc.lat_deg), math.radians(sc.lon_deg)
+    for t_from in (float(t[0]), float(t[0]) + 0.00037, float(t[3]) + 0.0005):
+        whole = RotationSince(t_from).extend(t, w)
+        ref = epoch_increments(t, w, f, np.array([t_from, t[-1]]), lever_arm_mode="none")[0][0]
+        assert whole.t_last == t[-1] and np.abs(whole.rotvec() - ref).max() < 1e-17 + 1e-15 * np.abs(ref).max()
+        kt = kinematics(np.array([t_from, t[-1]]), sc, ph)
+        cbi = np.swapaxes(earth.c_i_e(np.array([t_from, t[-1]])), -1, -2) @ earth.c_e_n(lat, lon).T @ kt.c_b_n
+        assert np.abs(whole.rotvec() - rotvec_from_dcm(cbi[0].T @ cbi[1])).max() < 1e-9
+        rows = np.zeros((t.size, 7))
+        rows[:, 0], rows[:, 1:4] = t, w
+        for trial in range(20):
+            cuts = np.sort(rng.choice(np.arange(1, t.size), size=int(rng.integers(1, 12)), replace=False))
+            r = RotationSince(t_from)
+            for blk in np.split(np.arange(t.size), cuts):
+                if trial % 2:
+                    r.extend(rows[blk[0]:blk[-1] + 1, 0], rows[blk[0]:blk[-1] + 1, 1:4])
+                else:
+                    r.extend(t[blk], w[blk])
+            assert r.rotvec().tobytes() == whole.rotvec().tobytes() and r.t_last == whole.t_last
+
+
 def test_full_lever_arm_removes_the_whole_of_equation_9():
     sc = preset("ideal", duration_s=20.0)
     ph = sc.phases(4)
