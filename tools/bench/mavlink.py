@@ -56,7 +56,11 @@ def add_arguments(p):
 
     p.add_argument("--duration", type=POSITIVE, default=60.0, metavar="S", help="stream length per run (default 60)")
     p.add_argument("--rates", default="1000,2000", metavar="HZ,HZ", help="HIGHRES_IMU rates (default 1000,2000)")
-    p.add_argument("--mavproxy", choices=("auto", "off"), default="auto", help="also measure MAVProxy forwarding 1 kHz")
+    p.add_argument("--mavproxy", choices=("auto", "off"), default="auto",
+                   help="also measure MAVProxy forwarding the first rate (default auto: when installed)")
+    p.add_argument("--router", choices=("auto", "off"), default="auto",
+                   help="also measure mavlink-router forwarding the first rate (default auto: when mavlink-routerd "
+                        "is on PATH)")
     p.add_argument("--fuzz", type=int, default=1_000_000, metavar="N", help="decoder fuzz inputs (0: skip)")
     p.add_argument("--fuzz-workers", type=int, default=2)
     p.add_argument("--fuzz-engine", choices=("auto", "atheris", "hypothesis"), default="auto",
@@ -584,13 +588,16 @@ def run_bench(args) -> dict:
                 print(f"  median of {repeat} runs: {format_gateway(res)}; CPU range {min(cpu):.1f}-{max(cpu):.1f} µs/message",
                       flush=True)
             out["gateway"].append(res)
+        # (each forwarder on its own switch: --mavproxy off once skipped the router as well)
         if args.mavproxy != "off":
             print(f"MAVProxy forwarding {rates[0]:g} Hz for {args.duration:g} s ...", flush=True)
             out["mavproxy"] = bench_mavproxy(rates[0], args.duration, work)
             print("  " + json.dumps(out["mavproxy"]), flush=True)
+        if getattr(args, "router", "auto") != "off":
             print(f"mavlink-router forwarding {rates[0]:g} Hz for {args.duration:g} s ...", flush=True)
             out["mavlink_router"] = bench_router(rates[0], args.duration, work)
             print("  " + json.dumps(out["mavlink_router"]), flush=True)
+        if args.mavproxy != "off" or getattr(args, "router", "auto") != "off":
             print("  " + format_comparison(out), flush=True)
     if args.flood:
         from .flood import run_flood
