@@ -20,6 +20,15 @@ gateway's own latency: from a sample leaving the sender to the attitude carried 
 the gateway (the end-to-end figure adds the listener's wake-up and parse). The wrappers
 that record this cost ~1-2 µs per wrapped call, so the totals read a few per cent above the
 end-to-end figure's. No I/O but the loopback sockets of the run.
+
+``skeleton=True`` (``--profile-loop --skeleton``) measures what the loop costs without the work
+it exists for: after the warm-up, each attitude output sends one datagram built once (the two
+attitude messages as the real path made them at the first output; the other streams not at
+all), and the samples read are taken and dropped, so neither the carry nor the blocks of epoch
+edges run. The wake-ups, the select, the reads and decodes, the take and the schedule stay as
+they are. The difference from a normal run is what the alignment and its outputs cost on this
+machine, cold caches included: a bound on what making them faster can save. There is no
+alignment in that window, so no latency is timed.
 """
 
 from __future__ import annotations
@@ -69,11 +78,38 @@ def _timing(obj, name: str, key: str, acc: dict, stack: list) -> None:
     setattr(obj, name, wrapped)
 
 
+def _make_skeleton(gw) -> dict:
+    """Replace the gateway's output and core hand-off by their bare minimum (see the module):
+    returns the counts of what the replacements did."""
+    done = {"attitude_datagrams": 0, "samples_dropped": 0}
+    fixed = []
+
+    def emit_due(now, fresh_sample):
+        due = gw.schedule.due(now, fresh_sample)
+        if not any(st.sync for st in due):
+            return
+        if not fixed:  # (the real messages once, so the datagram has the real size)
+            state = gw.vehicle_state()
+            fixed.append(b"".join(gw.packer.pack(m) for st in due if st.sync
+                                  for m in gw.vehicle.stream(st.msg_id, state)))
+        gw._send_all(fixed[0])
+        done["attitude_datagrams"] += 1
+
+    def push_input():
+        b = gw.inputs.take()
+        if b is not None:
+            done["samples_dropped"] += len(b)
+
+    gw._emit_due, gw._push_input = emit_due, push_input
+    return done
+
+
 def profile_loop(rate_hz: float, duration_s: float, warmup_s: Optional[float] = None,
-                 alignment_update_s: Optional[float] = None) -> dict:
+                 alignment_update_s: Optional[float] = None, skeleton: bool = False) -> dict:
     """Profile the gateway's loop for ``duration_s`` at ``rate_hz`` after ``warmup_s`` (default:
     the end-to-end benchmark's, by when the attitude goes out), with the gateway's
-    ``alignment_update_s`` (default: the setting's)."""
+    ``alignment_update_s`` (default: the setting's); ``skeleton``: without the alignment and
+    its outputs (see the module)."""
     from ...config import Config
     from ...gateway.loop import Gateway
     from ..cli.common import align_config_for
@@ -135,6 +171,7 @@ def profile_loop(rate_hz: float, duration_s: float, warmup_s: Optional[float] = 
 
         sender, send_times, _ = _stream(("127.0.0.1", port), frames, hb, rate_hz)
         gw.run(warmup_s)
+        skeleton_done = _make_skeleton(gw) if skeleton else None
         parts.update(dict.fromkeys(parts, 0))
         latency.clear()
         gw.step = recorded_step
@@ -157,7 +194,7 @@ def profile_loop(rate_hz: float, duration_s: float, warmup_s: Optional[float] = 
         wakes[key] = {"per_s": a.size / wall, "median_us": float(np.median(a)) / 1e3, "mean_us": float(a.mean()) / 1e3,
                       "us_per_message": us(a.sum())}
     return {
-        "rate_hz": rate_hz, "window_s": wall, "phase": phase,
+        "rate_hz": rate_hz, "window_s": wall, "phase": phase, "skeleton": skeleton_done,
         "process_cpu_us_per_message": cpu / n * 1e6,
         "wakes_per_s": sum(len(v) for v in cost.values()) / wall,
         "loop_us_per_message": us(sum(sum(v) for v in cost.values())),
@@ -175,7 +212,10 @@ def profile_loop(rate_hz: float, duration_s: float, warmup_s: Optional[float] = 
 def format_profile(p: dict) -> str:
     parts = p["parts_us_per_message"]
     rest = p["loop_us_per_message"] - sum(parts.values())
-    lines = [f"loop profile at {p['rate_hz']:g} Hz over {p['window_s']:.0f} s ({p['phase']} phase): "
+    sk = p.get("skeleton")
+    what = (f"the skeleton only: {sk['attitude_datagrams']} prebuilt attitude datagrams sent, "
+            f"{sk['samples_dropped']} samples dropped" if sk is not None else f"{p['phase']} phase")
+    lines = [f"loop profile at {p['rate_hz']:g} Hz over {p['window_s']:.0f} s ({what}): "
              f"{p['process_cpu_us_per_message']:.1f} µs/message of process CPU, {p['wakes_per_s']:.0f} wake-ups/s",
              f"  of the loop's {p['loop_us_per_message']:.1f} µs/message: "
              + ", ".join(f"{k} {v:.1f}" for k, v in parts.items()) + f", the rest (scheduling, bookkeeping) {rest:.1f}"]

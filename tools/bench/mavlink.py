@@ -77,6 +77,10 @@ def add_arguments(p):
                    help="instead: the gateway's loop in this process at each rate for --duration s: each wake-up's "
                         "CPU classed by what it did (read, push, out, edge), the CPU in the core, the outputs, the "
                         "reads, the batch take and the wait, and the gateway's own latency")
+    p.add_argument("--skeleton", action="store_true",
+                   help="with --profile-loop: also profile the loop without the alignment and its outputs (a prebuilt "
+                        "attitude datagram, the samples dropped): what that work costs here, the bound on what "
+                        "making it faster can save")
     p.add_argument("--hot-period", action="store_true",
                    help="instead: one output period's work at each rate on a warm cache, piece by piece (read, "
                         "push, solution, state, attitude, send; a block of edges), median over 300 periods: "
@@ -542,6 +546,11 @@ def run_bench(args) -> dict:
             print(f"loop profile: HIGHRES_IMU at {r:g} Hz, {WARMUP_S:g} s of warm-up then {args.duration:g} s ...", flush=True)
             out.setdefault("loop_profile", []).append(res := profile_loop(r, args.duration, alignment_update_s=upd))
             print(format_profile(res), flush=True)
+            if getattr(args, "skeleton", False):  # (right after: the machine's moment as alike as it gets)
+                out["loop_profile"].append(sk := profile_loop(r, args.duration, alignment_update_s=upd, skeleton=True))
+                print(format_profile(sk), flush=True)
+                print(f"  the alignment and its outputs: {1.0 - sk['process_cpu_us_per_message'] / res['process_cpu_us_per_message']:.0%}"
+                      f" of the loop's process CPU at {r:g} Hz", flush=True)
         out["machine"]["load_avg_end"] = os.getloadavg()
         return out
     if args.soak:
