@@ -4,6 +4,7 @@ it, and the decoder fuzz (tools/bench/mavlink.py, tools/bench/fuzz.py)."""
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 
@@ -18,6 +19,9 @@ def register(sub):
 def cmd_bench_mavlink(args):
     from ..bench.mavlink import run_bench
 
+    if args.skeleton and not args.profile_loop:  # (else it would silently run the whole benchmark)
+        print("rocketalign bench-mavlink: error: --skeleton goes with --profile-loop", file=sys.stderr)
+        return 2
     result = run_bench(args)
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=2, default=float) + "\n")

@@ -151,6 +151,11 @@ def test_bad_number_exits_2(argv, capsys):
     assert "error: argument" in err and "Traceback" not in err
 
 
+def test_bench_mavlink_skeleton_needs_the_loop_profile(capsys):
+    assert main(["bench-mavlink", "--skeleton"]) == 2
+    assert "--skeleton goes with --profile-loop" in capsys.readouterr().err
+
+
 def test_a_command_imports_only_its_own_module_and_help_lists_them_all():
     """`rocketalign logdump ...` must not pay for scipy.signal and the simulator (1.3 s here,
     10-20 s on the vcan lane's guest): only the chosen command's module is imported. The
