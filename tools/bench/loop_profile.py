@@ -22,10 +22,10 @@ that record this cost ~1-2 µs per wrapped call, so the totals read a few per ce
 end-to-end figure's. No I/O but the loopback sockets of the run.
 
 ``skeleton=True`` (``--profile-loop --skeleton``) measures what the loop costs without the work
-it exists for: after the warm-up, each attitude output sends one datagram built once (the two
-attitude messages as the real path made them at the first output; the other streams not at
-all), and the samples read are taken and dropped, so neither the carry nor the blocks of epoch
-edges run. The wake-ups, the select, the reads and decodes, the take and the schedule stay as
+it exists for: after the warm-up, each attitude output sends one datagram built once (the
+attitude messages as the real path made them at the window's start; the other streams not at
+all), the samples read are taken and dropped, and the solution is frozen at the window's start
+(the vehicle's 1 Hz heartbeat reads it), so neither the carry nor the blocks of epoch edges run. The wake-ups, the select, the reads and decodes, the take and the schedule stay as
 they are. The difference from a normal run is what the alignment and its outputs cost on this
 machine, cold caches included: a bound on what making them faster can save. There is no
 alignment in that window, so no latency is timed.
@@ -80,20 +80,21 @@ def _timing(obj, name: str, key: str, acc: dict, stack: list) -> None:
 
 def _make_skeleton(gw) -> dict:
     """Replace the gateway's output and core hand-off by their bare minimum (see the module):
-    returns the counts of what the replacements did."""
+    returns the counts of what the replacements did. The datagram is built here, by the real
+    path, before the measured window, and what the core had waiting is processed now, so the
+    core does nothing in the window."""
     done = {"attitude_datagrams": 0, "samples_dropped": 0}
-    fixed = []
+    gw.flush_input()
+    sol = gw.solution()
+    gw.solution = lambda: sol  # (the 1 Hz heartbeat and status read it: frozen, no carry)
+    state = gw.vehicle_state()
+    fixed = b"".join(gw.packer.pack(m) for st in gw.schedule.streams.values() if st.sync and st.interval is not None
+                     for m in gw.vehicle.stream(st.msg_id, state))
 
     def emit_due(now, fresh_sample):
-        due = gw.schedule.due(now, fresh_sample)
-        if not any(st.sync for st in due):
-            return
-        if not fixed:  # (the real messages once, so the datagram has the real size)
-            state = gw.vehicle_state()
-            fixed.append(b"".join(gw.packer.pack(m) for st in due if st.sync
-                                  for m in gw.vehicle.stream(st.msg_id, state)))
-        gw._send_all(fixed[0])
-        done["attitude_datagrams"] += 1
+        if any(st.sync for st in gw.schedule.due(now, fresh_sample)):
+            gw._send_all(fixed)
+            done["attitude_datagrams"] += 1
 
     def push_input():
         b = gw.inputs.take()

@@ -50,8 +50,7 @@ def test_loop_profile_classes_every_wake_up_and_accounts_for_the_loop():
 def test_loop_profile_skeleton_keeps_the_loop_and_drops_the_work():
     """--profile-loop --skeleton: the same wake-ups and reads, an attitude datagram at every
     attitude output (~50/s), every sample read taken and dropped, so the core does nothing in
-    the window (its one call is the first output's, which builds the datagram) and no latency
-    is timed."""
+    the window (the datagram is built before it) and no latency is timed."""
     from rocketalign.tools.bench.loop_profile import format_profile, profile_loop
 
     p = profile_loop(500.0, 3.0, warmup_s=2.0, skeleton=True)
@@ -59,7 +58,7 @@ def test_loop_profile_skeleton_keeps_the_loop_and_drops_the_work():
     assert 40.0 * p["window_s"] <= sk["attitude_datagrams"] <= 55.0 * p["window_s"], sk
     assert sk["samples_dropped"] >= 0.9 * 500.0 * p["window_s"], sk
     assert not any("edge" in k.split("+") for k in wakes), wakes
-    assert p["parts_us_per_message"]["read"] > 0.0 and p["parts_us_per_message"]["core"] < 1.0
+    assert p["parts_us_per_message"]["read"] > 0.0 and p["parts_us_per_message"]["core"] == 0.0
     assert p["outputs_timed"] == 0 and p["latency_in_gateway_ms"]["p50"] is None
     assert "the skeleton only" in format_profile(p)
 
