@@ -139,9 +139,13 @@ class Gateway:
         """The solution carried to the newest sample, for an output now: the samples waiting are
         pushed but not processed (Aligner.solution_now, from the last processed edge, with up to
         a block of edges waiting), so no epoch work (filters, phase changes and their
-        recomputes) holds the output up; it runs right after the output."""
-        self._push_input()
+        recomputes) holds the output up; it runs right after the output.
+
+        A solution in hand is current: every arrival of the active source's samples drops it
+        (:meth:`_fed`), so with one in hand there is nothing to push (the vehicle's view and
+        each of its messages ask again: one push per output, not three)."""
         if self._sol is None:
+            self._push_input()
             self._sol = self.aligner.solution_now(edges_behind=self._edges_per_update())
         return self._sol
 
@@ -188,7 +192,9 @@ class Gateway:
         # measured at 1 kHz, which would otherwise add to that attitude's latency)
         att = [m for st in due if st.sync for m in self.vehicle.stream(st.msg_id, state)]
         self.broadcast(att)
-        self.broadcast([m for st in due if not st.sync for m in self.vehicle.stream(st.msg_id, state)])
+        others = [m for st in due if not st.sync for m in self.vehicle.stream(st.msg_id, state)]
+        if others:  # (most outputs have none: a call is ~10 µs cold here)
+            self.broadcast(others)
 
     def _timeout(self, now: float) -> float:
         t = min(self._next_service + SERVICE_RIDE_S, self.schedule.next_deadline())
