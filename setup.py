@@ -1,6 +1,7 @@
 """The one thing pyproject.toml cannot declare: the C extensions of the hot path
 (gateway/mavlink/_highres_imu.c: plain HIGHRES_IMU frames into rows; _datagrams.c: every waiting
-UDP datagram in one call; align/_carry_sums.c: the carry's per-sample checks and coning sums).
+UDP datagram in one call; align/_carry_sums.c: the carry's per-sample checks and coning sums;
+align/_frames.c: the attitude output's frame conversion).
 They need a C compiler and Python's headers at install time."""
 
 from setuptools import Extension, setup
@@ -15,5 +16,6 @@ setup(
     ] + [
         # no fused multiply-add: the sums are those of the Python formulas to the bit
         Extension("rocketalign.align._carry_sums", ["align/_carry_sums.c"], extra_compile_args=FLAGS + ["-ffp-contract=off"]),
+        Extension("rocketalign.align._frames", ["align/_frames.c"], extra_compile_args=FLAGS + ["-ffp-contract=off"]),
     ],
 )

@@ -11,11 +11,11 @@ to vehicle axes (both RFU): ``v^veh = C_imu^veh v^imu``.
 from __future__ import annotations
 
 import functools
-import math
 
 import numpy as np
 
-from .rotations import dcm_from_euler, dcm_to_quat, euler_from_dcm, quat_from_dcm_rows, quat_to_dcm
+from . import _frames
+from .rotations import dcm_from_euler, dcm_to_quat, euler_from_dcm, quat_to_dcm
 
 #: RFU -> FRD and ENU -> NED: (a, b, c) -> (b, a, -c). Its own inverse and transpose.
 P_SWAP = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
@@ -49,13 +49,6 @@ def _mounting_dcm(mounting_deg):
     return m
 
 
-@functools.lru_cache(maxsize=16)
-def mounting_rows(mounting_deg):
-    """:func:`mounting_dcm` as three rows of floats, for ``mounting_deg`` a tuple (the attitude
-    output's single-attitude arithmetic)."""
-    return tuple(tuple(r) for r in _mounting_dcm(tuple(float(x) for x in mounting_deg)).tolist())
-
-
 def vehicle_dcm(c_imu_n, mounting_deg=(0.0, 0.0, 0.0)):
     """C_veh^n = C_imu^n (C_imu^veh)^T."""
     return np.asarray(c_imu_n, dtype=float) @ mounting_dcm(mounting_deg).T
@@ -69,26 +62,32 @@ def mavlink_attitude(c_b_n, mounting_deg=(0.0, 0.0, 0.0)):
     yaw clockwise from north in (-pi, pi]); for one attitude q is a tuple of floats.
     """
     if (c_b_n.shape if type(c_b_n) is np.ndarray else np.shape(c_b_n)) == (3, 3):
-        # one attitude (every output, 50 Hz): the same products in plain floats, since numpy's
-        # per-call cost (paid cold at each output) is many times the arithmetic. C_veh^n =
-        # C_imu^n M^T, then P_SWAP C P_SWAP^T: entry (i, j) is s_i s_j C[idx_i][idx_j]
-        rows = np.asarray(c_b_n, dtype=float).tolist()
-        m = mounting_rows(tuple(mounting_deg))
-        v = [[a0 * b0 + a1 * b1 + a2 * b2 for (b0, b1, b2) in m] for (a0, a1, a2) in rows]
-        (i0, i1, i2), (s0, s1, s2) = FRD_TO_RFU_INDEX, FRD_TO_RFU_SIGN
-        r0, r1, r2 = v[i0], v[i1], v[i2]
-        c = ((s0 * s0 * r0[i0], s0 * s1 * r0[i1], s0 * s2 * r0[i2]),
-             (s1 * s0 * r1[i0], s1 * s1 * r1[i1], s1 * s2 * r1[i2]),
-             (s2 * s0 * r2[i0], s2 * s1 * r2[i1], s2 * s2 * r2[i2]))
-        (c00, _, _), (c10, _, _), (c20, c21, c22) = c
-        return (quat_from_dcm_rows(c), math.atan2(c21, c22), -math.asin(min(1.0, max(-1.0, c20))),
-                math.atan2(c10, c00))
+        q0, q1, q2, q3, roll, pitch, yaw, _, _, _ = _one_attitude(c_b_n, mounting_deg, None)
+        return (q0, q1, q2, q3), roll, pitch, yaw
     c = P_SWAP @ vehicle_dcm(c_b_n, mounting_deg) @ P_SWAP.T
     q = dcm_to_quat(c)
     roll = np.arctan2(c[..., 2, 1], c[..., 2, 2])
     pitch = -np.arcsin(np.clip(c[..., 2, 0], -1.0, 1.0))
     yaw = np.arctan2(c[..., 1, 0], c[..., 0, 0])
     return q, roll, pitch, yaw
+
+
+def mavlink_attitude_rates(c_b_n, mounting_deg, gyro_rfu):
+    """One attitude output: :func:`mavlink_attitude` of one C_b^n and the vehicle's body rates
+    FRD [rad/s] from the IMU's gyro sample ``gyro_rfu`` (3 floats, rad/s; None: zero rates), as
+    ATTITUDE and ATTITUDE_QUATERNION carry them (rates = P C_imu^veh w). Returns
+    ``(q_wxyz, roll, pitch, yaw, (p, q, r))``, tuples of floats."""
+    q0, q1, q2, q3, roll, pitch, yaw, p, q, r = _one_attitude(c_b_n, mounting_deg, gyro_rfu)
+    return (q0, q1, q2, q3), roll, pitch, yaw, (p, q, r)
+
+
+def _one_attitude(c_b_n, mounting_deg, gyro_rfu):
+    # one attitude at every output (50 Hz): in C, one call (align/_frames.c: the products of the
+    # array path above and rotations.dcm_to_quat written out for one matrix), since numpy's
+    # per-call cost, paid cold at each output, is many times the arithmetic
+    c = c_b_n if type(c_b_n) is np.ndarray and c_b_n.dtype == np.float64 else np.asarray(c_b_n, dtype=float)
+    m = _mounting_dcm(mounting_deg if type(mounting_deg) is tuple else tuple(np.asarray(mounting_deg, dtype=float).reshape(3).tolist()))
+    return _frames.mavlink_attitude_rates(c, m, gyro_rfu, FRD_TO_RFU_INDEX, FRD_TO_RFU_SIGN)
 
 
 def internal_attitude_from_mavlink(q_wxyz, mounting_deg=(0.0, 0.0, 0.0)):
@@ -103,9 +102,9 @@ __all__ = [
     "frd_to_rfu",
     "rfu_to_frd",
     "mounting_dcm",
-    "mounting_rows",
     "vehicle_dcm",
     "mavlink_attitude",
+    "mavlink_attitude_rates",
     "internal_attitude_from_mavlink",
     "euler_from_dcm",
 ]

@@ -13,7 +13,7 @@ from typing import Callable, NamedTuple
 import numpy as np
 
 from ... import __version__
-from ...align.frames import FRD_TO_RFU_INDEX, FRD_TO_RFU_SIGN, frd_to_rfu, mavlink_attitude, mounting_rows
+from ...align.frames import frd_to_rfu, mavlink_attitude_rates
 from ...align.units import ARCSEC
 from . import dialect
 from .codec import Payload
@@ -159,23 +159,11 @@ class Telemetry:
             u16(h["drop_rate"] * 10000), u16(tot["link_errors"]),
             u16(tot["decode_errors"]), u16(rejected), u16(tot["signing_rejected"]), u16(tot["foreign_imu"]))
 
-    @staticmethod
-    def _rates_frd(s: VehicleState):
-        """Body rates of the vehicle (FRD) from the newest gyro sample, drift removed."""
-        g = s.last_gyro
-        if g is None:
-            return 0.0, 0.0, 0.0
-        gx, gy, gz = g
-        gx, gy, gz = float(gx), float(gy), float(gz)
-        xyz = [a * gx + b * gy + c * gz for a, b, c in mounting_rows(tuple(s.mounting))]  # (plain floats: 50 Hz)
-        (i0, i1, i2), (s0, s1, s2) = FRD_TO_RFU_INDEX, FRD_TO_RFU_SIGN
-        return s0 * xyz[i0], s1 * xyz[i1], s2 * xyz[i2]  # frd_to_rfu
-
     def _mavlink_attitude(self, s: VehicleState, sol):
-        """(q, roll, pitch, yaw, rates) of a solution, computed once for both attitude messages."""
+        """(q, roll, pitch, yaw, rates) of a solution, computed once for both attitude messages:
+        the rates are the newest gyro sample's (drift not removed), turned to the vehicle's FRD."""
         if self._att_cache[0] is not sol:
-            q, roll, pitch, yaw = mavlink_attitude(sol.c_b_n, s.mounting)
-            self._att_cache = (sol, ([float(x) for x in q], float(roll), float(pitch), float(yaw), self._rates_frd(s)))
+            self._att_cache = (sol, mavlink_attitude_rates(sol.c_b_n, s.mounting, s.last_gyro))
             self._att_at = time.monotonic()
         return self._att_cache[1]
 

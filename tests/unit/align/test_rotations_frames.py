@@ -139,3 +139,103 @@ def test_one_attitude_in_floats_equals_the_array_path():
             assert type(q) is tuple and all(type(x) is float for x in q)
             np.testing.assert_allclose(q, q_all[k], rtol=0, atol=2e-15)
             np.testing.assert_allclose([roll, pitch, yaw], [roll_all[k], pitch_all[k], yaw_all[k]], rtol=0, atol=5e-15)
+
+
+# The plain-float Python that align/_frames.c replaced (frames.mavlink_attitude's one-attitude
+# branch, rotations.quat_from_dcm_rows and the telemetry's body rates, as they were), kept here
+# as the reference the C must equal to the bit.
+def _reference_one_attitude(c_b_n, mounting_deg, gyro):
+    rows = np.asarray(c_b_n, dtype=float).tolist()
+    m = tuple(tuple(r) for r in frames.mounting_dcm(mounting_deg).tolist())
+    v = [[a0 * b0 + a1 * b1 + a2 * b2 for (b0, b1, b2) in m] for (a0, a1, a2) in rows]
+    (i0, i1, i2), (s0, s1, s2) = frames.FRD_TO_RFU_INDEX, frames.FRD_TO_RFU_SIGN
+    r0, r1, r2 = v[i0], v[i1], v[i2]
+    c = ((s0 * s0 * r0[i0], s0 * s1 * r0[i1], s0 * s2 * r0[i2]),
+         (s1 * s0 * r1[i0], s1 * s1 * r1[i1], s1 * s2 * r1[i2]),
+         (s2 * s0 * r2[i0], s2 * s1 * r2[i1], s2 * s2 * r2[i2]))
+    (c00, c01, c02), (c10, c11, c12), (c20, c21, c22) = c
+    tr = c00 + c11 + c22
+    k = max(range(4), key=(tr, c00, c11, c22).__getitem__)
+    if k == 0:
+        s = math.sqrt(max(1.0 + tr, 1e-300)) * 2
+        q = (0.25 * s, (c21 - c12) / s, (c02 - c20) / s, (c10 - c01) / s)
+    elif k == 1:
+        s = math.sqrt(max(1.0 + c00 - c11 - c22, 1e-300)) * 2
+        q = ((c21 - c12) / s, 0.25 * s, (c01 + c10) / s, (c02 + c20) / s)
+    elif k == 2:
+        s = math.sqrt(max(1.0 + c11 - c00 - c22, 1e-300)) * 2
+        q = ((c02 - c20) / s, (c01 + c10) / s, 0.25 * s, (c12 + c21) / s)
+    else:
+        s = math.sqrt(max(1.0 + c22 - c00 - c11, 1e-300)) * 2
+        q = ((c10 - c01) / s, (c02 + c20) / s, (c12 + c21) / s, 0.25 * s)
+    q0, q1, q2, q3 = q
+    n = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
+    sign = -1.0 if q0 < 0.0 else 1.0
+    q = (sign * q0 / n, sign * q1 / n, sign * q2 / n, sign * q3 / n)
+    att = (math.atan2(c21, c22), -math.asin(min(1.0, max(-1.0, c20))), math.atan2(c10, c00))
+    if gyro is None:
+        rates = (0.0, 0.0, 0.0)
+    else:
+        gx, gy, gz = (float(x) for x in gyro)
+        xyz = [a * gx + b * gy + c * gz for a, b, c in m]
+        rates = (s0 * xyz[i0], s1 * xyz[i1], s2 * xyz[i2])
+    return q, att, rates
+
+
+def _bits(values):
+    """Each float's IEEE bits (so -0.0 differs from 0.0), NaNs as one token."""
+    import struct
+
+    return ["nan" if math.isnan(x) else struct.pack("<d", x) for x in values]
+
+
+def test_one_attitude_in_c_is_the_plain_float_formulas_to_the_bit():
+    """mavlink_attitude_rates (align/_frames.c) against the plain-float Python it replaced, bit
+    for bit: random attitudes and gyro samples under several mountings, each of Shepperd's four
+    branches, ties between them, the Euler clip at and past +-1, signed zeros, no gyro sample,
+    and matrices with a NaN or an inf (an output never sees one; the C must still not differ)."""
+    cs = list(Rotation.random(3000, random_state=11).as_matrix())
+    # each branch of the quaternion (the largest of trace, c00, c11, c22) and exact ties
+    cs += [np.eye(3), np.diag([1.0, -1.0, -1.0]), np.diag([-1.0, 1.0, -1.0]), np.diag([-1.0, -1.0, 1.0]),
+           rot_x(math.pi), rot_y(math.pi), rot_z(math.pi), rot_z(math.pi / 2), rot_y(math.pi / 2), rot_y(-math.pi / 2)]
+    # pitch's clip: c20 exactly +-1 and a rounding past it
+    cs += [np.array([[0.0, 0.0, -1.0000000000000002], [0.0, 1.0, 0.0], [1.0000000000000002, 0.0, 0.0]]),
+           np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])]
+    bad = np.eye(3)
+    bad[1, 2] = np.nan
+    worse = rot_z(0.3).copy()
+    worse[0, 0] = np.inf
+    cs += [bad, worse]
+    gyros = [None, [0.0, 0.0, 0.0], [-0.0, 0.0, -0.0], [1e-3, -2e-3, 7.29e-5], [3, -1, 2]]
+    for mount in [(0.0, 0.0, 0.0), (1.5, -2.0, 90.0), (30.0, 10.0, -135.0), (0.0, 0.0, 180.0)]:
+        for j, c in enumerate(cs):
+            g = gyros[j % len(gyros)] if j >= 5 else gyros[j]
+            if j % 7 == 3:
+                g = list(rng.normal(0.0, 0.5, 3))
+            q, att, rates = _reference_one_attitude(c, mount, g)
+            q_c, roll, pitch, yaw, rates_c = frames.mavlink_attitude_rates(c, mount, g)
+            assert _bits(q_c + (roll, pitch, yaw) + rates_c) == _bits(q + att + rates), (mount, j, c, g)
+            # the one-attitude branch of mavlink_attitude is the same call
+            assert frames.mavlink_attitude(c, mount) == (q_c, roll, pitch, yaw) or math.isnan(sum(q_c))
+    # a strided view (a transposed matrix) reads the same values as its copy
+    c = cs[7].T
+    assert frames.mavlink_attitude(c) == frames.mavlink_attitude(np.ascontiguousarray(c))
+
+
+def test_one_attitude_in_c_refuses_what_is_not_a_3x3_of_doubles():
+    from rocketalign.align import _frames
+
+    m = frames.mounting_dcm((0.0, 0.0, 0.0))
+    idx, sgn = frames.FRD_TO_RFU_INDEX, frames.FRD_TO_RFU_SIGN
+    with pytest.raises(ValueError):
+        _frames.mavlink_attitude_rates(np.eye(3, dtype=np.float32), m, None, idx, sgn)
+    with pytest.raises(ValueError):
+        _frames.mavlink_attitude_rates(np.eye(4), m, None, idx, sgn)
+    with pytest.raises(ValueError):
+        _frames.mavlink_attitude_rates(np.eye(3), m, [1.0, 2.0], idx, sgn)
+    with pytest.raises(ValueError):
+        _frames.mavlink_attitude_rates(np.eye(3), m, None, (1, 0, 3), sgn)
+    with pytest.raises(TypeError):
+        _frames.mavlink_attitude_rates(np.eye(3), m, None, idx)
+    with pytest.raises(TypeError):
+        _frames.mavlink_attitude_rates(np.eye(3), m, ["x", 0.0, 0.0], idx, sgn)
