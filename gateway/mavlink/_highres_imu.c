@@ -18,6 +18,9 @@
  * counts non-finite values per sensor.
  *
  * No state of the general parser lives here, and nothing here reads a socket.
+ *
+ * frame_v2 frames our own outgoing payloads (codec.Payload: the attitude at 50 Hz) with the
+ * same CRC: the header, the cut of trailing zeros and the checksum in one call.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -543,8 +546,72 @@ static PyObject *crc_x25_py(PyObject *mod, PyObject *args)
     return PyLong_FromLong(r);
 }
 
+PyDoc_STRVAR(frame_v2_doc,
+"frame_v2(payload, msg_id, crc_extra, seq, sys_id, comp_id, incompat_flags) -> bytes\n\n"
+"One MAVLink 2 frame, as pymavlink's MAVLink_message.pack frames it: the payload's trailing\n"
+"zero bytes cut (one byte kept), the 10-byte header, the CRC (X.25 over the frame after the\n"
+"magic byte, then crc_extra). With the signed flag in incompat_flags the caller appends the\n"
+"signature (codec.Payload.pack): this knows no key.");
+
+static PyObject *frame_v2(PyObject *mod, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (nargs != 7) {
+        PyErr_SetString(PyExc_TypeError, "frame_v2 takes 7 arguments");
+        return NULL;
+    }
+    long v[6];
+    static const long top[6] = {0xFFFFFF, 0xFF, 0xFF, 0xFF, 0xFF, 0xFF};
+    for (int k = 0; k < 6; k++) {
+        v[k] = PyLong_AsLong(args[1 + k]);
+        if (v[k] == -1 && PyErr_Occurred())
+            return NULL;
+        if (v[k] < 0 || v[k] > top[k]) {
+            PyErr_SetString(PyExc_ValueError, "msg_id takes 24 bits; crc_extra, seq, ids and flags 8 each");
+            return NULL;
+        }
+    }
+    Py_buffer b;
+    if (PyObject_GetBuffer(args[0], &b, PyBUF_SIMPLE) < 0)
+        return NULL;
+    const unsigned char *pl = b.buf;
+    Py_ssize_t n = b.len;
+    if (n > 255) {
+        PyBuffer_Release(&b);
+        PyErr_SetString(PyExc_ValueError, "a MAVLink 2 payload has at most 255 bytes");
+        return NULL;
+    }
+    while (n > 1 && pl[n - 1] == 0)
+        n--;
+    PyObject *out = PyBytes_FromStringAndSize(NULL, HEADER_LEN_V2 + n + CRC_LEN);
+    if (!out) {
+        PyBuffer_Release(&b);
+        return NULL;
+    }
+    unsigned char *f = (unsigned char *)PyBytes_AS_STRING(out);
+    f[0] = MAGIC_V2;
+    f[1] = (unsigned char)n;
+    f[2] = (unsigned char)v[5];
+    f[3] = 0;
+    f[4] = (unsigned char)v[2];
+    f[5] = (unsigned char)v[3];
+    f[6] = (unsigned char)v[4];
+    f[7] = (unsigned char)(v[0] & 0xFF);
+    f[8] = (unsigned char)((v[0] >> 8) & 0xFF);
+    f[9] = (unsigned char)(v[0] >> 16);
+    if (n)
+        memcpy(f + HEADER_LEN_V2, pl, (size_t)n);
+    PyBuffer_Release(&b);
+    unsigned char extra = (unsigned char)v[1];
+    uint16_t crc = crc_x25(f + 1, HEADER_LEN_V2 - 1 + n, 0xFFFF);
+    crc = crc_x25(&extra, 1, crc);
+    f[HEADER_LEN_V2 + n] = (unsigned char)(crc & 0xFF);
+    f[HEADER_LEN_V2 + n + 1] = (unsigned char)(crc >> 8);
+    return out;
+}
+
 static PyMethodDef module_methods[] = {
     {"crc_x25", crc_x25_py, METH_VARARGS, "crc_x25(data, crc=0xFFFF): MAVLink's CRC (X.25, MCRF4XX) of data"},
+    {"frame_v2", (PyCFunction)(void (*)(void))frame_v2, METH_FASTCALL, frame_v2_doc},
     {NULL},
 };
 

@@ -37,6 +37,7 @@ from dataclasses import dataclass
 from typing import Callable, NamedTuple, Optional
 
 from . import dialect
+from ._highres_imu import frame_v2 as _frame_v2
 
 from fastcrc.crc16 import mcrf4xx as _mcrf4xx  # pymavlink's own CRC backend (a dependency of ours)
 
@@ -303,8 +304,6 @@ class StreamDecoders:
         return out
 
 
-_HEADER_V2 = struct.Struct("<BBBBBBBHB")
-_CRC = struct.Struct("<H")
 _SIGN_TAIL = struct.Struct("<BQ")
 
 
@@ -357,15 +356,11 @@ class Payload(NamedTuple):
     def pack(self, mav, force_mavlink1: bool = False) -> bytes:
         if force_mavlink1:
             raise ValueError("a Payload is framed as MAVLink 2 only")
-        payload = self.payload
-        n = len(payload)
-        while n > 1 and payload[n - 1] == 0:
-            n -= 1
         sign = mav.signing.sign_outgoing
-        mid = self.cls.id
-        buf = (_HEADER_V2.pack(MAGIC_V2, n, IFLAG_SIGNED if sign else 0, 0, mav.seq, mav.srcSystem,
-                               mav.srcComponent, mid & 0xFFFF, mid >> 16) + payload[:n])
-        buf += _CRC.pack(_checksum(memoryview(buf)[1:], self.cls.crc_extra))
+        cls = self.cls
+        # header, trailing zeros cut, checksum: one C call (_highres_imu.c, the same CRC as the reader's)
+        buf = _frame_v2(self.payload, cls.id, cls.crc_extra, mav.seq, mav.srcSystem, mav.srcComponent,
+                        IFLAG_SIGNED if sign else 0)
         if sign:
             sg = mav.signing
             buf += _SIGN_TAIL.pack(sg.link_id, sg.timestamp)[:7]

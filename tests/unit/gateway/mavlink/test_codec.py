@@ -368,3 +368,46 @@ def test_a_payload_is_framed_byte_for_byte_as_pymavlink_frames_the_message(signe
     msgs = [rx.decode(bytearray(x)) for x in got[:6]]
     assert [m.get_type() for m in msgs] == ["ATTITUDE_QUATERNION", "ATTITUDE", "HEARTBEAT"] * 2
     assert Payload.of(aq, 1, *[0.0] * 11).get_type() == "ATTITUDE_QUATERNION"
+
+
+def test_the_c_framer_frames_as_pymavlink_at_the_edges_and_refuses_what_does_not_fit():
+    """_highres_imu.frame_v2, under codec.Payload: against pymavlink's pack of the same message
+    for every sequence number, both ids at their limits, a payload of all zeros (one byte kept),
+    a dialect message of ours, the third byte of a message id beyond 16 bits; and it refuses
+    values that do not fit their header fields rather than wrapping them."""
+    from fastcrc.crc16 import mcrf4xx
+
+    from rocketalign.gateway.mavlink._highres_imu import frame_v2
+
+    def pymavlink_frame(mav, msg):
+        frame = bytes(msg.pack(mav))
+        return frame, frame[10:10 + frame[1]]  # (its payload, trailing zeros cut already)
+
+    hb = ml.MAVLink_heartbeat_message
+    for seq in range(256):
+        for sysid, compid in ((1, 1), (255, 0), (0, 255)):
+            mav = dialect.new_mavlink(sysid, compid)
+            mav.seq = seq
+            msg = mav.heartbeat_encode(0, 0, 0, 0, 0, 0) if seq % 2 else mav.heartbeat_encode(27, 8, 129, seq, 4)
+            want, payload = pymavlink_frame(mav, msg)
+            # (the zeros pymavlink cut, given back: cut again)
+            assert frame_v2(payload + bytes(9 - len(payload)), hb.id, hb.crc_extra, seq, sysid, compid, 0) == want
+    assert len(frame_v2(bytes(9), hb.id, hb.crc_extra, 0, 1, 1, 0)) == 10 + 1 + 2  # (all zeros: one byte kept)
+    mav = dialect.new_mavlink(7, 1)
+    msg = mav.rocketalign_drift_estimate_encode(123456, [0.5, -0.25, 0.125], [0.01, 0.02, 0.03], [5.0, 0.0, -7.5],
+                                                [1.0, 1.0, 2.0], 2)
+    want, payload = pymavlink_frame(mav, msg)
+    assert frame_v2(payload, msg.id, msg.crc_extra, 0, 7, 1, 0) == want
+    f = frame_v2(b"\x05", 0x123456, 77, 9, 1, 2, 0)
+    assert f[:10] == bytes([0xFD, 1, 0, 0, 9, 1, 2, 0x56, 0x34, 0x12]) and f[10] == 5
+    assert int.from_bytes(f[11:], "little") == mcrf4xx(bytes([77]), mcrf4xx(f[1:11], 0xFFFF))
+    for bad in ((-1, 0, 0, 0, 0, 0), (1 << 24, 0, 0, 0, 0, 0), (0, 256, 0, 0, 0, 0), (0, 0, 256, 0, 0, 0),
+                (0, 0, 0, -1, 0, 0), (0, 0, 0, 0, 256, 0), (0, 0, 0, 0, 0, 256)):
+        with pytest.raises(ValueError):
+            frame_v2(b"\x01", *bad)
+    with pytest.raises(ValueError):
+        frame_v2(bytes(256), 0, 0, 0, 0, 0, 0)
+    with pytest.raises(TypeError):
+        frame_v2(b"\x01", 0, 0, 0, 0, 0)
+    with pytest.raises(TypeError):
+        frame_v2("text", 0, 0, 0, 0, 0, 0)
