@@ -26,7 +26,7 @@ import numpy as np
 
 from . import earth
 from .levelling import fuse_heading
-from .rotations import hamilton, mat3_mul_rows, quat_from_rotvec_floats, quat_to_dcm_rows
+from ._carry_sums import carry_dcm
 from .solution import Solution
 
 
@@ -82,24 +82,16 @@ def carry(est: EdgeEstimate, dtheta, dt_s: float, counters: dict, motion: bool) 
     (3 floats or an array, from :class:`.strapdown.RotationSince`; None or ``dt_s`` 0: at the
     edge itself), with the caller's ``counters`` and ``motion`` of now.
 
-    One attitude per output at 50 Hz: the products run in plain floats (the formulas of the
-    module docstring, term for term), as numpy's per-call cost would be many times the sums."""
+    One attitude per output at 50 Hz: the products run in C on plain doubles (the formulas of
+    the module docstring, term for term), as numpy's per-call cost would be many times the sums."""
     f = est.floats
-    q = f.q
-    if dt_s != 0.0 and dtheta is not None:
-        dx, dy, dz = (float(v) for v in dtheta)
-        if f.drift is not None:
-            dx, dy, dz = dx - f.drift[0] * dt_s, dy - f.drift[1] * dt_s, dz - f.drift[2] * dt_s
-        q = hamilton(q, quat_from_rotvec_floats(dx, dy, dz))
     t_rel = est.t_rel_s + dt_s
-    c_i_n = mat3_mul_rows(f.c_e_n, earth.c_i_e_rows(t_rel))  # C_i^n(t) = C_e^n C_i^e(t), the site fixed
-    c_b_ib0 = quat_to_dcm_rows(*q)
-    c = mat3_mul_rows(mat3_mul_rows(c_i_n, f.c_ib0_i), c_b_ib0)
-    if f.left is not None:
-        c = mat3_mul_rows(f.left, c)
-    c = np.array(c)
-    ib0 = (est.base.ib0_c_b_n if f.c_ib0_fit is None
-           else np.array(mat3_mul_rows(mat3_mul_rows(c_i_n, f.c_ib0_fit), c_b_ib0)))
+    # the products above in one C call (_carry_sums.carry_dcm: rotations.quat_from_rotvec_floats,
+    # hamilton, quat_to_dcm_rows, mat3_mul_rows and earth.c_i_e_rows written out, the same bits)
+    c_rows, ib0_rows = carry_dcm(f.q, f.drift, dtheta, dt_s, t_rel, f.c_e_n, f.c_ib0_i, f.left, f.c_ib0_fit,
+                                 earth.OMEGA_IE)
+    c = np.array(c_rows)
+    ib0 = est.base.ib0_c_b_n if ib0_rows is None else np.array(ib0_rows)
     if est.yaw_prior is not None:  # the fit's young heading fused with the prior, as it stands now
         c = fuse_heading(c, *est.yaw_prior)[0]
     # a shallow copy with five fields set (dataclasses.replace runs __init__ over every field,

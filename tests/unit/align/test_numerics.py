@@ -314,3 +314,70 @@ def test_system_matrix_with_velocity_against_the_full_error_dynamics():
         dv_dot = np.cross(f_n, phi) - np.cross(2 * w_ie + w_en, dv3) - np.cross(d_wen, v) + c @ nab
         phi_dot = np.cross(phi, w_ie + w_en) + d_wen - c @ eps
         assert np.allclose(f @ x, np.r_[dv_dot[:2], phi_dot, np.zeros(5)], rtol=1e-9, atol=1e-18)
+
+
+def _reference_carry_products(q, drift, dtheta, dt_s, t_rel, c_e_n, c_ib0_i, left, c_ib0_fit):
+    """carry.carry's attitude products as the plain-float Python they were before
+    _carry_sums.carry_dcm: the reference it must equal to the bit."""
+    from rocketalign.align.rotations import hamilton, mat3_mul_rows, quat_from_rotvec_floats, quat_to_dcm_rows
+
+    if dt_s != 0.0 and dtheta is not None:
+        dx, dy, dz = (float(v) for v in dtheta)
+        if drift is not None:
+            dx, dy, dz = dx - drift[0] * dt_s, dy - drift[1] * dt_s, dz - drift[2] * dt_s
+        q = hamilton(q, quat_from_rotvec_floats(dx, dy, dz))
+    c_i_n = mat3_mul_rows(c_e_n, earth.c_i_e_rows(t_rel))
+    c_b_ib0 = quat_to_dcm_rows(*q)
+    c = mat3_mul_rows(mat3_mul_rows(c_i_n, c_ib0_i), c_b_ib0)
+    if left is not None:
+        c = mat3_mul_rows(left, c)
+    ib0 = None if c_ib0_fit is None else mat3_mul_rows(mat3_mul_rows(c_i_n, c_ib0_fit), c_b_ib0)
+    return c, ib0
+
+
+def test_the_carry_products_in_c_are_the_plain_float_formulas_to_the_bit():
+    """_carry_sums.carry_dcm against the Python it replaced, bit for bit: random edges (site,
+    quaternion, alignment unknown, left correction, fit) and rotations from none through the
+    small-angle series and its threshold to large, with and without drift, dt 0, an array
+    dtheta; and refusal of what is not the carry's shapes."""
+    import struct
+
+    from rocketalign.align._carry_sums import carry_dcm
+
+    rng = np.random.default_rng(23)
+
+    def rows(m):
+        return tuple(tuple(float(x) for x in r) for r in m)
+
+    def bits(m):
+        return None if m is None else [struct.pack("<d", x) for r in m for x in r]
+
+    rots = Rotation.random(400, random_state=5)
+    for j in range(400):
+        c_e_n = rows(earth.c_e_n(math.radians(rng.uniform(-90, 90)), math.radians(rng.uniform(-180, 180))))
+        q = tuple(float(x) for x in np.roll(rots[j].as_quat(), 1))
+        c_ib0_i = rows(Rotation.random(random_state=j).as_matrix())
+        left = None if j % 3 == 0 else rows(dcm_from_rotvec(rng.normal(0, 1e-3, 3)))
+        fit = None if j % 4 == 1 else rows(Rotation.random(random_state=1000 + j).as_matrix())
+        drift = None if j % 2 else tuple(float(x) for x in rng.normal(0, 1e-7, 3))
+        scale = [0.0, 1e-9, 9.99e-7, 1e-6, 1.0000001e-6, 1e-3, 0.3, 2.5][j % 8]
+        dtheta = None if j % 11 == 5 else tuple(float(x) for x in rng.normal(0, scale + 1e-300, 3))
+        if j % 17 == 3:  # the series' threshold itself: |dtheta|^2 exactly 1e-12
+            dtheta, drift = (1e-6, 0.0, 0.0), None
+        if j % 13 == 7 and dtheta is not None:
+            dtheta = np.asarray(dtheta)
+        dt_s = 0.0 if j % 9 == 4 else float(rng.uniform(0.0, 0.1))
+        t_rel = float(rng.uniform(0.0, 900.0)) + dt_s
+        want = _reference_carry_products(q, drift, dtheta, dt_s, t_rel, c_e_n, c_ib0_i, left, fit)
+        got = carry_dcm(q, drift, dtheta, dt_s, t_rel, c_e_n, c_ib0_i, left, fit, earth.OMEGA_IE)
+        assert bits(got[0]) == bits(want[0]) and bits(got[1]) == bits(want[1]), j
+        assert (got[1] is None) == (fit is None)
+    eye = rows(np.eye(3))
+    with pytest.raises(ValueError):
+        carry_dcm((1.0, 0.0, 0.0), None, None, 0.0, 0.0, eye, eye, None, None, earth.OMEGA_IE)
+    with pytest.raises(ValueError):
+        carry_dcm((1.0, 0.0, 0.0, 0.0), None, None, 0.0, 0.0, eye[:2], eye, None, None, earth.OMEGA_IE)
+    with pytest.raises(TypeError):
+        carry_dcm((1.0, 0.0, 0.0, 0.0), None, None, 0.0, 0.0, eye, eye, None, None)
+    with pytest.raises(TypeError):
+        carry_dcm((1.0, 0.0, 0.0, 0.0), None, ("a", 0.0, 0.0), 0.1, 0.0, eye, eye, None, None, earth.OMEGA_IE)
