@@ -575,9 +575,9 @@ static PyObject *frame_v2(PyObject *mod, PyObject *const *args, Py_ssize_t nargs
         return NULL;
     const unsigned char *pl = b.buf;
     Py_ssize_t n = b.len;
-    if (n > 255) {
+    if (n < 1 || n > 255) {
         PyBuffer_Release(&b);
-        PyErr_SetString(PyExc_ValueError, "a MAVLink 2 payload has at most 255 bytes");
+        PyErr_SetString(PyExc_ValueError, "a MAVLink 2 payload has 1 to 255 bytes");
         return NULL;
     }
     while (n > 1 && pl[n - 1] == 0)
@@ -598,8 +598,7 @@ static PyObject *frame_v2(PyObject *mod, PyObject *const *args, Py_ssize_t nargs
     f[7] = (unsigned char)(v[0] & 0xFF);
     f[8] = (unsigned char)((v[0] >> 8) & 0xFF);
     f[9] = (unsigned char)(v[0] >> 16);
-    if (n)
-        memcpy(f + HEADER_LEN_V2, pl, (size_t)n);
+    memcpy(f + HEADER_LEN_V2, pl, (size_t)n);
     PyBuffer_Release(&b);
     unsigned char extra = (unsigned char)v[1];
     uint16_t crc = crc_x25(f + 1, HEADER_LEN_V2 - 1 + n, 0xFFFF);

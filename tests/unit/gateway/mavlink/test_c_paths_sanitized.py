@@ -1,9 +1,11 @@
-"""The C fast path (gateway/mavlink/_highres_imu.c, _datagrams.c) under AddressSanitizer and UBSan:
-the modules built again with the sanitizers and fed hostile input in a child process (mutated,
-truncated and padded frames, datagram lists that a tap empties under the scan; datagrams of any
-size from 0 to 65507 bytes from several senders, read with budgets from 0 up). Any out-of-bounds
-access, use after free or undefined behaviour aborts the child. Skips where there is no C
-compiler or no sanitizer runtime."""
+"""The C fast path (gateway/mavlink/_highres_imu.c, _datagrams.c; align/_carry_sums.c, _frames.c)
+under AddressSanitizer and UBSan: the modules built again with the sanitizers and fed hostile
+input in a child process (mutated, truncated and padded frames, datagram lists that a tap
+empties under the scan, payloads and header values in and out of range for the framer;
+datagrams of any size from 0 to 65507 bytes from several senders, read with budgets from 0 up;
+arrays of any shape, type and stride, sequences of the wrong length or type, NaN and inf, for
+the core's per-output arithmetic). Any out-of-bounds access, use after free or undefined
+behaviour aborts the child. Skips where there is no C compiler or no sanitizer runtime."""
 
 import os
 import shutil
@@ -14,7 +16,8 @@ from pathlib import Path
 
 import pytest
 
-SOURCES = Path(__file__).resolve().parents[4] / "gateway" / "mavlink"
+ROOT = Path(__file__).resolve().parents[4]
+SOURCES = ROOT / "gateway" / "mavlink"
 
 HARNESS = r'''
 import importlib.util, random, sys
@@ -76,6 +79,14 @@ for it in range(int(sys.argv[3])):
     out = np.empty((w, 7))
     assert r.take(out) == w
     rows += w
+    # the framer of our own payloads: any payload, header values in and out of their fields
+    vals = [rng.choice([0, 1, 255, 256, -1, 1 << 24, (1 << 24) - 1, 1 << 70, rng.randrange(1 << 16)]) for _ in range(6)]
+    pl = rng.choice([bytes(data[:300]), b"", bytes(rng.randrange(0, 260)), memoryview(bytes(data)), "x", None])
+    try:
+        f = h.frame_v2(pl, *vals)
+        assert 13 <= len(f) <= 10 + 255 + 2 and f[0] == 0xFD
+    except (ValueError, TypeError, OverflowError):
+        pass
 print("ok", rows)
 '''
 
@@ -106,6 +117,76 @@ print("ok", got)
 '''
 
 
+ALIGN_HARNESS = r"""
+import importlib.util, math, random, sys
+import numpy as np
+def load(name, path):
+    spec = importlib.util.spec_from_file_location(name, path)
+    m = importlib.util.module_from_spec(spec); spec.loader.exec_module(m)
+    return m
+mod = load(sys.argv[4], sys.argv[1])
+rng = random.Random(int(sys.argv[2])); nrng = np.random.default_rng(int(sys.argv[2]))
+def some_array(shape):  # mostly an array of shape (float64, maybe strided, a NaN or an inf), else junk
+    if rng.random() < 0.15:
+        shape = rng.choice([(4, 4), (3,), (0, 3), (rng.randrange(0, 40), 3), (rng.randrange(0, 40),), (2, 3, 3)])
+    big = tuple(2 * d for d in shape)
+    a = nrng.normal(0, 1, big)[tuple(slice(None, None, 2) for _ in shape)] if rng.random() < 0.3 else nrng.normal(0, 1, shape)
+    if rng.random() < 0.2 and a.size:
+        a.flat[rng.randrange(a.size)] = rng.choice([math.nan, math.inf, -math.inf])
+    k = rng.random()
+    if k < 0.1 and a.ndim == 2 and a.shape[0] == a.shape[1]:
+        a = a.T
+    elif k < 0.13:
+        a = a.astype(np.float32)
+    elif k < 0.16:
+        a = a.tolist()
+    return a
+def some_seq(n):  # mostly n floats (some NaN, inf, signed zeros), else junk
+    k = rng.random()
+    if k < 0.05:
+        return None
+    if k < 0.1:
+        return tuple(rng.random() for _ in range(rng.choice([0, n - 1, n + 1])))
+    if k < 0.12:
+        return ("x",) * n
+    if k < 0.14:
+        return 7
+    return tuple(rng.choice([rng.gauss(0, 1), rng.gauss(0, 1), math.nan, math.inf, 0.0, -0.0]) for _ in range(n))
+def some_rows():
+    k = rng.random()
+    if k < 0.05:
+        return None
+    if k < 0.1:
+        return (some_seq(3),) * rng.choice([2, 4])
+    return tuple(some_seq(3) if rng.random() < 0.1 else tuple(rng.gauss(0, 1) for _ in range(3)) for _ in range(3))
+calls = 0
+for it in range(int(sys.argv[3])):
+    try:
+        if sys.argv[4] == "_frames":
+            r = mod.mavlink_attitude_rates(some_array((3, 3)), some_array((3, 3)), some_seq(3),
+                                           rng.choice([(1, 0, 2)] * 8 + [(0, 1, 3), (-1, 0, 0), (1, 0), "abc"]),
+                                           rng.choice([(1.0, 1.0, -1.0)] * 8 + [(1.0,), None]))
+            assert len(r) == 10
+        else:
+            f = rng.randrange(3)
+            if f < 2:
+                n = rng.randrange(0, 40)
+                a = some_array((n, 3))
+                t = np.cumsum(nrng.random(n)) if rng.random() < 0.9 else some_array((n,))
+                if f == 0:
+                    r = mod.coning_sums(t, a, *[rng.gauss(0, 1) for _ in range(10)])
+                else:
+                    r = mod.rows_clean(t, a, 0.0, rng.choice([0.5, math.inf, math.nan]), rng.choice([1.0, math.inf]))
+            else:
+                r = mod.carry_dcm(some_seq(4), some_seq(3), some_seq(3), rng.choice([0.0, 0.01, math.nan]),
+                                  rng.uniform(0, 900), some_rows(), some_rows(), some_rows(), some_rows(), 7.29e-5)
+        calls += 1
+    except (ValueError, TypeError, OverflowError):
+        pass
+print("ok", calls)
+"""
+
+
 def _runtime(name: str):
     cc = shutil.which("gcc")
     if cc is None:
@@ -120,15 +201,18 @@ def test_c_paths_are_clean_under_address_and_undefined_behaviour_sanitizers(tmp_
     if asan is None or ubsan is None or not (Path(include) / "Python.h").exists():
         pytest.skip("needs gcc with libasan and libubsan, and Python's headers")
     env = dict(os.environ, LD_PRELOAD=f"{asan}:{ubsan}", ASAN_OPTIONS="detect_leaks=0:abort_on_error=1")
-    for name, harness_text, iterations in (("_highres_imu", HARNESS, "4000"), ("_datagrams", DATAGRAMS_HARNESS, "600")):
+    for name, src, harness_text, iterations in (("_highres_imu", SOURCES, HARNESS, "4000"),
+                                                ("_datagrams", SOURCES, DATAGRAMS_HARNESS, "600"),
+                                                ("_carry_sums", ROOT / "align", ALIGN_HARNESS, "6000"),
+                                                ("_frames", ROOT / "align", ALIGN_HARNESS, "6000")):
         so = tmp_path / (name + sysconfig.get_config_var("EXT_SUFFIX"))
         subprocess.run(["gcc", "-O1", "-g", "-fsanitize=address,undefined", "-fno-sanitize-recover=undefined",
                         "-fno-omit-frame-pointer", "-std=c11", "-D_DEFAULT_SOURCE", "-fPIC", "-shared", f"-I{include}",
-                        str(SOURCES / f"{name}.c"), "-o", str(so)], check=True)
+                        str(src / f"{name}.c"), "-o", str(so), "-lm"], check=True)
         harness = tmp_path / f"{name}_harness.py"
         harness.write_text(harness_text)
         for seed in (1, 2):
-            r = subprocess.run([sys.executable, str(harness), str(so), str(seed), iterations], env=env,
+            r = subprocess.run([sys.executable, str(harness), str(so), str(seed), iterations, name], env=env,
                                capture_output=True, text=True, timeout=300)
             assert r.returncode == 0 and r.stdout.startswith("ok"), (name, r.stderr[-3000:])
             assert int(r.stdout.split()[1]) > 1000  # (the fuzz reached the rows / datagrams, not only rejections)

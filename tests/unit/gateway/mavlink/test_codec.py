@@ -405,8 +405,9 @@ def test_the_c_framer_frames_as_pymavlink_at_the_edges_and_refuses_what_does_not
                 (0, 0, 0, -1, 0, 0), (0, 0, 0, 0, 256, 0), (0, 0, 0, 0, 0, 256)):
         with pytest.raises(ValueError):
             frame_v2(b"\x01", *bad)
-    with pytest.raises(ValueError):
-        frame_v2(bytes(256), 0, 0, 0, 0, 0, 0)
+    for size in (0, 256):
+        with pytest.raises(ValueError):
+            frame_v2(bytes(size), 0, 0, 0, 0, 0, 0)
     with pytest.raises(TypeError):
         frame_v2(b"\x01", 0, 0, 0, 0, 0)
     with pytest.raises(TypeError):
