@@ -23,6 +23,7 @@ from rocketalign.align.rotations import (
     rot_y,
     rot_z,
     rotvec_from_dcm,
+    quat_from_dcm_rows,
     rotvec_from_quat,
 )
 
@@ -142,8 +143,8 @@ def test_one_attitude_in_floats_equals_the_array_path():
 
 
 # The plain-float Python that align/_frames.c replaced (frames.mavlink_attitude's one-attitude
-# branch, rotations.quat_from_dcm_rows and the telemetry's body rates, as they were), kept here
-# as the reference the C must equal to the bit.
+# branch with rotations.quat_from_dcm_rows, and the telemetry's body rates, as they were), kept
+# here as the reference the C must equal to the bit.
 def _reference_one_attitude(c_b_n, mounting_deg, gyro):
     rows = np.asarray(c_b_n, dtype=float).tolist()
     m = tuple(tuple(r) for r in frames.mounting_dcm(mounting_deg).tolist())
@@ -153,25 +154,8 @@ def _reference_one_attitude(c_b_n, mounting_deg, gyro):
     c = ((s0 * s0 * r0[i0], s0 * s1 * r0[i1], s0 * s2 * r0[i2]),
          (s1 * s0 * r1[i0], s1 * s1 * r1[i1], s1 * s2 * r1[i2]),
          (s2 * s0 * r2[i0], s2 * s1 * r2[i1], s2 * s2 * r2[i2]))
-    (c00, c01, c02), (c10, c11, c12), (c20, c21, c22) = c
-    tr = c00 + c11 + c22
-    k = max(range(4), key=(tr, c00, c11, c22).__getitem__)
-    if k == 0:
-        s = math.sqrt(max(1.0 + tr, 1e-300)) * 2
-        q = (0.25 * s, (c21 - c12) / s, (c02 - c20) / s, (c10 - c01) / s)
-    elif k == 1:
-        s = math.sqrt(max(1.0 + c00 - c11 - c22, 1e-300)) * 2
-        q = ((c21 - c12) / s, 0.25 * s, (c01 + c10) / s, (c02 + c20) / s)
-    elif k == 2:
-        s = math.sqrt(max(1.0 + c11 - c00 - c22, 1e-300)) * 2
-        q = ((c02 - c20) / s, (c01 + c10) / s, 0.25 * s, (c12 + c21) / s)
-    else:
-        s = math.sqrt(max(1.0 + c22 - c00 - c11, 1e-300)) * 2
-        q = ((c10 - c01) / s, (c02 + c20) / s, (c12 + c21) / s, 0.25 * s)
-    q0, q1, q2, q3 = q
-    n = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
-    sign = -1.0 if q0 < 0.0 else 1.0
-    q = (sign * q0 / n, sign * q1 / n, sign * q2 / n, sign * q3 / n)
+    (c00, _, _), (c10, _, _), (c20, c21, c22) = c
+    q = quat_from_dcm_rows(c)  # (rotations' own single-matrix Shepperd, which _frames.c writes out)
     att = (math.atan2(c21, c22), -math.asin(min(1.0, max(-1.0, c20))), math.atan2(c10, c00))
     if gyro is None:
         rates = (0.0, 0.0, 0.0)
