@@ -1,7 +1,8 @@
 """The one thing pyproject.toml cannot declare: the C extensions of the hot path
-(gateway/mavlink/_highres_imu.c: plain HIGHRES_IMU frames into rows; _datagrams.c: every waiting
-UDP datagram in one call; align/_carry_sums.c: the carry's per-sample checks and coning sums;
-align/_frames.c: the attitude output's frame conversion).
+(gateway/mavlink/_highres_imu.c: plain HIGHRES_IMU frames into rows, our payloads into frames;
+_datagrams.c: every waiting UDP datagram in one call; align/_carry_sums.c: the carry's
+per-sample checks, coning sums and per-output products; align/_frames.c: the attitude output's
+frame conversion).
 They need a C compiler and Python's headers at install time."""
 
 from setuptools import Extension, setup

@@ -86,7 +86,7 @@ def _one_attitude(c_b_n, mounting_deg, gyro_rfu):
     # array path above and rotations.dcm_to_quat written out for one matrix), since numpy's
     # per-call cost, paid cold at each output, is many times the arithmetic
     c = c_b_n if type(c_b_n) is np.ndarray and c_b_n.dtype == np.float64 else np.asarray(c_b_n, dtype=float)
-    m = _mounting_dcm(mounting_deg if type(mounting_deg) is tuple else tuple(np.asarray(mounting_deg, dtype=float).reshape(3).tolist()))
+    m = _mounting_dcm(mounting_deg) if type(mounting_deg) is tuple else mounting_dcm(mounting_deg)  # (the gateway's is a tuple)
     return _frames.mavlink_attitude_rates(c, m, gyro_rfu, FRD_TO_RFU_INDEX, FRD_TO_RFU_SIGN)
 
 
