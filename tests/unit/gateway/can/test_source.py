@@ -251,10 +251,17 @@ def test_simulated_faults_reach_the_core_exactly_as_injected():
 
 def test_gateway_in_process_over_a_virtual_can_bus_to_a_mavlink_client():
     """Simulated CAN IMU -> CanImuSource inside the gateway -> MAVLink on loopback -> client:
-    the attitude the client receives is the in-memory alignment of the same samples."""
+    the attitude the client receives is the in-memory alignment of the same samples.
+
+    The first attitude at the last sample is a carry from the last processed epoch edge, which
+    may be up to a block of edges (GatewaySettings.alignment_update_s) behind the newest sample
+    (Aligner.solution_now): it must equal the carry from one of those edges. Once the IMU is
+    quiet the gateway processes every sample, and the attitude then equals the core's own."""
+    import copy
+
     from rocketalign.align.frames import internal_attitude_from_mavlink
     from rocketalign.gateway.mavlink.client import MavlinkClient
-    from rocketalign.gateway.loop import Gateway
+    from rocketalign.gateway.loop import CORE_IDLE_FLUSH_S, Gateway
     from rocketalign.tools.paper import report
 
     sc = preset("paper", duration_s=130.0)
@@ -273,33 +280,70 @@ def test_gateway_in_process_over_a_virtual_can_bus_to_a_mavlink_client():
     th = threading.Thread(target=serve, daemon=True)
     th.start()
     out = io.StringIO()
+    first = settled = None
     try:
         with contextlib.redirect_stdout(out):
             run_can_imu(f"virtual:{ch}", "dbc-fd", sc, 5, 0.0, FaultSpec())
-        last = None
         end = time.monotonic() + 60
-        while time.monotonic() < end:
+        while time.monotonic() < end and first is None:
             client.poll(0.05)
             m = client.last.get("ATTITUDE_QUATERNION")
             if m is not None and m.time_boot_ms >= 129_990:
-                last = m
-                break
+                first = m
+        # the IMU is quiet now: after CORE_IDLE_FLUSH_S every sample is processed
+        end = time.monotonic() + 10 * CORE_IDLE_FLUSH_S + 1.0
+        while time.monotonic() < end:
+            client.poll(0.05)
+        settled = client.last.get("ATTITUDE_QUATERNION")
     finally:
         stop.set()
         th.join(5)
         summary = gw.summary()
+        edges_per_block = gw._edges_per_update()
         gw.close()
         client.close()
-    assert last is not None, summary["solution"]["phase"]
+    assert first is not None, summary["solution"]["phase"]
     run = simulate(sc, 5)
+    assert settled is not None and settled.time_boot_ms == int(round(run.t[-1] * 1000)) and edges_per_block >= 1
+
+    def received(m):
+        return internal_attitude_from_mavlink([m.q1, m.q2, m.q3, m.q4], cfg.gateway.mounting_deg)
+
+    def close(c, ref):  # float32 quaternion on the wire: ~1e-7 rad = 0.02 arcsec
+        e = report.attitude_errors(c, ref)
+        return abs(e["pitch_arcsec"]) < 0.1 and abs(e["roll_arcsec"]) < 0.1 and abs(e["heading_arcmin"]) < 0.001, e
+
     al = Aligner(cfg.align)
-    k = int(round(last.time_boot_ms / 10))
-    al.push(run.t[: k + 1], run.gyro[: k + 1], run.accel[: k + 1])
-    ref = al.solution(latest=True)
-    c_got = internal_attitude_from_mavlink([last.q1, last.q2, last.q3, last.q4], cfg.gateway.mounting_deg)
-    e = report.attitude_errors(c_got, ref.c_b_n)
-    # float32 quaternion on the wire: ~1e-7 rad = 0.02 arcsec
-    assert abs(e["pitch_arcsec"]) < 0.1 and abs(e["roll_arcsec"]) < 0.1 and abs(e["heading_arcmin"]) < 0.01, e
+    al.push(run.t, run.gyro, run.accel)
+    ok, e = close(received(settled), al.solution(latest=True).c_b_n)
+    assert ok, e
+    k = int(round(first.time_boot_ms / 10))
+    # the carries from each of the last edges_per_block + 1 edges to sample k (adjacent ones
+    # differ by >= 0.002 arcmin here, so the match says which edge the gateway carried from)
+    al, pushed = Aligner(cfg.align), 1
+    al.push(run.t[:1], run.gyro[:1], run.accel[:1])
+    al.flush()
+
+    def process_to(i):
+        nonlocal pushed
+        al.push(run.t[pushed:i], run.gyro[pushed:i], run.accel[pushed:i])
+        al.flush()
+        pushed = i
+
+    def after(edge_t):  # samples up to and including the first at or after the edge
+        return int(np.searchsorted(run.t, edge_t, side="left")) + 1
+
+    while run.t[k] >= al.next_edge_time(edges_per_block + 1):
+        process_to(after(al.next_edge_time(1)))
+    results = []
+    while pushed <= k + 1:
+        b = copy.deepcopy(al)
+        b.push(run.t[pushed: k + 1], run.gyro[pushed: k + 1], run.accel[pushed: k + 1])
+        results.append(close(received(first), b.solution_now(edges_behind=edges_per_block).c_b_n))
+        if after(al.next_edge_time(1)) > k + 1:
+            break
+        process_to(after(al.next_edge_time(1)))
+    assert any(ok for ok, _ in results), [e for _, e in results]
     src = summary["sources"][0]
     assert src["samples_out"] == run.t.size and src["frames_missing"] == 0 and src["format"] == "dbc-fd"
 
