@@ -7,6 +7,10 @@
  * module gives it (AF_INET: (host, port); AF_INET6: (host, port, flowinfo, scope_id)), and the
  * same tuple object is handed out again while the sender stays the same: a stream's datagrams
  * then share one key.
+ *
+ * Where the socket has SO_TIMESTAMPNS set, the kernel's receive time of the newest datagram is
+ * returned too, on CLOCK_MONOTONIC (Python's time.monotonic): when the newest sample arrived,
+ * not when we read it, so the gateway can time its next read to the arrival of a sample.
  */
 #define _GNU_SOURCE /* recvmmsg */
 #define PY_SSIZE_T_CLEAN
@@ -15,7 +19,9 @@
 #include <errno.h>
 #include <netinet/in.h>
 #include <string.h>
+#include <math.h>
 #include <sys/socket.h>
+#include <time.h>
 
 #define MAX_DATAGRAM 65535
 
@@ -40,12 +46,40 @@ static PyObject *address(const struct sockaddr_storage *a, socklen_t len)
 }
 
 PyDoc_STRVAR(recv_all_doc,
-"recv_all(fd, max_datagrams) -> (datagrams, nbytes, refused, error_errno, full)\n\n"
+"recv_all(fd, max_datagrams) -> (datagrams, nbytes, refused, error_errno, full, arrival_s)\n\n"
 "Up to max_datagrams datagrams from the non-blocking socket fd: a list of (address, bytes).\n"
 "refused: ICMP port-unreachable reports met on the way (ECONNREFUSED; skipped, as\n"
 "socket.recvfrom raises them one by one); error_errno: the errno that ended the read when it was\n"
 "not 'nothing more waiting' (0 otherwise); full: max_datagrams tries were made, errors included\n"
-"(more may wait).");
+"(more may wait); arrival_s: the kernel's receive time of the newest datagram on the\n"
+"time.monotonic() clock, where the socket has SO_TIMESTAMPNS set (NaN otherwise, or with no\n"
+"datagram).");
+
+/* The kernel stamps on CLOCK_REALTIME: moved to CLOCK_MONOTONIC by the two clocks' difference
+ * now (a step of the wall clock between the datagram's arrival and this read shifts that one
+ * stamp; a later read is right again). */
+static double monotonic_of_realtime(const struct timespec *stamp)
+{
+    struct timespec rt, mono;
+    if (clock_gettime(CLOCK_REALTIME, &rt) != 0 || clock_gettime(CLOCK_MONOTONIC, &mono) != 0)
+        return NAN;
+    double age = (double)(rt.tv_sec - stamp->tv_sec) + 1e-9 * (double)(rt.tv_nsec - stamp->tv_nsec);
+    return (double)mono.tv_sec + 1e-9 * (double)mono.tv_nsec - age;
+}
+
+static int stamp_of(struct msghdr *m, struct timespec *out)
+{
+    if (m->msg_flags & MSG_CTRUNC)
+        return 0;
+    for (struct cmsghdr *c = CMSG_FIRSTHDR(m); c; c = CMSG_NXTHDR(m, c)) {
+        if (c->cmsg_level == SOL_SOCKET && c->cmsg_type == SCM_TIMESTAMPNS
+                && c->cmsg_len >= CMSG_LEN(sizeof(struct timespec))) {
+            memcpy(out, CMSG_DATA(c), sizeof *out);
+            return 1;
+        }
+    }
+    return 0;
+}
 
 /* Datagrams per recvmmsg call: a 20 ms poll of a 1-2 kHz IMU holds 20-40. One system call per
  * batch instead of one per datagram (and none to learn that nothing more waits when the batch
@@ -64,6 +98,9 @@ static PyObject *recv_all(PyObject *mod, PyObject *args)
     /* non-blocking and short: the GIL stays held, so the buffers are never shared */
     static char bufs[BATCH][MAX_DATAGRAM + 1];
     static struct sockaddr_storage addrs[BATCH];
+    static union { struct cmsghdr align; char buf[CMSG_SPACE(sizeof(struct timespec)) + 64]; } ctl[BATCH];
+    struct timespec newest;
+    int stamped = 0;
     struct mmsghdr h[BATCH];
     struct iovec iov[BATCH];
     struct sockaddr_storage last_a;
@@ -83,6 +120,8 @@ static PyObject *recv_all(PyObject *mod, PyObject *args)
             h[i].msg_hdr.msg_iovlen = 1;
             h[i].msg_hdr.msg_name = &addrs[i];
             h[i].msg_hdr.msg_namelen = sizeof addrs[i];
+            h[i].msg_hdr.msg_control = ctl[i].buf;
+            h[i].msg_hdr.msg_controllen = sizeof ctl[i].buf;
         }
         int r = recvmmsg(fd, h, (unsigned)want, MSG_DONTWAIT, NULL);
         if (r < 0) {
@@ -129,6 +168,8 @@ static PyObject *recv_all(PyObject *mod, PyObject *args)
             Py_DECREF(item);
             nbytes += h[i].msg_len;
         }
+        if (r > 0)
+            stamped = stamp_of(&h[r - 1].msg_hdr, &newest);
         tries += r;
         /* a short batch: nothing more was waiting (or an error came after the datagrams, which
          * the kernel keeps for the next read: the socket stays readable, so the next wake-up
@@ -137,7 +178,8 @@ static PyObject *recv_all(PyObject *mod, PyObject *args)
             break;
     }
     Py_XDECREF(last_addr);
-    return Py_BuildValue("(NnniO)", out, nbytes, refused, error, tries >= max_n ? Py_True : Py_False);
+    double arrival = stamped ? monotonic_of_realtime(&newest) : NAN;
+    return Py_BuildValue("(NnniOd)", out, nbytes, refused, error, tries >= max_n ? Py_True : Py_False, arrival);
 fail:
     Py_XDECREF(last_addr);
     Py_DECREF(out);

@@ -105,6 +105,9 @@ class Link(Closing, ABC):
     #: datagram links only: at most this many datagrams decoded per :meth:`recv` (None: no
     #: limit); the excess is dropped unread and counted (``over_budget_dropped``)
     recv_budget = None
+    #: the kernel's receive time (time.monotonic() clock) of the newest chunk of the last
+    #: :meth:`recv` that returned any, on links that :meth:`stamp_arrivals`; None otherwise
+    last_arrival: Optional[float] = None
 
     def __init__(self, endpoint: Endpoint, settings=None):
         self.endpoint = endpoint
@@ -137,6 +140,12 @@ class Link(Closing, ABC):
     @abstractmethod
     def send(self, data: bytes) -> None:
         """Send to every connected peer; never blocks (drops and counts what cannot go)."""
+
+    def stamp_arrivals(self) -> bool:
+        """Ask the kernel for each chunk's receive time (:attr:`last_arrival`); True if this
+        transport gives it (UDP: SO_TIMESTAMPNS). Stream transports do not: a read there
+        says when we read, not when the bytes came."""
+        return False
 
     def admit(self, stream_id) -> None:
         """The stream sent a frame the link's policy accepts. Links that learn their peers

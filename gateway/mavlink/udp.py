@@ -14,6 +14,7 @@ from __future__ import annotations
 import collections
 import os
 import socket
+import sys
 from typing import Optional
 
 from ..imu_source import kernel_drops_event
@@ -24,6 +25,7 @@ MAX_DATAGRAMS_PER_RECV = 4096  # one recv() takes what a 20 ms poll of a flooded
 DRAIN_MAX = 4096  # datagrams beyond a link's budget dropped unread per recv() (at most)
 RCVBUF_DEFAULT = 4 << 20
 KERNEL_DROPS_EVERY_S = 1.0
+SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)  # (Linux's value; Python does not name it)
 
 
 def udp_drops(port: Optional[int] = None, inode: Optional[int] = None) -> Optional[int]:
@@ -92,9 +94,18 @@ class _UdpLink(Link):
         except OSError:
             self.counters["send_errors"] += 1
 
+    def stamp_arrivals(self) -> bool:
+        if not sys.platform.startswith("linux"):
+            return False
+        try:
+            self.sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+        except OSError:
+            return False
+        return True
+
     def _recv_all(self):
         budget = MAX_DATAGRAMS_PER_RECV if self.recv_budget is None else self.recv_budget
-        out, nbytes, refused, error, full = recv_all(self.sock.fileno(), budget)
+        out, nbytes, refused, error, full, arrival = recv_all(self.sock.fileno(), budget)
         c = self.counters
         if refused:
             c["refused"] += refused
@@ -105,6 +116,7 @@ class _UdpLink(Link):
         if out:  # (counted once per read, not per datagram)
             c["chunks_in"] += len(out)
             c["bytes_in"] += nbytes
+            self.last_arrival = arrival if arrival == arrival else None  # (NaN: not stamped)
         return out
 
     def _drop_waiting(self) -> None:

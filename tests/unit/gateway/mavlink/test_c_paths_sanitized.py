@@ -101,12 +101,15 @@ rx.bind(("127.0.0.1", 0)); rx.setblocking(False)
 txs = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(3)]
 got = sent = 0
 for it in range(int(sys.argv[3])):
+    if it % 50 == 0:  # the kernel's receive stamps (control messages) on and off
+        rx.setsockopt(socket.SOL_SOCKET, 35, (it // 50) % 2)  # (SO_TIMESTAMPNS)
     for _ in range(rng.randrange(0, 5)):  # (<= 4 x 64 KiB waiting: within any receive buffer)
         n = rng.choice([0, 1, 12, 75, 1500, rng.randrange(65508)])
         rng.choice(txs).sendto(rng.randbytes(n), rx.getsockname())
         sent += 1
-    out, nbytes, refused, error, full = d.recv_all(rx.fileno(), rng.choice([0, 1, 3, 4096]))
+    out, nbytes, refused, error, full, arrival = d.recv_all(rx.fileno(), rng.choice([0, 1, 3, 4096]))
     assert error == 0 and nbytes == sum(len(x) for _, x in out) and all(a[0] == "127.0.0.1" for a, _ in out)
+    assert (arrival <= time.monotonic() + 1e-3) if out and (it // 50) % 2 else arrival != arrival
     got += len(out)
     time.sleep(0.001)
     got += len(d.recv_all(rx.fileno(), 1 << 20)[0])

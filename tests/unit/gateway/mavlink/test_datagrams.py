@@ -43,7 +43,7 @@ def test_same_datagrams_and_addresses_as_recvfrom():
         tx1.sendto(big, addr)
         sent.append((tx1.getsockname(), big))
         _wait_readable(rx)
-        got, nbytes, refused, error, full = recv_all(rx.fileno(), 4096)
+        got, nbytes, refused, error, full, _ = recv_all(rx.fileno(), 4096)
         assert [(a, d) for a, d in got] == sent and nbytes == sum(len(d) for _, d in sent)
         assert ref == (b"first", tx1.getsockname()) and type(got[1][0]) is type(ref[1])
         assert refused == 0 and error == 0 and full is False
@@ -87,9 +87,9 @@ def test_budget_bounds_one_call():
         for k in range(10):
             tx.sendto(bytes([k]), addr)
         _wait_readable(rx)
-        got, _, _, _, full = recv_all(rx.fileno(), 4)
+        got, _, _, _, full, _ = recv_all(rx.fileno(), 4)
         assert [d for _, d in got] == [bytes([k]) for k in range(4)] and full is True
-        got, _, _, _, full = recv_all(rx.fileno(), 100)
+        got, _, _, _, full, _ = recv_all(rx.fileno(), 100)
         assert [d for _, d in got] == [bytes([k]) for k in range(4, 10)] and full is False
         assert recv_all(rx.fileno(), 0)[0] == []
     finally:
@@ -111,7 +111,7 @@ def test_port_unreachable_is_counted_and_skipped():
     try:
         s.send(b"x")
         time.sleep(0.05)
-        got, _, refused, error, _ = recv_all(s.fileno(), 8)
+        got, _, refused, error, _, _ = recv_all(s.fileno(), 8)
         assert got == [] and refused == 1 and error == 0
     finally:
         s.close()
@@ -121,7 +121,7 @@ def test_a_bad_descriptor_is_an_error_not_a_crash():
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     fd = s.fileno()
     s.close()
-    got, _, _, error, _ = recv_all(fd, 8)
+    got, _, _, error, _, _ = recv_all(fd, 8)
     assert got == [] and error != 0
 
 
@@ -139,12 +139,55 @@ def test_more_than_one_batch_in_one_call_and_a_budget_across_batches():
             tx.sendto(k.to_bytes(2, "big"), addr)
             sent.append(k.to_bytes(2, "big"))
         _wait_readable(rx)
-        got, nbytes, _, error, full = recv_all(rx.fileno(), 40)
+        got, nbytes, _, error, full, _ = recv_all(rx.fileno(), 40)
         assert [d for _, d in got] == sent[:40] and nbytes == 80 and full is True and error == 0
         assert len({id(a) for a, _ in got}) == 1  # one run of one sender: one tuple
-        got, _, _, _, full = recv_all(rx.fileno(), 4096)
+        got, _, _, _, full, _ = recv_all(rx.fileno(), 4096)
         assert [d for _, d in got] == sent[40:] and full is False
         assert len({id(a) for a, _ in got}) == 3  # (the first run's rest, the second, the third)
     finally:
         for s in (rx, tx1, tx2):
             s.close()
+
+
+def test_the_newest_datagrams_kernel_arrival_time_on_the_monotonic_clock():
+    """With SO_TIMESTAMPNS set, recv_all gives the kernel's receive time of the newest datagram
+    read, on time.monotonic()'s clock: not the first datagram's, not the time of the read.
+    Without it, and with nothing read, NaN."""
+    import math
+    import sys
+
+    from rocketalign.gateway.mavlink.udp import SO_TIMESTAMPNS
+
+    if not sys.platform.startswith("linux"):
+        pytest.skip("SO_TIMESTAMPNS is Linux's")
+    rx, addr = _pair()
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        tx.sendto(b"plain", addr)
+        _wait_readable(rx)
+        got, *_, arrival = recv_all(rx.fileno(), 8)
+        assert len(got) == 1 and math.isnan(arrival)
+        assert math.isnan(recv_all(rx.fileno(), 8)[5])
+        rx.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+        # Linux turns stamping on lazily (a deferred work item when the first socket asks):
+        # until then a datagram is stamped when read. Tries until the stamp precedes the read.
+        for _ in range(100):
+            tx.sendto(b"old", addr)
+            time.sleep(0.03)
+            t0 = time.monotonic()
+            tx.sendto(b"new", addr)
+            t1 = time.monotonic()
+            time.sleep(0.03)
+            got, *_, arrival = recv_all(rx.fileno(), 8)
+            t2 = time.monotonic()
+            assert [d for _, d in got] == [b"old", b"new"]
+            assert t0 - 1e-3 <= arrival <= t2 + 1e-3  # the newest's, never the first's (30 ms before t0)
+            if arrival <= t1 + 5e-3:  # (stamped on arrival: 25 ms before the read)
+                break
+        else:
+            pytest.fail("no datagram was stamped before it was read in 100 tries")
+        assert t0 - 1e-3 <= arrival <= t1 + 5e-3 and arrival < t2 - 0.02
+    finally:
+        rx.close()
+        tx.close()
