@@ -68,6 +68,10 @@ class ImuSource(Closing, ABC):
 
     #: endpoint string this source was opened with
     spec: str = ""
+    #: when the newest sample of the last :meth:`poll` that brought samples arrived (the
+    #: kernel's receive time, time.monotonic() clock), for a transport that stamps arrivals
+    #: (UDP); None for the others. The gateway times its reads by it (loop._next_poll).
+    sample_arrival_mono: Optional[float] = None
 
     @abstractmethod
     def read(self, timeout_s: float) -> list:

@@ -28,6 +28,9 @@ RECENT_S = 2.0  # a standby source keeps this much of its samples, for a seamles
 class SourceState:
     spec: str
     last: Optional[float] = None  # monotonic time of the last batch
+    # the kernel's receive time of the newest sample read (a transport that stamps arrivals:
+    # ImuSource.sample_arrival_mono), None for the others
+    arrival: Optional[float] = None
     samples: int = 0
     window: int = 0
     rate_hz: float = 0.0
@@ -137,7 +140,7 @@ class Inputs:
         if st.lost:
             st.lost = False
             self.report("NOTICE", f"IMU {i} back after {now - st.last:.1f} s", False)
-        st.last = now
+        st.last, st.arrival = now, src.sample_arrival_mono
         if i == self.active and not self.pending and not prev:
             self.pending_since = now
         if n >= PUSH_MAX_SAMPLES or i != self.active:
@@ -147,9 +150,10 @@ class Inputs:
     def _collect(self, i: int) -> None:
         """The samples source ``i`` buffered, as batches, into the pending buffer or, for a
         standby source, its recent samples."""
-        batches = self.sources[i].take_polled()
+        src = self.sources[i]
+        batches = src.take_polled()
         if batches:
-            self.on_batches(i, batches)  # (pending_since stays the arrival time, see feed_active)
+            self.on_batches(i, batches, src.sample_arrival_mono)  # (pending_since stays the arrival time, see feed_active)
         self._buffered[i] = 0
 
     def drain_pump(self) -> bool:
@@ -169,14 +173,16 @@ class Inputs:
         for ev in src.drain_events():
             self.report(EVENT_SEVERITY[ev.kind], f"IMU {i}: {ev.message}", False)
 
-    def on_batches(self, i: int, batches) -> bool:
+    def on_batches(self, i: int, batches, arrival: Optional[float] = None) -> bool:
+        """Batches of source ``i`` received now (``arrival``: the kernel's receive time of the
+        newest, where the transport stamps it); True when they are the active source's."""
         now = time.monotonic()
         st = self.states[i]
         n = sum(len(b) for b in batches)
         if st.lost:
             st.lost = False
             self.report("NOTICE", f"IMU {i} back after {now - st.last:.1f} s", False)
-        st.last = now
+        st.last, st.arrival = now, arrival
         st.samples += n
         st.window += n
         if i != self.active:

@@ -151,6 +151,7 @@ class MavlinkImuSource(ImuSource):
         self.spec = spec
         self.settings = gateway_settings(settings)
         self.link = open_link(spec, self.settings)
+        self._stamped = self.link.stamp_arrivals()
         self.ml = dialect.load()
         self.decoder_counters = new_counters()
         self.rejected_types: dict = {}
@@ -213,6 +214,10 @@ class MavlinkImuSource(ImuSource):
         self._read_chunks()
         if self.imu.waiting > n:
             self.last_sample_mono = now
+            # (the newest datagram read is the newest sample's, but for another stream's datagram
+            # in between: then the stamp is later than the sample's arrival, never earlier)
+            arr = self.link.last_arrival if self._stamped else None
+            self.sample_arrival_mono = arr if arr is not None and now - 1.0 <= arr <= now else None
         return self.imu.waiting
 
     def _read_chunks(self) -> None:
