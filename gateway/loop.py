@@ -38,6 +38,18 @@ SERVICE_RIDE_S = 0.02
 PUSH_MAX_AGE_S = 0.02
 INPUT_POLL_S = 0.02  # between listen windows; with the attitude at >= 50 Hz the windows do all the reading
 EDGE_POLL_MARGIN_S = 0.002  # an epoch edge's sample is read this long after it is due (transport jitter)
+# With arrival stamps (UDP) the listen window for an attitude output opens this long before
+# its sample (the first at or after its due time) is expected, not PREPUSH_S before the due
+# time: the sample then mostly arrives while the period's backlog is read, and the output goes
+# in the same wake-up (one a period, not two: ~10 % of the loop's CPU at 1 kHz here), at the
+# price of the backlog's read and push in its latency (+0.2-0.3 ms at 1 kHz)
+ARRIVAL_LEAD_S = 0.00005
+# ... only while that backlog is at most this many samples (~7 µs each, cold, here): at 50 Hz
+# up to a 1.25 kHz IMU. At 2 kHz it put 0.3-0.7 ms more in the output's latency end to end
+# (p50 up to 1.2 ms, over 1 ms): there the listen window, whose extra wake-up is warm, is kept
+ARRIVAL_BACKLOG_MAX_SAMPLES = 25
+# ... and from a sensor clock at most this old (a source silent longer: listen windows again)
+ARRIVAL_CLOCK_MAX_AGE_S = 0.5
 # a block of epoch edges' work, as the output schedule keeps clear of it (at 1 kHz, cold: one
 # edge 1.4-1.7 ms, five 2.1-2.5 ms measured)
 EDGE_WORK_S = 0.003
@@ -84,7 +96,11 @@ class Gateway:
         self.sel = selectors.DefaultSelector()
         self.sel_quiet = selectors.DefaultSelector()
         self._next_input_poll = 0.0
-        self._sensor_clock = None  # (newest sample's sensor time, its arrival on our clock)
+        # (newest sample's sensor time, its arrival on our clock, whether that is the kernel's
+        # receive stamp rather than the time we read it)
+        self._sensor_clock = None
+        self._read_at: Optional[float] = None  # the listen window opens then (_attitude_read_at)
+        self._read_plan: Optional[tuple] = None  # (the attitude's due time, _read_at for it)
         self.phase_shifts = 0  # attitude phase moved off the epoch edges (_next_poll)
         self._last_shift = -math.inf
         self._core_waiting = 0  # samples pushed into the aligner but not processed yet
@@ -292,7 +308,9 @@ class Gateway:
             return
         inp = self.inputs
         if math.isfinite(inp.last_pushed_t):  # (the sensor clock against ours, for _next_poll)
-            self._sensor_clock = (inp.last_pushed_t, inp.states[inp.active].last)
+            st = inp.states[inp.active]
+            self._sensor_clock = ((inp.last_pushed_t, st.arrival, True) if st.arrival is not None
+                                  else (inp.last_pushed_t, st.last, False))
         self._sol = None
         try:
             self.aligner.push(b)
@@ -373,14 +391,19 @@ class Gateway:
 
         IMU sources are not read per datagram: between attitude outputs they are read at the
         times of :meth:`_next_poll` (all datagrams waiting in the kernel at once); from PREPUSH_S
-        before an attitude output is due the loop wakes on every datagram, so the output goes out
-        right after the sample that triggers it, carried to that sample."""
+        before an attitude output is due (where the transport stamps arrivals: from
+        ARRIVAL_LEAD_S before its sample is expected, :meth:`_attitude_read_at`) the loop wakes
+        on every datagram, so the output goes out right after the sample that triggers it,
+        carried to that sample (with stamps: the first sample read that arrived at or after
+        the due time)."""
         now = time.monotonic()
         sched, inp = self.schedule, self.inputs
-        listen = sched.attitude_soon(now)
+        read_at = self._read_at
+        listen = sched.attitude_soon(now) if read_at is None else now >= read_at
         t = self._timeout(now) if timeout_s is None else timeout_s
         if not listen:  # wake for the next input poll, or when it is time to listen
-            t = min(t, max(self._next_input_poll - now, 0.0), max(sched.listen_at() - now, 0.0))
+            t = min(t, max(self._next_input_poll - now, 0.0),
+                    max((sched.listen_at() if read_at is None else read_at) - now, 0.0))
         fresh = False
         gcs_ready = []
         for key, _ in self._wait(self.sel if listen else self.sel_quiet, t):
@@ -398,6 +421,9 @@ class Gateway:
         if polled:
             for i in inp.fd_sources:
                 fresh |= self._fed(inp.read_source(i))
+        if fresh and read_at is not None:  # (a backlog read before the sample: not the output's)
+            arrival, due = inp.states[inp.active].arrival, sched.attitude_due()
+            fresh = arrival is None or due is None or arrival >= due
         self._emit_due(now, fresh)
         if listen or polled:  # (after the output: the next poll is before the next window)
             self._next_input_poll = self._next_poll(now)
@@ -448,7 +474,7 @@ class Gateway:
         al, k = self.aligner, self._edges_per_update()
         edge_t = al.next_edge_time(k)  # (the edge that completes the next block of k)
         if edge_t is not None and self._sensor_clock is not None:
-            sensor_t, mono_t = self._sensor_clock
+            sensor_t, mono_t, _ = self._sensor_clock
             edge_poll = mono_t + (edge_t - sensor_t) + EDGE_POLL_MARGIN_S
             # an edge whose work would fall on an attitude output (its sample due in the listen
             # window) moves the attitude's phase by half a period: the edges (10 Hz) and the
@@ -463,10 +489,39 @@ class Gateway:
                 self._last_shift = now
             if edge_poll > now:  # (a sample already due is read by the rules below: never a busy wait)
                 nxt = min(nxt, edge_poll)
-        listen_at = sched.listen_at()
+        self._read_at = self._attitude_read_at(now)
+        listen_at = sched.listen_at() if self._read_at is None else self._read_at
         if listen_at > now:
             nxt = min(nxt, listen_at)
         return nxt
+
+    def _attitude_read_at(self, now: float) -> Optional[float]:
+        """When the listen window for the next attitude output opens: ARRIVAL_LEAD_S before
+        the first sample at or after its due time is expected, on the sensor clock as the
+        kernel's receive stamp of the newest sample pushed gives it (the sample interval: the
+        source's measured rate); planned once per output. The backlog is then read as that
+        sample arrives, and the output goes in the same wake-up. None (the window at PREPUSH_S
+        before the due time) without stamps, a rate, or a clock from the last
+        ARRIVAL_CLOCK_MAX_AGE_S, and for a backlog over ARRIVAL_BACKLOG_MAX_SAMPLES."""
+        due = self.schedule.attitude_due()
+        plan = self._read_plan
+        if plan is not None and plan[0] == due:
+            return plan[1]
+        self._read_plan = None
+        clock = self._sensor_clock
+        if clock is None or not clock[2] or due is None:
+            return None
+        _, mono_t, _ = clock
+        rate = self.inputs.states[self.inputs.active].rate_hz
+        if not rate > 0.0 or not now - mono_t <= ARRIVAL_CLOCK_MAX_AGE_S:
+            return None
+        dt = 1.0 / rate
+        n = max(math.ceil((due - mono_t) / dt - 1e-6), 0)  # (samples after the newest pushed one)
+        if n > ARRIVAL_BACKLOG_MAX_SAMPLES:
+            return None
+        read_at = max(mono_t + n * dt - ARRIVAL_LEAD_S, now)
+        self._read_plan = (due, read_at)
+        return read_at
 
     def run(self, duration_s: Optional[float] = None) -> None:
         end = None if duration_s is None else time.monotonic() + duration_s

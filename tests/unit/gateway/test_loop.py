@@ -355,3 +355,92 @@ def test_a_source_read_that_raises_is_counted_said_and_survived(tmp_path):
     assert any("internal error reading input: IndexError" in t for t in texts)
     # what the failed read held is lost; everything the source took went into the alignment
     assert gw.aligner.counters["samples_in"] == out["samples"] > 200
+
+
+def test_the_attitude_read_is_timed_by_the_kernels_arrival_stamps(gateway):
+    """With the newest sample's kernel arrival stamp (a UDP IMU), the listen window of the next
+    attitude output opens ARRIVAL_LEAD_S before the first sample at or after its due time is
+    expected (sample interval: the measured rate), planned once per output; without a stamp,
+    a rate, or a recent clock, or for a backlog over ARRIVAL_BACKLOG_MAX_SAMPLES: the window at
+    PREPUSH_S before the due time (None)."""
+    from rocketalign.gateway import loop
+
+    gw, st = gateway, gateway.inputs.states[0]
+    now = time.monotonic()
+    due = now + 0.0125
+    for s in gw.schedule._sync_on:
+        s.next_due = due
+    st.rate_hz = 1000.0
+    gw._sensor_clock = (41.0, now - 0.0003, False)  # stamped by our read, not the kernel
+    assert gw._attitude_read_at(now) is None
+    mono = now - 0.0003
+    gw._sensor_clock = (41.0, mono, True)
+    # newest sample arrived 0.3 ms ago; at 1 kHz the first at or after the due time is the 13th after it
+    got = gw._attitude_read_at(now)
+    assert got == pytest.approx(mono + 0.013 - loop.ARRIVAL_LEAD_S, abs=1e-9)
+    gw._sensor_clock = (41.005, now, True)  # a newer clock: the plan for this output holds
+    assert gw._attitude_read_at(now + 0.001) == got
+    for s in gw.schedule._sync_on:  # the next output: a new plan, from the newer clock
+        s.next_due = due + 0.005
+    assert gw._attitude_read_at(now) == pytest.approx(now + 0.018 - loop.ARRIVAL_LEAD_S, abs=1e-9)
+    for s in gw.schedule._sync_on:  # a sample due now: the window opens now, never in the past
+        s.next_due = now + 0.00001
+    assert gw._attitude_read_at(now + 0.002) == now + 0.002  # (its sample expected at now + 0.001)
+    for s in gw.schedule._sync_on:
+        s.next_due = due + 0.04
+    st.rate_hz = 0.0
+    assert gw._attitude_read_at(now) is None
+    st.rate_hz = 1000.0
+    assert gw._attitude_read_at(now + loop.ARRIVAL_CLOCK_MAX_AGE_S + 0.01) is None  # a silent source
+    gw._sensor_clock = (41.0, now, True)
+    for s in gw.schedule._sync_on:  # 26 samples to the due one at 1 kHz, 25 at 0.97 kHz
+        s.next_due = now + 0.0255
+    assert loop.ARRIVAL_BACKLOG_MAX_SAMPLES == 25 and gw._attitude_read_at(now) is None
+    st.rate_hz = 970.0
+    assert gw._attitude_read_at(now) == pytest.approx(now + 25 / 970.0 - loop.ARRIVAL_LEAD_S, abs=1e-9)
+
+
+def test_with_arrival_stamps_an_attitude_goes_out_with_a_sample_that_came_after_its_due_time(monkeypatch):
+    """A UDP IMU at 1 kHz on loopback, the gateway in this process: every attitude output that
+    went out before its sync wait ran out carries a sample whose kernel arrival stamp is at
+    or after its due time (the backlog read as the window opens is not the output's), and the
+    windows were timed by the stamps (planned for nearly every output). The window opens
+    0.4 ms before the sample here, so that it mostly opens after the due time, with the
+    backlog alone."""
+    from rocketalign.gateway import loop
+    from rocketalign.tools.bench.mavlink import _stream, make_frames
+    from rocketalign.tools.cli.common import align_config_for
+
+    monkeypatch.setattr(loop, "ARRIVAL_LEAD_S", 0.0004)
+    sc, _, frames, hb = make_frames(1000.0, 6.0)
+    cfg = Config()
+    cfg.align = align_config_for(sc.replace(duration_s=900.0))
+    gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    gcs.bind(("127.0.0.1", 0))
+    gw = Gateway(cfg, ["udpin:127.0.0.1:0"], [f"udpout:127.0.0.1:{gcs.getsockname()[1]}"])
+    outputs = []
+    emit = gw._emit_due
+
+    def recorded(now, fresh):
+        due, planned = gw.schedule.attitude_due(), gw._read_at is not None
+        emit(now, fresh)
+        if gw.schedule.attitude_due() != due and now < due + gw.schedule._sync_on[0].sync_wait_s():
+            outputs.append((due, gw.inputs.states[0].arrival, planned))
+
+    gw._emit_due = recorded
+    sender = None
+    try:
+        port = int(gw.addresses()["imu"][0].rsplit(":", 1)[1])
+        sender, _, _ = _stream(("127.0.0.1", port), frames, hb, 1000.0)
+        gw.run(6.0)
+    finally:
+        if sender is not None:
+            sender.join(10.0)
+            if sender.is_alive():
+                sender.terminate()
+        gw.close()
+        gcs.close()
+    late = [o for o in outputs[50:] if o[1] is not None and o[2]]  # (after the first second: a measured rate)
+    assert len(late) >= 100, (len(outputs), outputs[-3:])
+    assert all(arrival >= due for due, arrival, _ in late)
+    assert sum(planned for *_, planned in outputs[50:]) >= 0.9 * len(outputs[50:])
