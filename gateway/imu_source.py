@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import importlib
 import math
+import socket
 from abc import ABC, abstractmethod
 from typing import Optional
 
@@ -21,7 +22,11 @@ from ..align.imu_batch import ImuBatch
 from ..align.solution import Event
 
 __all__ = ["Closing", "ImuSource", "ImuBatch", "Event", "EVENT_SEVERITY", "source_event", "kernel_drops_event",
-           "COUNTER_NAMES", "SOURCE_SCHEMES", "open_source"]
+           "SO_TIMESTAMPNS", "COUNTER_NAMES", "SOURCE_SCHEMES", "open_source"]
+
+#: the socket option for the kernel's receive stamp of each datagram or frame (Linux's value;
+#: Python's socket module does not name it): the UDP links' and the SocketCAN reader's
+SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
 
 #: STATUSTEXT severity of each kind of Event, the core's and the sources' alike
 EVENT_SEVERITY = {"phase": "INFO", "info": "INFO", "recovered": "NOTICE", "restart": "WARNING", "fault": "WARNING"}

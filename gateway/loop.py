@@ -99,8 +99,7 @@ class Gateway:
         # (newest sample's sensor time, its arrival on our clock, whether that is the kernel's
         # receive stamp rather than the time we read it)
         self._sensor_clock = None
-        self._read_at: Optional[float] = None  # the listen window opens then (_attitude_read_at)
-        self._read_plan: Optional[tuple] = None  # (the attitude's due time, _read_at for it)
+        self._read_plan: Optional[tuple] = None  # (the attitude's due time, when its listen window opens)
         self.phase_shifts = 0  # attitude phase moved off the epoch edges (_next_poll)
         self._last_shift = -math.inf
         self._core_waiting = 0  # samples pushed into the aligner but not processed yet
@@ -489,11 +488,18 @@ class Gateway:
                 self._last_shift = now
             if edge_poll > now:  # (a sample already due is read by the rules below: never a busy wait)
                 nxt = min(nxt, edge_poll)
-        self._read_at = self._attitude_read_at(now)
-        listen_at = sched.listen_at() if self._read_at is None else self._read_at
+        read_at = self._attitude_read_at(now)
+        listen_at = sched.listen_at() if read_at is None else read_at
         if listen_at > now:
             nxt = min(nxt, listen_at)
         return nxt
+
+    @property
+    def _read_at(self) -> Optional[float]:
+        """When the next attitude's listen window opens, as last planned (None: PREPUSH_S
+        before its due time)."""
+        plan = self._read_plan
+        return None if plan is None else plan[1]
 
     def _attitude_read_at(self, now: float) -> Optional[float]:
         """When the listen window for the next attitude output opens: ARRIVAL_LEAD_S before

@@ -33,7 +33,7 @@ import socket
 import struct
 from typing import List, Optional
 
-SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
+from ..imu_source import SO_TIMESTAMPNS
 SO_RXQ_OVFL = getattr(socket, "SO_RXQ_OVFL", 40)
 CANFD_MTU = 72
 CAN_EFF_FLAG = 0x80000000

@@ -151,7 +151,7 @@ class MavlinkImuSource(ImuSource):
         self.spec = spec
         self.settings = gateway_settings(settings)
         self.link = open_link(spec, self.settings)
-        self._stamped = self.link.stamp_arrivals()
+        self.link.stamp_arrivals()  # (where it cannot, link.last_arrival stays None)
         self.ml = dialect.load()
         self.decoder_counters = new_counters()
         self.rejected_types: dict = {}
@@ -216,7 +216,7 @@ class MavlinkImuSource(ImuSource):
             self.last_sample_mono = now
             # (the newest datagram read is the newest sample's, but for another stream's datagram
             # in between: then the stamp is later than the sample's arrival, never earlier)
-            arr = self.link.last_arrival if self._stamped else None
+            arr = self.link.last_arrival
             self.sample_arrival_mono = arr if arr is not None and now - 1.0 <= arr <= now else None
         return self.imu.waiting
 

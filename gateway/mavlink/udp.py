@@ -17,7 +17,7 @@ import socket
 import sys
 from typing import Optional
 
-from ..imu_source import kernel_drops_event
+from ..imu_source import SO_TIMESTAMPNS, kernel_drops_event
 from ._datagrams import recv_all
 from .link import Endpoint, Link, resolve, setting, tune_socket
 
@@ -25,7 +25,6 @@ MAX_DATAGRAMS_PER_RECV = 4096  # one recv() takes what a 20 ms poll of a flooded
 DRAIN_MAX = 4096  # datagrams beyond a link's budget dropped unread per recv() (at most)
 RCVBUF_DEFAULT = 4 << 20
 KERNEL_DROPS_EVERY_S = 1.0
-SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)  # (Linux's value; Python does not name it)
 
 
 def udp_drops(port: Optional[int] = None, inode: Optional[int] = None) -> Optional[int]:

@@ -43,6 +43,7 @@ from typing import Optional
 
 import numpy as np
 
+from ...gateway.imu_source import SO_TIMESTAMPNS
 from ...gateway.settings import GatewaySettings
 
 CLK_TCK = os.sysconf("SC_CLK_TCK")
@@ -182,7 +183,6 @@ class StampedListener:
     A fresh CI machine showed it (an arrival 50 ms late, equal to the read). So the listener
     probes itself until a datagram's stamp precedes its read, and says whether it got there."""
 
-    SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)  # (Linux's value; the module lacks the name)
 
     def __init__(self, on_message):
         from ...gateway.mavlink import dialect
@@ -190,7 +190,7 @@ class StampedListener:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1", 0))
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
-        self.sock.setsockopt(socket.SOL_SOCKET, self.SO_TIMESTAMPNS, 1)
+        self.sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
         self.sock.setblocking(False)
         self.mav = dialect.new_mavlink(255, 190)
         self.on_message = on_message
@@ -220,7 +220,7 @@ class StampedListener:
 
     def _wall_stamp(self, anc):
         for level, kind, cdata in anc:
-            if level == socket.SOL_SOCKET and kind == self.SO_TIMESTAMPNS and len(cdata) >= 16:
+            if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS and len(cdata) >= 16:
                 sec, ns = struct.unpack_from("qq", cdata)
                 return sec + 1e-9 * ns
         return None
