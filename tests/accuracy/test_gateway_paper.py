@@ -104,9 +104,14 @@ def test_drift_messages_decode_and_agree(paper_run):
     assert dr.phase == ml.ROCKETALIGN_PHASE_ALIGNED
     # streamed at ~1 Hz during the run, and mirrored for ground stations without our dialect
     assert len(paper_run["drift_stream"]) >= 3
-    v = [m for m in paper_run["vects"] if m.name == "GDRIFT_DPH"][-1]
-    last = [m for m in paper_run["drift_stream"] if m.time_usec == v.time_usec]
-    assert last and np.allclose([v.x, v.y, v.z], last[0].gyro_drift)
+    # (the copy and the message are two streams of the same rate, scheduled each on its own:
+    # mostly in the same output, so of the same solution, but a loaded machine can put them in
+    # outputs apart. Every copy that shares its solution's time with a message agrees with it)
+    by_t = {m.time_usec: m for m in paper_run["drift_stream"]}
+    vs = [m for m in paper_run["vects"] if m.name == "GDRIFT_DPH"]
+    pairs = [(v, by_t[v.time_usec]) for v in vs if v.time_usec in by_t]
+    assert len(pairs) >= max(3, len(vs) // 2), (len(pairs), len(vs))
+    assert all(np.allclose([v.x, v.y, v.z], d.gyro_drift) for v, d in pairs)
     assert {"GDRIFT_X", "GDRIFT_Y", "GDRIFT_Z", "GDSIG_X", "ABIAS_X", "ALN_PROG", "HDG_SIG_AM"} <= paper_run["named"]
 
 
