@@ -1,6 +1,6 @@
 """The one thing pyproject.toml cannot declare: the C extensions of the hot path
 (gateway/mavlink/_highres_imu.c: plain HIGHRES_IMU frames into rows, our payloads into frames;
-_datagrams.c: every waiting UDP datagram in one call; align/_carry_sums.c: the carry's
+_datagrams.c: every waiting UDP datagram in one call, the loop shared through _recv_batch.h; align/_carry_sums.c: the carry's
 per-sample checks, coning sums and per-output products; align/_frames.c: the attitude output's
 frame conversion).
 They need a C compiler and Python's headers at install time."""
@@ -12,7 +12,9 @@ FLAGS = ["-O2", "-std=c11", "-D_DEFAULT_SOURCE", "-Wall", "-Wextra", "-Wno-unuse
 
 setup(
     ext_modules=[
-        Extension(f"rocketalign.gateway.mavlink.{name}", [f"gateway/mavlink/{name}.c"], extra_compile_args=FLAGS)
+        # (_recv_batch.h: the UDP reading loop both share)
+        Extension(f"rocketalign.gateway.mavlink.{name}", [f"gateway/mavlink/{name}.c"], extra_compile_args=FLAGS,
+                  depends=["gateway/mavlink/_recv_batch.h"])
         for name in ("_highres_imu", "_datagrams")
     ] + [
         # no fused multiply-add: the sums are those of the Python formulas to the bit

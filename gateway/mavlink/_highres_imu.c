@@ -17,16 +17,22 @@
  * columns (t, gyro RFU, accel RFU; frames.FRD_TO_RFU_INDEX/SIGN, given at construction) and
  * counts non-finite values per sensor.
  *
- * No state of the general parser lives here, and nothing here reads a socket.
+ * No state of the general parser lives here. One method reads a socket: recv_scan, the read
+ * of a UDP IMU port (_recv_batch.h's loop, as _datagrams.recv_all) with scan_datagrams' rule
+ * applied to each datagram as it is read, so the IMU's own datagrams never become Python
+ * objects; the first datagram that is not one, and all after it, go to Python in order.
  *
  * frame_v2 frames our own outgoing payloads (codec.Payload: the attitude at 50 Hz) with the
  * same CRC: the header, the cut of trailing zeros and the checksum in one call.
  */
+#define _GNU_SOURCE /* recvmmsg */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
 #include <math.h>
 #include <stdint.h>
 #include <string.h>
+
+#include "_recv_batch.h"
 
 #define MAGIC_V2 0xFD
 #define HEADER_LEN_V2 10
@@ -324,6 +330,94 @@ static PyObject *Rows_scan_datagrams(Rows *self, PyObject *args)
     return finish(counters, k, err, i);
 }
 
+/* recv_scan's handler: the IMU stream's datagrams that each are exactly one plain HIGHRES_IMU
+ * frame, decoded, while they come one after the other from the start of the read; from the
+ * first other datagram on, every datagram to ``rest`` as (address, bytes), in order (the
+ * general path then applies every rule, as it does for scan_datagrams' stop). */
+typedef struct {
+    Rows *rows;
+    PyObject *sid, *tap, *rest;
+    PyObject *seen; /* the last address object compared with sid (a reference), and whether it matched */
+    int seen_eq, taking;
+    Py_ssize_t k;
+} ScanCtx;
+
+static int scan_one(void *vctx, PyObject *addr, const char *data, Py_ssize_t size)
+{
+    ScanCtx *c = vctx;
+    if (c->taking) {
+        if (addr != c->seen) {
+            int eq = addr == c->sid ? 1 : PyObject_RichCompareBool(addr, c->sid, Py_EQ);
+            if (eq < 0)
+                return -1;
+            /* (held: a freed tuple's memory could come back as the next sender's) */
+            Py_INCREF(addr);
+            Py_XSETREF(c->seen, addr);
+            c->seen_eq = eq;
+        }
+        const unsigned char *p = (const unsigned char *)data;
+        if (c->seen_eq && size > HEADER_LEN_V2 + CRC_LEN && size == HEADER_LEN_V2 + CRC_LEN + p[1]
+                && plain_frame(c->rows, p, size) == size) {
+            c->k++;
+            if (c->tap != Py_None) {
+                PyObject *whole = PyBytes_FromStringAndSize(data, size);
+                int bad = !whole || call_tap(c->tap, whole, p, size, size) < 0;
+                Py_XDECREF(whole);
+                if (bad)
+                    return -1;
+            }
+            return add_frame(c->rows, p, p[1]);
+        }
+        c->taking = 0;
+    }
+    PyObject *bytes = PyBytes_FromStringAndSize(data, size);
+    PyObject *item = bytes ? PyTuple_Pack(2, addr, bytes) : NULL;
+    Py_XDECREF(bytes);
+    if (!item || PyList_Append(c->rest, item) < 0) {
+        Py_XDECREF(item);
+        return -1;
+    }
+    Py_DECREF(item);
+    return 0;
+}
+
+PyDoc_STRVAR(recv_scan_doc,
+"recv_scan(fd, max_datagrams, sid, counters, tap) -> (rest, nbytes, refused, error_errno, full, arrival_s, taken)\n\n"
+"_datagrams.recv_all(fd, max_datagrams) and scan_datagrams(chunks, 0, sid, counters, tap) in\n"
+"one: the datagrams read from the start that come from ``sid`` and each are exactly one plain\n"
+"HIGHRES_IMU frame are decoded as they are read (``taken`` of them, counted in counters'\n"
+"'frames' and 'accepted', each to tap(bytes) unless tap is None); ``rest`` holds the first\n"
+"datagram that is not one and all after it, as recv_all gives them. nbytes, refused, error_errno,\n"
+"full and arrival_s are recv_all's, over all the datagrams read. If a callback (tap, on_ident)\n"
+"raises, the frames taken are counted and the datagrams not handled yet are lost.");
+
+static PyObject *Rows_recv_scan(Rows *self, PyObject *args)
+{
+    int fd;
+    Py_ssize_t max_n;
+    PyObject *sid, *counters, *tap;
+    if (!PyArg_ParseTuple(args, "inOOO", &fd, &max_n, &sid, &counters, &tap))
+        return NULL;
+    if (counters != Py_None && !PyDict_Check(counters)) {
+        PyErr_SetString(PyExc_TypeError, "counters: a dict (or None)");
+        return NULL;
+    }
+    ScanCtx c = {self, sid, tap, PyList_New(0), NULL, 0, 1, 0};
+    if (!c.rest)
+        return NULL;
+    rb_result res;
+    int err = rb_read_all(fd, max_n, scan_one, &c, &res) < 0;
+    Py_XDECREF(c.seen);
+    PyObject *done = finish(counters, c.k, err, 0);
+    if (!done) {
+        Py_DECREF(c.rest);
+        return NULL;
+    }
+    Py_DECREF(done);
+    return Py_BuildValue("(NnniOdn)", c.rest, res.nbytes, res.refused, res.error, res.tries >= max_n ? Py_True : Py_False,
+                         res.arrival, c.k);
+}
+
 PyDoc_STRVAR(add_doc,
 "add(seq, fields_updated, time_usec, xacc, yacc, zacc, xgyro, ygyro, zgyro)\n\n"
 "A HIGHRES_IMU of the locked IMU that the general parser decoded (FRD, as on the wire).");
@@ -506,6 +600,7 @@ static void Rows_dealloc(Rows *self)
 static PyMethodDef Rows_methods[] = {
     {"scan", (PyCFunction)Rows_scan, METH_VARARGS, scan_doc},
     {"scan_datagrams", (PyCFunction)Rows_scan_datagrams, METH_VARARGS, scan_datagrams_doc},
+    {"recv_scan", (PyCFunction)Rows_recv_scan, METH_VARARGS, recv_scan_doc},
     {"add", (PyCFunction)Rows_add, METH_VARARGS, add_doc},
     {"note_seq", (PyCFunction)Rows_note_seq, METH_O, "note_seq(seq): a frame of the locked IMU (any message)"},
     {"take", (PyCFunction)Rows_take, METH_O, take_doc},

@@ -262,10 +262,13 @@ class StreamDecoders:
     def recv(self, link) -> list:
         """The link's chunks ``[(sid, bytes)]`` now, not yet decoded; streams that ended are forgotten."""
         chunks = link.recv()
+        self._forget_closed(link)
+        return chunks
+
+    def _forget_closed(self, link) -> None:
         for sid in link.drain_closed():
             if sid is not None:
                 self._decoders.pop(sid, None)
-        return chunks
 
     def feed_from(self, link, sid, data: bytes) -> list:
         """:meth:`feed` one chunk of ``link``; its stream is admitted (:meth:`Link.admit`) when
@@ -276,6 +279,31 @@ class StreamDecoders:
             link.admit(sid)
         return msgs
 
+    def recv_imu(self, link, sid) -> list:
+        """:meth:`recv`, the IMU stream ``sid``'s plain datagrams at the start of the read taken
+        on the way (:meth:`Link.recv_imu`, under :meth:`feed_plain`'s conditions): what is left,
+        in order, for :meth:`feed_plain` and :meth:`feed_from`."""
+        dec = self._fast_decoder(link)
+        if dec is None:
+            return self.recv(link)
+        chunks, taken = link.recv_imu(dec.fast_imu, sid, self.counters, dec.tap)
+        if taken:
+            dec._resync = False
+            link.admit(sid)
+        self._forget_closed(link)
+        return chunks
+
+    def _fast_decoder(self, link):
+        """The datagram decoder whose plain HIGHRES_IMU frames may be taken by the fast path
+        (none: a stream link, no fast path, bytes held in the parser, signing required: unsigned
+        frames are rejected by the general parser, with their counts)."""
+        if self.fast_imu is None or not link.datagram or self.policy.required:
+            return None
+        dec = self._decoders.get(None)
+        if dec is None or dec.fast_imu is None or dec.mav.buf_index < len(dec.mav.buf):
+            return None
+        return dec
+
     def feed_plain(self, link, chunks: list, i: int, sid) -> int:
         """The fast path over a run of datagrams: from ``chunks[i]``, the consecutive datagrams
         of stream ``sid`` that each hold exactly one plain HIGHRES_IMU frame
@@ -283,13 +311,9 @@ class StreamDecoders:
         index of the first chunk not taken: the caller feeds it through :meth:`feed_from` (the
         general path, with every rule for hostile input), so the order of the chunks is kept.
         At kHz rates the per-datagram layers of :meth:`feed_from` cost more than the frame."""
-        if self.fast_imu is None or not link.datagram:
+        dec = self._fast_decoder(link)
+        if dec is None:
             return i
-        dec = self._decoders.get(None)
-        if dec is None or dec.fast_imu is None or dec.mav.buf_index < len(dec.mav.buf):
-            return i
-        if self.policy.required:
-            return i  # unsigned frames are rejected by the general parser, with their counts
         end = dec.fast_imu.scan_datagrams(chunks, i, sid, self.counters, dec.tap)
         if end > i:
             dec._resync = False

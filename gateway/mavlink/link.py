@@ -141,6 +141,15 @@ class Link(Closing, ABC):
     def send(self, data: bytes) -> None:
         """Send to every connected peer; never blocks (drops and counts what cannot go)."""
 
+    def recv_imu(self, rows, sid, counters: dict, tap) -> tuple:
+        """:meth:`recv`, with the datagrams of the IMU's stream ``sid`` that each are exactly one
+        plain HIGHRES_IMU frame decoded into ``rows`` (a ``_highres_imu.HighresImuRows``) on the
+        way, from the start of the read up to the first that is not one: ``(rest, taken)``,
+        the chunks from that one on and the number taken (``scan_datagrams``' rule, counted in
+        ``counters``, each frame to ``tap``). Links that can do it in the read override this
+        (UDP); here nothing is taken."""
+        return self.recv(), 0
+
     def stamp_arrivals(self) -> bool:
         """Ask the kernel for each chunk's receive time (:attr:`last_arrival`); True if this
         transport gives it (UDP: SO_TIMESTAMPNS). Stream transports do not: a read there

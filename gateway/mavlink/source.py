@@ -223,7 +223,8 @@ class MavlinkImuSource(ImuSource):
     def _read_chunks(self) -> None:
         """Decode what the link has: all of the IMU's own stream, the others within budget."""
         streams, imu, link = self.streams, self.imu, self.link
-        chunks = streams.recv(link)
+        # (the IMU's own plain datagrams at the start of the read are decoded in it)
+        chunks = streams.recv(link) if self._imu_sid is None else streams.recv_imu(link, self._imu_sid)
         i, end = 0, len(chunks)
         while i < end:
             if self._imu_sid is not None:  # the IMU's own plain datagrams: one loop (codec)

@@ -102,9 +102,23 @@ class _UdpLink(Link):
             return False
         return True
 
+    def _budget(self) -> int:
+        return MAX_DATAGRAMS_PER_RECV if self.recv_budget is None else self.recv_budget
+
     def _recv_all(self):
-        budget = MAX_DATAGRAMS_PER_RECV if self.recv_budget is None else self.recv_budget
-        out, nbytes, refused, error, full, arrival = recv_all(self.sock.fileno(), budget)
+        out, nbytes, refused, error, full, arrival = recv_all(self.sock.fileno(), self._budget())
+        self._count_read(len(out), nbytes, refused, error, full, arrival)
+        return out
+
+    def recv_imu(self, rows, sid, counters: dict, tap) -> tuple:
+        """The read and the IMU's plain frames decoded in one C call (``rows.recv_scan``): its
+        datagrams never become Python objects (at 2 kHz, 40 a period)."""
+        rest, nbytes, refused, error, full, arrival, taken = rows.recv_scan(self.sock.fileno(), self._budget(), sid,
+                                                                            counters, tap)
+        self._count_read(len(rest) + taken, nbytes, refused, error, full, arrival)
+        return rest, taken
+
+    def _count_read(self, n: int, nbytes: int, refused: int, error: int, full: bool, arrival: float) -> None:
         c = self.counters
         if refused:
             c["refused"] += refused
@@ -112,11 +126,10 @@ class _UdpLink(Link):
             c["send_errors"] += 1
         elif full and self.recv_budget is not None:
             self._drop_waiting()
-        if out:  # (counted once per read, not per datagram)
-            c["chunks_in"] += len(out)
+        if n:  # (counted once per read, not per datagram)
+            c["chunks_in"] += n
             c["bytes_in"] += nbytes
             self.last_arrival = arrival if arrival == arrival else None  # (NaN: not stamped)
-        return out
 
     def _drop_waiting(self) -> None:
         recv_into, scratch = self.sock.recv_into, self._scratch

@@ -1,8 +1,10 @@
-"""The C fast path (gateway/mavlink/_highres_imu.c, _datagrams.c; align/_carry_sums.c, _frames.c)
+"""The C fast path (gateway/mavlink/_highres_imu.c, _datagrams.c and their _recv_batch.h;
+align/_carry_sums.c, _frames.c)
 under AddressSanitizer and UBSan: the modules built again with the sanitizers and fed hostile
 input in a child process (mutated, truncated and padded frames, datagram lists that a tap
 empties under the scan, payloads and header values in and out of range for the framer;
-datagrams of any size from 0 to 65507 bytes from several senders, read with budgets from 0 up;
+datagrams of any size from 0 to 65507 bytes from several senders, read with budgets from 0 up,
+alone or with the IMU's frames decoded in the read;
 arrays of any shape, type and stride, sequences of the wrong length or type, NaN and inf, for
 the core's per-output arithmetic). Any out-of-bounds access, use after free or undefined
 behaviour aborts the child. Skips where there is no C compiler or no sanitizer runtime."""
@@ -120,6 +122,74 @@ print("ok", got)
 '''
 
 
+# Rows.recv_scan: the IMU port's read and decode in one call, on a real socket, with the
+# datagrams of DATAGRAMS_HARNESS and HARNESS mixed (IMU frames mutated or not, random bytes of
+# any size) from three senders, any of them the IMU's, the stamps on and off, budgets from 0
+RECV_SCAN_HARNESS = r"""
+import importlib.util, random, socket, sys, time
+spec = importlib.util.spec_from_file_location("_highres_imu", sys.argv[1])
+h = importlib.util.module_from_spec(spec); spec.loader.exec_module(h)
+from rocketalign.gateway.mavlink import dialect
+from rocketalign.gateway.mavlink.codec import Packer
+ml = dialect.load(); hri = ml.MAVLink_highres_imu_message
+rng = random.Random(int(sys.argv[2]))
+pk = Packer(1, 1)
+def frame(k):
+    return pk.pack(hri(k, *[rng.gauss(0, 1) for _ in range(6)], *([0.0] * 7), 0x3F, rng.choice([0, 0, 1])))
+rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+rx.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
+rx.bind(("127.0.0.1", 0)); rx.setblocking(False)
+txs = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(3)]
+for t in txs:
+    t.bind(("127.0.0.1", 0))
+r = h.HighresImuRows(hri.id, hri.unpacker.size, hri.crc_extra, (1, 0, 2), (1.0, 1.0, -1.0), True,
+                     lambda s, c, i: False)
+r.lock = (1, 1, 0)
+c = {"frames": 0, "accepted": 0}
+got = sent = taken_all = 0
+for it in range(int(sys.argv[3])):
+    if it % 50 == 0:
+        rx.setsockopt(socket.SOL_SOCKET, 35, (it // 50) % 2)  # (SO_TIMESTAMPNS)
+    sid = txs[rng.randrange(3)].getsockname() if rng.random() < 0.9 else ("127.0.0.1", 1)
+    for _ in range(rng.randrange(0, 8)):
+        d = bytearray(frame(it))
+        op = rng.random()
+        if op < 0.15 and d:
+            d[rng.randrange(len(d))] = rng.randrange(256)
+        elif op < 0.25:
+            d = d[:rng.randrange(0, len(d) + 1)]
+        elif op < 0.3:
+            d = rng.randbytes(rng.choice([0, 1, 12, 75, 1500, rng.randrange(65508)]))
+        rng.choice(txs).sendto(bytes(d), rx.getsockname())
+        sent += 1
+    rest, nbytes, refused, error, full, arrival, taken = r.recv_scan(rx.fileno(), rng.choice([0, 1, 3, 4096]), sid, c,
+                                                                      None if rng.random() < 0.5 else (lambda f: None))
+    assert error == 0 and taken >= 0 and all(a[0] == "127.0.0.1" for a, _ in rest)
+    assert nbytes >= sum(len(x) for _, x in rest)
+    got += len(rest) + taken
+    taken_all += taken
+    if rng.random() < 0.3:
+        w = r.waiting
+        import numpy as np
+        assert r.take(np.empty((w, 7))) == w
+time.sleep(0.05)
+rest, _, _, _, _, _, taken = r.recv_scan(rx.fileno(), 1 << 20, ("127.0.0.1", 1), c, None)
+got += len(rest) + taken
+assert got == sent, (got, sent)
+assert c["frames"] == c["accepted"] == taken_all + taken
+def raising(f):  # a tap that raises: the frames before it counted, no crash, no leak of the read
+    if rng.random() < 0.3:
+        raise ValueError("tap")
+for it in range(50):
+    for _ in range(rng.randrange(1, 6)):
+        txs[0].sendto(frame(it), rx.getsockname())
+    try:
+        r.recv_scan(rx.fileno(), 4096, txs[0].getsockname(), c, raising)
+    except ValueError:
+        pass
+print("ok", got)
+"""
+
 ALIGN_HARNESS = r"""
 import importlib.util, math, random, sys
 import numpy as np
@@ -206,6 +276,7 @@ def test_c_paths_are_clean_under_address_and_undefined_behaviour_sanitizers(tmp_
     env = dict(os.environ, LD_PRELOAD=f"{asan}:{ubsan}", ASAN_OPTIONS="detect_leaks=0:abort_on_error=1")
     for name, src, harness_text, iterations in (("_highres_imu", SOURCES, HARNESS, "4000"),
                                                 ("_datagrams", SOURCES, DATAGRAMS_HARNESS, "600"),
+                                                ("_highres_imu", SOURCES, RECV_SCAN_HARNESS, "600"),
                                                 ("_carry_sums", ROOT / "align", ALIGN_HARNESS, "6000"),
                                                 ("_frames", ROOT / "align", ALIGN_HARNESS, "6000")):
         so = tmp_path / (name + sysconfig.get_config_var("EXT_SUFFIX"))

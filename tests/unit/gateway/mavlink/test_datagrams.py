@@ -191,3 +191,122 @@ def test_the_newest_datagrams_kernel_arrival_time_on_the_monotonic_clock():
     finally:
         rx.close()
         tx.close()
+
+
+def _imu_frames(n, seed):
+    import random
+
+    from rocketalign.gateway.mavlink import dialect
+    from rocketalign.gateway.mavlink.codec import Packer
+
+    hri, pk, rng = dialect.load().MAVLink_highres_imu_message, Packer(1, 1), random.Random(seed)
+    return [pk.pack(hri(k * 1000, *[rng.gauss(0, 1) for _ in range(6)], *([0.0] * 7), 0x3F, 0)) for k in range(n)]
+
+
+@pytest.mark.parametrize("stamped", [False, True])
+def test_recv_scan_is_recv_all_then_scan_datagrams(stamped):
+    """Rows.recv_scan (the IMU's read and decode in one call) gives what recv_all followed by
+    scan_datagrams from index 0 gives: the same rows, counters and taps for the plain datagrams
+    of the IMU's sender at the start, the rest of the read as recv_all's tuples, in order (a
+    second sender's datagram, a bad CRC, two frames in one datagram all end the run), and
+    recv_all's byte count, budget and arrival time over everything read."""
+    import math
+
+    import numpy as np
+
+    from rocketalign.gateway.mavlink.source import HighresImuDecoder
+    from rocketalign.gateway.mavlink.udp import SO_TIMESTAMPNS
+    from rocketalign.gateway.settings import GatewaySettings
+
+    frames = _imu_frames(40, 1)
+    bad = bytearray(frames[13])
+    bad[20] ^= 0x10
+    imu_tx, other_tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM), socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    imu_tx.bind(("127.0.0.1", 0))
+    # (sender, datagram): three runs of plain frames, each ended by another kind of datagram
+    plan = ([(imu_tx, f) for f in frames[:10]] + [(other_tx, frames[10])] + [(imu_tx, f) for f in frames[11:13]]
+            + [(imu_tx, bytes(bad))] + [(imu_tx, f) for f in frames[14:20]] + [(imu_tx, frames[20] + frames[21])]
+            + [(imu_tx, f) for f in frames[22:]])
+    results = []
+    for fused in (True, False):
+        rx, addr = _pair()
+        if stamped:
+            rx.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+        dec = HighresImuDecoder(GatewaySettings())
+        counters, taps = {"frames": 0, "accepted": 0}, []
+        sid = imu_tx.getsockname()
+        try:
+            out = []
+            for budget in (12, 4096):  # (the first read ends inside the first run: full)
+                for tx, d in plan[:12] if budget == 12 else plan[12:]:
+                    tx.sendto(d, addr)
+                _wait_readable(rx)
+                t_read = time.monotonic()
+                if fused:
+                    rest, nbytes, refused, error, full, arrival, taken = dec.fast.recv_scan(
+                        rx.fileno(), budget, sid, counters, taps.append)
+                else:
+                    got, nbytes, refused, error, full, arrival = recv_all(rx.fileno(), budget)
+                    end = dec.fast.scan_datagrams(got, 0, sid, counters, taps.append)
+                    rest, taken = got[end:], end
+                assert refused == 0 and error == 0 and full is (budget == 12)
+                assert (arrival <= t_read) if stamped else math.isnan(arrival)
+                out.append((taken, [(a, bytes(d)) for a, d in rest], nbytes))
+            b = dec.take_batch()
+            results.append((out, dict(counters), taps, b.t.copy(), b.gyro.copy(), b.accel.copy(), dec.counters))
+        finally:
+            rx.close()
+    fused_r, ref = results
+    assert fused_r[0] == ref[0] and fused_r[1] == ref[1] and fused_r[2] == ref[2] and fused_r[6] == ref[6]
+    for x, y in zip(fused_r[3:6], ref[3:6]):
+        np.testing.assert_array_equal(x, y)
+    (taken1, rest1, _), (taken2, rest2, nbytes2) = ref[0]
+    assert taken1 == 10 and [d for _, d in rest1] == [frames[10], frames[11]]  # (the other sender ends the run)
+    # (each read starts a run again: the bad CRC ends the second's after one frame)
+    assert taken2 == 1 and rest2[0][1] == bytes(bad) and len(rest2) == len(plan) - 13
+    assert nbytes2 == sum(len(d) for _, d in plan[12:]) and ref[1] == {"frames": 11, "accepted": 11}
+    imu_tx.close()
+    other_tx.close()
+
+
+def test_recv_scan_takes_a_whole_read_and_a_failing_tap_raises_after_counting():
+    from rocketalign.gateway.mavlink.source import HighresImuDecoder
+    from rocketalign.gateway.settings import GatewaySettings
+
+    frames = _imu_frames(30, 2)
+    rx, addr = _pair()
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    tx.bind(("127.0.0.1", 0))
+    dec = HighresImuDecoder(GatewaySettings())
+    try:
+        for f in frames[:20]:
+            tx.sendto(f, addr)
+        _wait_readable(rx)
+        counters = {"frames": 0, "accepted": 0}
+        rest, nbytes, _, error, full, _, taken = dec.fast.recv_scan(rx.fileno(), 4096, tx.getsockname(), counters, None)
+        assert rest == [] and taken == 20 and nbytes == sum(map(len, frames[:20])) and not full and error == 0
+        assert dec.waiting == 20 and counters == {"frames": 20, "accepted": 20}
+        seen = []
+
+        def tap(f):
+            seen.append(f)
+            if len(seen) == 3:
+                raise OSError("disk full")
+
+        for f in frames[20:]:
+            tx.sendto(f, addr)
+        _wait_readable(rx)
+        with pytest.raises(OSError):
+            dec.fast.recv_scan(rx.fileno(), 4096, tx.getsockname(), counters, tap)
+        # (the frame whose tap raised is counted, as the Python loop counted it, but not added)
+        assert counters == {"frames": 23, "accepted": 23} and dec.waiting == 22
+        with pytest.raises(TypeError):
+            dec.fast.recv_scan(rx.fileno(), 4096, tx.getsockname(), ["not", "a", "dict"], None)
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        fd = s.fileno()
+        s.close()
+        rest, _, _, error, _, _, taken = dec.fast.recv_scan(fd, 8, tx.getsockname(), None, None)
+        assert rest == [] and taken == 0 and error != 0  # (a bad descriptor: an error, not a crash)
+    finally:
+        rx.close()
+        tx.close()

@@ -113,9 +113,12 @@ def test_fast_path_takes_the_plain_frames():
     assert len(fast_lengths) > 0.7 * len(dgs) and min(fast_lengths) < 63
 
 
-def _source_run(datagrams, plain: bool, monkeypatch):
+def _source_run(datagrams, mode: str, monkeypatch):
     """The datagrams from two peers (the IMU's, and a second one sending every 7th) through a
-    real udpin source on loopback; ``plain`` False turns the run fast path off."""
+    real udpin source on loopback; ``mode``: "both" the fast paths over runs of datagrams (the
+    read's own, Link.recv_imu, then feed_plain's), "fused" only the read's, "plain" only
+    feed_plain's, "general" neither (the per-datagram path, which still has the per-frame C
+    path of FrameDecoder._fast)."""
     import socket
     import time
 
@@ -123,8 +126,20 @@ def _source_run(datagrams, plain: bool, monkeypatch):
     from rocketalign.gateway.mavlink.source import MavlinkImuSource
 
     with monkeypatch.context() as mp:
-        if not plain:
+        if mode in ("fused", "general"):
             mp.setattr(codec.StreamDecoders, "feed_plain", lambda self, link, chunks, i, sid: i)
+        if mode in ("plain", "general"):
+            mp.setattr(codec.StreamDecoders, "recv_imu", lambda self, link, sid: self.recv(link))
+        from rocketalign.gateway.mavlink import udp
+
+        taken, recv_imu = [0], udp._UdpLink.recv_imu
+
+        def counting(self, *a):
+            rest, k = recv_imu(self, *a)
+            taken[0] += k
+            return rest, k
+
+        mp.setattr(udp._UdpLink, "recv_imu", counting)
         src = MavlinkImuSource("udpin:127.0.0.1:0")
         port = int(src.link.address.rsplit(":", 1)[1])
         imu_tx, other_tx = (socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2))
@@ -142,8 +157,8 @@ def _source_run(datagrams, plain: bool, monkeypatch):
             other_tx.close()
             src.close()
     c = src.counters()
-    c.pop("link")
-    return batches, c
+    link = c.pop("link")
+    return batches, c, (link["chunks_in"], link["bytes_in"], taken[0])
 
 
 @pytest.mark.parametrize("seed", [1, 2])
@@ -152,14 +167,19 @@ def test_run_fast_path_of_a_udp_source_equals_the_general_decoder(seed, monkeypa
     # datagrams too short for a header, from the IMU's own peer, behind plain ones
     for k, tiny in ((50, b""), (51, b"\xfd"), (120, b"\xfd\x3f"), (200, bytes(11)), (201, b"\x00")):
         dgs.insert(k, tiny)
-    fast, c_fast = _source_run(dgs, True, monkeypatch)
-    slow, c_slow = _source_run(dgs, False, monkeypatch)
-    assert c_fast == c_slow
+    slow, c_slow, link_slow = _source_run(dgs, "general", monkeypatch)
     assert c_slow["crc_errors"] > 0 and c_slow["foreign_imu"] > 0 and c_slow["seq_lost"] > 0
-    for name in ("t", "gyro", "accel"):
-        np.testing.assert_array_equal(np.concatenate([getattr(b, name) for b in fast]),
-                                      np.concatenate([getattr(b, name) for b in slow]))
-    assert sum(len(b) for b in fast) > 400
+    assert link_slow == (len(dgs), sum(map(len, dgs)), 0)
+    for mode in ("both", "fused", "plain"):
+        fast, c_fast, link_fast = _source_run(dgs, mode, monkeypatch)
+        assert c_fast == c_slow and link_fast[:2] == link_slow[:2], mode
+        # (the read's fast path ran: the runs at the start of each read of 40, up to the first
+        # datagram that is not a plain frame of the IMU's sender, every 7th at the latest)
+        assert (link_fast[2] >= 10) if mode != "plain" else link_fast[2] == 0
+        for name in ("t", "gyro", "accel"):
+            np.testing.assert_array_equal(np.concatenate([getattr(b, name) for b in fast]),
+                                          np.concatenate([getattr(b, name) for b in slow]))
+        assert sum(len(b) for b in fast) > 400
 
 
 def test_rows_are_the_payloads_turned_into_the_cores_axes_bit_for_bit():
