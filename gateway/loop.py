@@ -47,13 +47,15 @@ EDGE_POLL_MARGIN_S = 0.002  # an epoch edge's sample is read this long after it 
 ARRIVAL_LEAD_S = 0.00005
 # ... while the gateway's own latency allows it: the median over the last
 # ARRIVAL_LATENCY_WINDOW outputs made so, from the newest sample's kernel arrival to the
-# attitude's send, at most ARRIVAL_LATENCY_BUDGET_S (a p50 of 1 ms end to end, less the network
-# and a listener's wake-up: 0.2-0.3 ms here). Over it the listen window, whose extra wake-up is
+# attitude's send, at most ARRIVAL_LATENCY_BUDGET_S (a p50 of 1 ms end to end, less the sender's
+# and the listener's side: 0.1-0.15 ms here, bench-mavlink's listener against the gateway's own
+# figure; 0.7 ms turned one wake-up off at 1 kHz too, whose p50 was 0.61-0.74 ms end to end
+# with it, at +20 % CPU). Over it the listen window, whose extra wake-up is
 # warm and whose output does not wait for the backlog's read and push, comes back for
 # ARRIVAL_RETRY_S, then one wake-up is tried again. Where that holds depends on the machine and
 # the rate (here, 2026-12-25: at 1 kHz mostly; at 2 kHz 0.69 and 1.19 ms p50 end to end in two
 # runs), so it is measured, not set
-ARRIVAL_LATENCY_BUDGET_S = 0.0007
+ARRIVAL_LATENCY_BUDGET_S = 0.00085
 ARRIVAL_LATENCY_WINDOW = 50
 ARRIVAL_RETRY_S = 30.0
 # ... and never for a backlog over this many samples (~3-7 µs each, cold, here, in the output's
