@@ -45,22 +45,15 @@ EDGE_POLL_MARGIN_S = 0.002  # an epoch edge's sample is read this long after it 
 # in the same wake-up (one a period, not two: ~10 % of the loop's CPU at 1 kHz here), at the
 # price of the backlog's read and push in its latency (+0.2-0.3 ms at 1 kHz)
 ARRIVAL_LEAD_S = 0.00005
-# ... while the gateway's own latency allows it: the median over the last
-# ARRIVAL_LATENCY_WINDOW outputs made so, from the newest sample's kernel arrival to the
-# attitude's send, at most ARRIVAL_LATENCY_BUDGET_S (a p50 of 1 ms end to end, less the sender's
-# and the listener's side: 0.1-0.15 ms here, bench-mavlink's listener against the gateway's own
-# figure; 0.7 ms turned one wake-up off at 1 kHz too, whose p50 was 0.61-0.74 ms end to end
-# with it, at +20 % CPU). Over it the listen window, whose extra wake-up is
-# warm and whose output does not wait for the backlog's read and push, comes back for
-# ARRIVAL_RETRY_S, then one wake-up is tried again. Where that holds depends on the machine and
-# the rate (here, 2026-12-25: at 1 kHz mostly; at 2 kHz 0.69 and 1.19 ms p50 end to end in two
-# runs), so it is measured, not set
-ARRIVAL_LATENCY_BUDGET_S = 0.00085
-ARRIVAL_LATENCY_WINDOW = 50
-ARRIVAL_RETRY_S = 30.0
-# ... and never for a backlog over this many samples (~3-7 µs each, cold, here, in the output's
-# latency): at 50 Hz a 5 kHz IMU
-ARRIVAL_BACKLOG_MAX_SAMPLES = 100
+# ... only while that backlog is at most this many samples (~3-7 µs each, cold, here): at 50 Hz
+# up to a 1.25 kHz IMU. At 2 kHz it put 0.3-0.7 ms more in the output's latency end to end
+# (p50 up to 1.2 ms, over 1 ms): there the listen window, whose extra wake-up is warm, is kept.
+# A rule on the gateway's own measured latency instead (one wake-up while the median of each 50
+# outputs read so stayed within a budget, else the listen window for 30 s) was built and measured
+# on 2026-12-25 and not kept: with a budget of 0.7 or 0.85 ms a single slow window at 1 kHz held
+# one wake-up off for a whole 30 s run (CPU 39-44 -> 48-55 us per message), and at 2 kHz it gained
+# nothing (README, the Speed table)
+ARRIVAL_BACKLOG_MAX_SAMPLES = 25
 # ... and from a sensor clock at most this old (a source silent longer: listen windows again)
 ARRIVAL_CLOCK_MAX_AGE_S = 0.5
 LATENCY_KEPT = 500  # attitude latencies kept for the summary (10 s at 50 Hz)
@@ -117,9 +110,7 @@ class Gateway:
         # the gateway's own attitude latency [s]: the newest sample's kernel arrival to the
         # attitude's send, per output that carried a sample read in its own wake-up (UDP only)
         self.attitude_latency_s: collections.deque = collections.deque(maxlen=LATENCY_KEPT)
-        self._planned_latency: list = []  # (the same, of the outputs with one wake-up: the rule's)
-        self._one_wake_held_until = -math.inf
-        self.one_wake_holds = 0  # times the latency budget turned one wake-up per output off
+        self.attitude_latency_planned = 0  # of them, read with one wake-up (_attitude_read_at)
         self.phase_shifts = 0  # attitude phase moved off the epoch edges (_next_poll)
         self._last_shift = -math.inf
         self._core_waiting = 0  # samples pushed into the aligner but not processed yet
@@ -239,20 +230,9 @@ class Gateway:
 
     def _note_latency(self, latency_s: float, planned: bool) -> None:
         """An attitude went out ``latency_s`` after its newest sample arrived; ``planned``: its
-        read was timed to the sample's arrival (one wake-up per output). A median over the
-        budget among ARRIVAL_LATENCY_WINDOW planned ones holds that plan off for ARRIVAL_RETRY_S."""
+        read was timed to the sample's arrival (one wake-up per output)."""
         self.attitude_latency_s.append(latency_s)
-        if not planned:
-            return
-        w = self._planned_latency
-        w.append(latency_s)
-        if len(w) >= ARRIVAL_LATENCY_WINDOW:
-            w.sort()
-            over = w[len(w) // 2] > ARRIVAL_LATENCY_BUDGET_S
-            w.clear()
-            if over:
-                self._one_wake_held_until = time.monotonic() + ARRIVAL_RETRY_S
-                self.one_wake_holds += 1
+        self.attitude_latency_planned += planned
 
     def _timeout(self, now: float) -> float:
         t = min(self._next_service + SERVICE_RIDE_S, self.schedule.next_deadline())
@@ -551,8 +531,7 @@ class Gateway:
         source's measured rate); planned once per output. The backlog is then read as that
         sample arrives, and the output goes in the same wake-up. None (the window at PREPUSH_S
         before the due time) without stamps, a rate, or a clock from the last
-        ARRIVAL_CLOCK_MAX_AGE_S, for a backlog over ARRIVAL_BACKLOG_MAX_SAMPLES, and while the
-        latency budget holds the plan off (:meth:`_note_latency`)."""
+        ARRIVAL_CLOCK_MAX_AGE_S, and for a backlog over ARRIVAL_BACKLOG_MAX_SAMPLES."""
         due = self.schedule.attitude_due()
         plan = self._read_plan
         if plan is not None and plan[0] == due:
@@ -567,7 +546,7 @@ class Gateway:
             return None
         dt = 1.0 / rate
         n = max(math.ceil((due - mono_t) / dt - 1e-6), 0)  # (samples after the newest pushed one)
-        if n > ARRIVAL_BACKLOG_MAX_SAMPLES or now < self._one_wake_held_until:
+        if n > ARRIVAL_BACKLOG_MAX_SAMPLES:
             return None
         read_at = max(mono_t + n * dt - ARRIVAL_LEAD_S, now)
         self._read_plan = (due, read_at)
@@ -606,12 +585,12 @@ class Gateway:
     def latency_summary(self) -> dict:
         """The gateway's own attitude latency over the last LATENCY_KEPT outputs that carried a
         stamped sample (the newest sample's kernel arrival to the attitude's send; none without
-        arrival stamps: TCP, serial, CAN), and how often the budget turned one wake-up per
-        output off (ARRIVAL_LATENCY_BUDGET_S)."""
+        arrival stamps: TCP, serial, CAN), and how many outputs in all were read with one
+        wake-up (the arrival plan, :meth:`_attitude_read_at`)."""
         lat = sorted(self.attitude_latency_s)
         q = (lambda f: 1e3 * lat[min(int(f * len(lat)), len(lat) - 1)]) if lat else (lambda f: None)  # noqa: E731
         return {"outputs": len(lat), "p50_ms": q(0.5), "p99_ms": q(0.99), "max_ms": q(1.0),
-                "budget_ms": 1e3 * ARRIVAL_LATENCY_BUDGET_S, "one_wake_holds": self.one_wake_holds}
+                "one_wake_outputs": self.attitude_latency_planned}
 
     def write_ready(self, path) -> None:
         """The endpoints actually bound (port 0 resolved), for scripts and tests."""

@@ -360,7 +360,7 @@ def bench_gateway(rate_hz: float, duration_s: float, workdir: Path, align_s: flo
         "latency_ms_max_at_completion": float(at_done.max()) if at_done.size else None,
         "phase_end": summary.get("solution", {}).get("phase"),
         # (its own figure: the newest sample's kernel arrival to the attitude's send, over its
-        # last 500 outputs, and the times its latency budget turned one wake-up per output off)
+        # last 500 outputs, and how many outputs in all it read with one wake-up)
         "gateway_own_latency": summary.get("attitude_latency"),
         "gateway_cpu_percent": 100.0 * (cpu1 - cpu0) / wall,
         "cpu_us_per_message": 1e6 * (cpu1 - cpu0) / max(in_window, 1),
@@ -661,7 +661,7 @@ def format_gateway(r: dict) -> str:
     own = r.get("gateway_own_latency") or {}
     if own.get("p50_ms") is not None:
         lat += (f"; its own (arrival to send, last {own['outputs']}) p50 {own['p50_ms']:.2f} ms p99 {own['p99_ms']:.2f} ms, "
-                f"one wake-up per output held off {own['one_wake_holds']}x")
+                f"{own['one_wake_outputs']} outputs with one wake-up")
     return (f"sent {r['sent']} lost {r['lost']} (kernel drops {r['kernel_drops']}), latency {lat}, "
             f"ATTITUDE_QUATERNION {r['attitude_rate_hz']:.1f} Hz, gateway CPU {r['gateway_cpu_percent']:.1f}% "
             f"({r['cpu_us_per_message']:.1f} µs/message)")

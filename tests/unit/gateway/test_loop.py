@@ -4,7 +4,6 @@ sample; the vehicle's outbox is carried out (parameters applied and persisted, a
 the pending parameters); a lost IMU stops the attitude and says so. A parameter write saves
 only its own key and is answered once saved; a failed save keeps the value in force."""
 
-import math
 import os
 import socket
 import time
@@ -394,48 +393,28 @@ def test_the_attitude_read_is_timed_by_the_kernels_arrival_stamps(gateway):
     st.rate_hz = 1000.0
     assert gw._attitude_read_at(now + loop.ARRIVAL_CLOCK_MAX_AGE_S + 0.01) is None  # a silent source
     gw._sensor_clock = (41.0, now, True)
-    for s in gw.schedule._sync_on:  # 101 samples to the due one at 1 kHz, 100 at 0.995 kHz
-        s.next_due = now + 0.1005
-    assert loop.ARRIVAL_BACKLOG_MAX_SAMPLES == 100 and gw._attitude_read_at(now) is None
-    st.rate_hz = 995.0
-    assert gw._attitude_read_at(now) == pytest.approx(now + 100 / 995.0 - loop.ARRIVAL_LEAD_S, abs=1e-9)
+    for s in gw.schedule._sync_on:  # 26 samples to the due one at 1 kHz, 25 at 0.97 kHz
+        s.next_due = now + 0.0255
+    assert loop.ARRIVAL_BACKLOG_MAX_SAMPLES == 25 and gw._attitude_read_at(now) is None
+    st.rate_hz = 970.0
+    assert gw._attitude_read_at(now) == pytest.approx(now + 25 / 970.0 - loop.ARRIVAL_LEAD_S, abs=1e-9)
 
 
-def test_one_wake_up_per_output_is_held_off_while_its_latency_is_over_the_budget(gateway):
-    """The gateway measures its own attitude latency (newest sample's arrival to the send). The
-    median of each ARRIVAL_LATENCY_WINDOW outputs read with one wake-up decides: over
-    ARRIVAL_LATENCY_BUDGET_S, no arrival plan (the listen window) for ARRIVAL_RETRY_S, then
-    one wake-up again; outputs read by the listen window never count for it. The summary gives
-    the latency's quantiles over every stamped output."""
+def test_the_gateways_own_attitude_latency_is_kept_for_the_summary(gateway):
+    """Each output that carried a stamped sample read in its own wake-up notes the time from that
+    sample's kernel arrival to the send; the summary gives p50, p99 and max over the last
+    LATENCY_KEPT of them and counts those read with one wake-up."""
     from rocketalign.gateway import loop
 
-    gw, st = gateway, gateway.inputs.states[0]
-    now = time.monotonic()
-    for s in gw.schedule._sync_on:
-        s.next_due = now + 0.0125
-    st.rate_hz = 1000.0
-    gw._sensor_clock = (41.0, now, True)
-    assert gw._attitude_read_at(now) is not None
-    budget, n = loop.ARRIVAL_LATENCY_BUDGET_S, loop.ARRIVAL_LATENCY_WINDOW
-    for k in range(5 * n):  # listen-window outputs, however slow, decide nothing
-        gw._note_latency(10 * budget, planned=False)
-    # a window of planned outputs under the budget (the slowest half over it: the median decides)
-    for k in range(n):
-        gw._note_latency(budget * (0.9 if k < n // 2 + 1 else 3.0), planned=True)
-    assert gw.one_wake_holds == 0 and gw._attitude_read_at(now) is not None
-    for k in range(n - 1):
-        gw._note_latency(1.2 * budget, planned=True)
-    assert gw.one_wake_holds == 0  # (a window is judged when it is full)
-    gw._read_plan = None
-    gw._note_latency(1.2 * budget, planned=True)
-    assert gw.one_wake_holds == 1 and gw._attitude_read_at(now) is None
-    assert gw._attitude_read_at(now + loop.ARRIVAL_RETRY_S - 0.1) is None
-    gw._sensor_clock = (41.0, now + loop.ARRIVAL_RETRY_S + 0.1, True)  # (a recent clock then)
-    assert gw._attitude_read_at(now + loop.ARRIVAL_RETRY_S + 0.1) is not None  # tried again
-    lat = gw.latency_summary()
-    assert lat["outputs"] == min(7 * n, loop.LATENCY_KEPT) and lat["one_wake_holds"] == 1
-    assert lat["p50_ms"] == pytest.approx(1e3 * 10 * budget) and lat["max_ms"] == pytest.approx(1e3 * 10 * budget)
-    assert lat["budget_ms"] == pytest.approx(1e3 * budget)
+    gw = gateway
+    assert gw.latency_summary() == {"outputs": 0, "p50_ms": None, "p99_ms": None, "max_ms": None, "one_wake_outputs": 0}
+    for k in range(loop.LATENCY_KEPT + 100):  # (the oldest 100 fall out: 1..100 ms)
+        gw._note_latency(1e-3 * (k + 1), planned=k % 2 == 0)
+    lat = gw.summary()["attitude_latency"]
+    assert lat["outputs"] == loop.LATENCY_KEPT and lat["one_wake_outputs"] == (loop.LATENCY_KEPT + 100) // 2
+    assert lat["max_ms"] == pytest.approx(loop.LATENCY_KEPT + 100.0)
+    assert lat["p50_ms"] == pytest.approx(101.0 + loop.LATENCY_KEPT // 2)
+    assert lat["p99_ms"] == pytest.approx(101.0 + int(0.99 * loop.LATENCY_KEPT))
 
 
 def test_with_arrival_stamps_an_attitude_goes_out_with_a_sample_that_came_after_its_due_time(monkeypatch):
@@ -450,8 +429,6 @@ def test_with_arrival_stamps_an_attitude_goes_out_with_a_sample_that_came_after_
     from rocketalign.tools.cli.common import align_config_for
 
     monkeypatch.setattr(loop, "ARRIVAL_LEAD_S", 0.0004)
-    # (this is about the gate, not the latency rule: a slow machine must not turn the plan off)
-    monkeypatch.setattr(loop, "ARRIVAL_LATENCY_BUDGET_S", math.inf)
     sc, _, frames, hb = make_frames(1000.0, 6.0)
     cfg = Config()
     cfg.align = align_config_for(sc.replace(duration_s=900.0))
@@ -487,3 +464,4 @@ def test_with_arrival_stamps_an_attitude_goes_out_with_a_sample_that_came_after_
     # its own latency measured on (nearly) every output: positive, and within the sync wait
     lat = gw.latency_summary()
     assert lat["outputs"] >= 0.8 * len(outputs) and 0.0 < lat["p50_ms"] <= lat["p99_ms"] <= lat["max_ms"] < 20.0
+    assert lat["one_wake_outputs"] >= 0.8 * len(outputs[50:])
