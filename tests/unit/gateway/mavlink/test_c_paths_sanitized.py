@@ -21,8 +21,9 @@ import pytest
 ROOT = Path(__file__).resolve().parents[4]
 SOURCES = ROOT / "gateway" / "mavlink"
 
-HARNESS = r'''
-import importlib.util, random, sys
+# the _highres_imu module built with the sanitizers (argv[1]), the seed (argv[2]), a framer
+HIGHRES_PREAMBLE = r'''
+import importlib.util, random, socket, sys, time
 import numpy as np
 spec = importlib.util.spec_from_file_location("_highres_imu", sys.argv[1])
 h = importlib.util.module_from_spec(spec); spec.loader.exec_module(h)
@@ -31,6 +32,9 @@ from rocketalign.gateway.mavlink.codec import Packer
 ml = dialect.load(); hri = ml.MAVLink_highres_imu_message
 rng = random.Random(int(sys.argv[2]))
 pk = Packer(1, 1)
+'''
+
+HARNESS = HIGHRES_PREAMBLE + r'''
 def frame(k):
     vals = [rng.gauss(0, 1) for _ in range(6)]
     tail = [0.0] * 7 if rng.random() < 0.5 else [rng.random() for _ in range(7)]
@@ -125,15 +129,7 @@ print("ok", got)
 # Rows.recv_scan: the IMU port's read and decode in one call, on a real socket, with the
 # datagrams of DATAGRAMS_HARNESS and HARNESS mixed (IMU frames mutated or not, random bytes of
 # any size) from three senders, any of them the IMU's, the stamps on and off, budgets from 0
-RECV_SCAN_HARNESS = r"""
-import importlib.util, random, socket, sys, time
-spec = importlib.util.spec_from_file_location("_highres_imu", sys.argv[1])
-h = importlib.util.module_from_spec(spec); spec.loader.exec_module(h)
-from rocketalign.gateway.mavlink import dialect
-from rocketalign.gateway.mavlink.codec import Packer
-ml = dialect.load(); hri = ml.MAVLink_highres_imu_message
-rng = random.Random(int(sys.argv[2]))
-pk = Packer(1, 1)
+RECV_SCAN_HARNESS = HIGHRES_PREAMBLE + r"""
 def frame(k):
     return pk.pack(hri(k, *[rng.gauss(0, 1) for _ in range(6)], *([0.0] * 7), 0x3F, rng.choice([0, 0, 1])))
 rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -170,7 +166,6 @@ for it in range(int(sys.argv[3])):
     taken_all += taken
     if rng.random() < 0.3:
         w = r.waiting
-        import numpy as np
         assert r.take(np.empty((w, 7))) == w
 time.sleep(0.05)
 rest, _, _, _, _, _, taken = r.recv_scan(rx.fileno(), 1 << 20, ("127.0.0.1", 1), c, None)
