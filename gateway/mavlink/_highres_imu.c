@@ -85,6 +85,12 @@ static Py_ssize_t plain_frame(const Rows *self, const unsigned char *p, Py_ssize
     return end;
 }
 
+/* The datagram p[0:n] is exactly one plain HIGHRES_IMU frame, nothing before or behind it. */
+static int one_plain_frame(const Rows *self, const unsigned char *p, Py_ssize_t n)
+{
+    return n > HEADER_LEN_V2 + CRC_LEN && n == HEADER_LEN_V2 + CRC_LEN + p[1] && plain_frame(self, p, n) == n;
+}
+
 static void note_seq(Rows *self, int seq)
 {
     if (self->last_seq < 0) {
@@ -314,8 +320,7 @@ static PyObject *Rows_scan_datagrams(Rows *self, PyObject *args)
         }
         const unsigned char *p = (const unsigned char *)PyBytes_AS_STRING(data);
         Py_ssize_t size = PyBytes_GET_SIZE(data);
-        /* a datagram of exactly one frame, nothing before or behind it */
-        if (size <= HEADER_LEN_V2 + CRC_LEN || size != HEADER_LEN_V2 + CRC_LEN + p[1] || plain_frame(self, p, size) != size)
+        if (!one_plain_frame(self, p, size))
             break;
         k++;
         Py_INCREF(c);
@@ -356,8 +361,7 @@ static int scan_one(void *vctx, PyObject *addr, const char *data, Py_ssize_t siz
             c->seen_eq = eq;
         }
         const unsigned char *p = (const unsigned char *)data;
-        if (c->seen_eq && size > HEADER_LEN_V2 + CRC_LEN && size == HEADER_LEN_V2 + CRC_LEN + p[1]
-                && plain_frame(c->rows, p, size) == size) {
+        if (c->seen_eq && one_plain_frame(c->rows, p, size)) {
             c->k++;
             if (c->tap != Py_None) {
                 PyObject *whole = PyBytes_FromStringAndSize(data, size);
