@@ -208,7 +208,7 @@ class Gateway:
             inputs=self._inputs_view, input_totals=inp.totals, active_counters=inp.active_counters)
 
     def _emit_due(self, now: float, fresh_sample: bool) -> None:
-        plan, planned_due = self._read_plan, self.schedule.attitude_due()
+        plan = self._read_plan  # (the plan this read was made to: due() leads to the next)
         due = self.schedule.due(now, fresh_sample)
         if not due:
             return
@@ -223,7 +223,8 @@ class Gateway:
             inp = self.inputs
             arrival = inp.states[inp.active].arrival
             if arrival is not None:
-                self._note_latency(time.monotonic() - arrival, plan is not None and plan[0] == planned_due)
+                self._note_latency(time.monotonic() - arrival,
+                                   plan is not None and plan[0] == self.schedule.served_attitude_due)
         others = [m for st in due if not st.sync for m in self.vehicle.stream(st.msg_id, state)]
         if others:  # (most outputs have none: a call is ~10 µs cold here)
             self.broadcast(others)

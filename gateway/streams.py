@@ -63,6 +63,7 @@ class OutputSchedule:
     def __init__(self, ml, settings):
         self.settings = settings
         self.streams = output_streams(ml)
+        self.served_attitude_due: Optional[float] = None  # (due's, for the loop's latency count)
         self.update_intervals()
 
     def __contains__(self, msg_id) -> bool:
@@ -116,8 +117,10 @@ class OutputSchedule:
         """The streams to send now (attitude streams first), each advanced to its next slot.
         An attitude stream that is due waits for the next sample (at most half a period) so
         that the attitude is fresh; the other streams ride along with the attitude outputs
-        (:data:`RIDE_ALONG_MAX_S`)."""
+        (:data:`RIDE_ALONG_MAX_S`). :attr:`served_attitude_due` keeps the due time of the
+        attitude output sent (None when none was)."""
         out = []
+        served = None
         hold = self._ride_hold_s()
         for st in self._on:  # (the attitude streams come first)
             iv = st.interval
@@ -128,9 +131,12 @@ class OutputSchedule:
             if not st.sync and hold is not None and not (out and out[0].sync) and now < st.next_due + hold:
                 continue  # waits for the next attitude output's datagram
             out.append(st)
+            if st.sync and (served is None or st.next_due < served):
+                served = st.next_due
             st.next_due += iv
             if st.next_due <= now:
                 st.next_due = now + iv
+        self.served_attitude_due = served
         return out
 
     def listen_at(self) -> float:

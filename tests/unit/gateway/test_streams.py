@@ -41,6 +41,21 @@ def test_attitude_waits_for_a_fresh_sample_but_not_for_long():
     assert ids(s2.due(1.0 + SYNC_WAIT_MAX_S, False)) == [Q, ATT]
 
 
+def test_the_attitude_due_time_served_is_kept_for_the_loop():
+    s = schedule(attitude_hz=50.0)
+    s.due(10.0, True)
+    assert s.served_attitude_due == 0.0  # (the first output: both streams due from the start)
+    due = s.attitude_due()
+    assert due == pytest.approx(10.02)
+    s.due(10.025, False)  # due, no sample yet: nothing served
+    assert s.served_attitude_due is None
+    assert ids(s.due(10.026, True))[:2] == [Q, ATT]
+    assert s.served_attitude_due == due  # the time the output was due, not when it went
+    s.set_interval(Q, 0.1, 10.03)  # the two attitude streams apart: the earlier due is kept
+    s.due(10.03, True)
+    assert s.served_attitude_due == pytest.approx(10.03)
+
+
 def test_no_burst_after_a_stall():
     s = schedule(attitude_hz=50.0)
     s.due(0.0, True)
