@@ -288,8 +288,7 @@ class StreamDecoders:
             return self.recv(link)
         chunks, taken = link.recv_imu(dec.fast_imu, sid, self.counters, dec.tap)
         if taken:
-            dec._resync = False
-            link.admit(sid)
+            self._took_plain(dec, link, sid)
         self._forget_closed(link)
         return chunks
 
@@ -316,9 +315,15 @@ class StreamDecoders:
             return i
         end = dec.fast_imu.scan_datagrams(chunks, i, sid, self.counters, dec.tap)
         if end > i:
-            dec._resync = False
-            link.admit(sid)
+            self._took_plain(dec, link, sid)
         return end
+
+    @staticmethod
+    def _took_plain(dec, link, sid) -> None:
+        # the fast path accepted frames of ``sid``: as the general path would, it ends the
+        # decoder's run of garbage and admits the stream
+        dec._resync = False
+        link.admit(sid)
 
     def read(self, link) -> list:
         """Everything the link has now, decoded; streams that sent a valid frame admitted."""
