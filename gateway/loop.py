@@ -212,22 +212,24 @@ class Gateway:
         due = self.schedule.due(now, fresh_sample)
         if not due:
             return
-        state = self.vehicle_state()
         # the attitudes in one datagram at once, the streams riding along with them
         # (streams.RIDE_ALONG_MAX_S) in the next: never one send per stream. The attitudes go
         # before the others are built (the status and drift messages of a second: 0.2-0.7 ms
-        # measured at 1 kHz, which would otherwise add to that attitude's latency)
-        att = [m for st in due if st.sync for m in self.vehicle.stream(st.msg_id, state)]
-        self.broadcast(att)
-        if att and fresh_sample:
+        # measured at 1 kHz, which would otherwise add to that attitude's latency), and from
+        # the few fields they need: most outputs are attitudes alone, and then no VehicleState
+        sync = [st.msg_id for st in due if st.sync]
+        if sync:
             inp = self.inputs
-            arrival = inp.states[inp.active].arrival
-            if arrival is not None:
-                self._note_latency(time.monotonic() - arrival,
-                                   plan is not None and plan[0] == self.schedule.served_attitude_due)
-        others = [m for st in due if not st.sync for m in self.vehicle.stream(st.msg_id, state)]
-        if others:  # (most outputs have none: a call is ~10 µs cold here)
-            self.broadcast(others)
+            att = self.vehicle.attitudes(sync, self.solution(), inp.fresh(), self.mounting, inp.last_gyro)
+            self.broadcast(att)
+            if att and fresh_sample:
+                arrival = inp.states[inp.active].arrival
+                if arrival is not None:
+                    self._note_latency(time.monotonic() - arrival,
+                                       plan is not None and plan[0] == self.schedule.served_attitude_due)
+        if len(sync) < len(due):  # (a call is ~10 µs cold here)
+            state = self.vehicle_state()
+            self.broadcast([m for st in due if not st.sync for m in self.vehicle.stream(st.msg_id, state)])
 
     def _note_latency(self, latency_s: float, planned: bool) -> None:
         """An attitude went out ``latency_s`` after its newest sample arrived; ``planned``: its

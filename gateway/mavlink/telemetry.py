@@ -159,23 +159,33 @@ class Telemetry:
             u16(h["drop_rate"] * 10000), u16(tot["link_errors"]),
             u16(tot["decode_errors"]), u16(rejected), u16(tot["signing_rejected"]), u16(tot["foreign_imu"]))
 
-    def _mavlink_attitude(self, s: VehicleState, sol):
+    def _mavlink_attitude(self, sol, mounting, last_gyro):
         """(q, roll, pitch, yaw, rates) of a solution, computed once for both attitude messages:
         the rates are the newest gyro sample's (drift not removed), turned to the vehicle's FRD."""
         if self._att_cache[0] is not sol:
-            self._att_cache = (sol, mavlink_attitude_rates(sol.c_b_n, s.mounting, s.last_gyro))
+            self._att_cache = (sol, mavlink_attitude_rates(sol.c_b_n, mounting, last_gyro))
             self._att_at = time.monotonic()
         return self._att_cache[1]
 
     # The two attitude messages go out at 50 Hz: built as payloads (codec.Payload, framed byte
-    # for byte as pymavlink would), not as message objects
-    def attitude_quaternion(self, s: VehicleState, sol) -> Payload:
-        q, _, _, _, (p, qr, rr) = self._mavlink_attitude(s, sol)
-        return Payload.of(self._aq, self.time_boot_ms(sol), q[0], q[1], q[2], q[3], p, qr, rr, 1.0, 0.0, 0.0, 0.0)
-
-    def attitude(self, s: VehicleState, sol) -> Payload:
-        _, roll, pitch, yaw, (p, qr, rr) = self._mavlink_attitude(s, sol)
-        return Payload.of(self._att, self.time_boot_ms(sol), roll, pitch, yaw, p, qr, rr)
+    # for byte as pymavlink would), not as message objects, both in one call
+    def attitudes(self, msg_ids, sol, input_fresh: bool, mounting, last_gyro) -> list:
+        """ATTITUDE_QUATERNION and/or ATTITUDE (``msg_ids``, in their order) of ``sol``; [] when
+        the attitude is not valid (:meth:`attitude_valid`). The loop calls this at every output
+        with the few fields it needs, not a :class:`VehicleState`: at 50 Hz each call layer
+        is paid cold, ~2-5 µs here."""
+        if sol is None or not sol.valid or not input_fresh:
+            return []
+        q, roll, pitch, yaw, (p, qr, rr) = self._mavlink_attitude(sol, mounting, last_gyro)
+        t = self.time_boot_ms(sol)
+        aq, att = self._aq, self._att
+        out = []
+        for mid in msg_ids:
+            if mid == aq.id:
+                out.append(Payload.of(aq, t, q[0], q[1], q[2], q[3], p, qr, rr, 1.0, 0.0, 0.0, 0.0))
+            elif mid == att.id:
+                out.append(Payload.of(att, t, roll, pitch, yaw, p, qr, rr))
+        return out
 
     def global_position_int(self, s: VehicleState, sol):
         """The pad as ground stations place a vehicle on their map: GLOBAL_POSITION_INT with the
@@ -188,7 +198,7 @@ class Telemetry:
         if self._att_cache[0] is not None and time.monotonic() - self._att_at <= ATT_REUSE_S:
             sol = self._att_cache[0]  # the heading (and time stamp) of the attitude just sent, not a third one
         if self.attitude_valid(s, sol):
-            yaw = self._mavlink_attitude(s, sol)[3]
+            yaw = self._mavlink_attitude(sol, s.mounting, s.last_gyro)[3]
             hdg = int(round(math.degrees(yaw) % 360.0 * 100.0)) % 36000
         return self.mav.global_position_int_encode(self.time_boot_ms(sol), int(round(lat_deg * 1e7)),
                                                    int(round(lon_deg * 1e7)), int(round(height_m * 1000.0)),
@@ -307,10 +317,8 @@ class Telemetry:
         sol = s.solution()
         if msg_id == ml.MAVLINK_MSG_ID_SYS_STATUS:
             return [self.sys_status(s, sol)]
-        if msg_id == ml.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
-            return [self.attitude_quaternion(s, sol)] if self.attitude_valid(s, sol) else []
-        if msg_id == ml.MAVLINK_MSG_ID_ATTITUDE:
-            return [self.attitude(s, sol)] if self.attitude_valid(s, sol) else []
+        if msg_id in (ml.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, ml.MAVLINK_MSG_ID_ATTITUDE):
+            return self.attitudes((msg_id,), sol, s.input_fresh, s.mounting, s.last_gyro)
         if msg_id == ml.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
             return [self.global_position_int(s, sol)]
         if msg_id == ml.MAVLINK_MSG_ID_ROCKETALIGN_DRIFT_ESTIMATE:

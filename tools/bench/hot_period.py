@@ -12,8 +12,8 @@ periods:
 * ``read``: the IMU socket read and decoded (every datagram of the period);
 * ``push``: the samples handed to the core;
 * ``solution``: the solution carried to the newest sample (the carry's row checks and rotation);
-* ``state``: the vehicle's view of the gateway (``VehicleState``);
-* ``attitude``: ATTITUDE_QUATERNION and ATTITUDE built;
+* ``attitude``: ATTITUDE_QUATERNION and ATTITUDE built (``Vehicle.attitudes``, from the
+  fields the loop hands it: no ``VehicleState`` for an output of attitudes alone);
 * ``send``: both packed and sent;
 * ``flush``: a block of epoch edges processed (per block: 2 a second at the default
   ``alignment_update_s``).
@@ -30,7 +30,7 @@ import socket
 import statistics
 import time
 
-PIECES = ("read", "push", "solution", "state", "attitude", "send")
+PIECES = ("read", "push", "solution", "attitude", "send")
 
 
 def hot_period(rate_hz: float, periods: int = 300, attitude_hz: float = 50.0) -> dict:
@@ -80,9 +80,7 @@ def hot_period(rate_hz: float, periods: int = 300, attitude_hz: float = 50.0) ->
             marks.append(pc())
             gw.solution()
             marks.append(pc())
-            st = gw.vehicle_state()
-            marks.append(pc())
-            msgs = [m for mid in att_ids for m in gw.vehicle.stream(mid, st)]
+            msgs = gw.vehicle.attitudes(att_ids, gw.solution(), inp.fresh(), gw.mounting, inp.last_gyro)
             marks.append(pc())
             gw.broadcast(msgs)
             marks.append(pc())

@@ -138,7 +138,7 @@ def profile_loop(rate_hz: float, duration_s: float, warmup_s: Optional[float] = 
         # thread CPU inside the pieces, each exclusive of the others inside it
         parts, stack = dict.fromkeys(("core", "output", "read", "take", "wait"), 0), []
         for obj, names, key in ((al, ("push", "peek", "flush", "solution_now"), "core"),
-                                (vehicle, ("stream",), "output"), (gw, ("broadcast",), "output"),
+                                (vehicle, ("stream", "attitudes"), "output"), (gw, ("broadcast",), "output"),
                                 (gw.inputs, ("read_source",), "read"), (gw.inputs, ("take",), "take"),
                                 (gw, ("_wait",), "wait")):
             for name in names:

@@ -69,15 +69,17 @@ def test_attitude_first_and_alone_carried_to_the_newest_sample(gateway, monkeypa
     ch = feed(gw)
     gw.sent.clear()
     events = []  # (the order of building the streams and sending the datagrams)
-    stream, send = gw.vehicle.stream, gw._send_all
+    stream, attitudes, send = gw.vehicle.stream, gw.vehicle.attitudes, gw._send_all
     monkeypatch.setattr(gw.vehicle, "stream", lambda mid, s: events.append(mid) or stream(mid, s))
+    monkeypatch.setattr(gw.vehicle, "attitudes", lambda ids, *a: events.append(tuple(ids)) or attitudes(ids, *a))
     monkeypatch.setattr(gw, "_send_all", lambda data: events.append("send") or send(data))
     gw._emit_due(time.monotonic(), fresh_sample=True)
     got = received(gw.sent)
     assert got[0] == ["ATTITUDE_QUATERNION", "ATTITUDE"]  # in one datagram, before the rest is built
-    att = {ml.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, ml.MAVLINK_MSG_ID_ATTITUDE}
+    att = (ml.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, ml.MAVLINK_MSG_ID_ATTITUDE)
     first_send = events.index("send")
-    assert set(events[:first_send]) == att and len(events) > first_send + 1, events
+    assert events[:first_send] == [att] and len(events) > first_send + 1, events
+    assert not set(att) & set(events[first_send:]), events  # (built once)
     rest = [t for d in got[1:] for t in d]
     assert "HEARTBEAT" in rest and "SYS_STATUS" in rest and "ROCKETALIGN_INPUT_STATUS" in rest
     q, _ = dialect.new_mavlink(255, 190).parse_buffer(gw.sent[0])

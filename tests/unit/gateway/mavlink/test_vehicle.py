@@ -78,6 +78,23 @@ def test_attitude_only_while_valid_and_fresh(aligned_solution):
     assert q.time_boot_ms == int(round(sol.time_s * 1000))
 
 
+def test_attitudes_in_one_call_are_the_streams_messages(aligned_solution):
+    sol, _ = aligned_solution
+    v = vehicle()
+    qid, aid = ml.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, ml.MAVLINK_MSG_ID_ATTITUDE
+    gyro = [1e-4, -2e-4, 3e-5]
+    s = state(sol, mounting=(1.0, -2.0, 90.0), last_gyro=gyro)
+    both = v.attitudes((aid, qid), sol, True, s.mounting, gyro)
+    assert [m.get_type() for m in both] == ["ATTITUDE", "ATTITUDE_QUATERNION"]  # (the order asked)
+    assert both == v.stream(aid, s) + v.stream(qid, s)  # the same payloads, bit for bit
+    att, q = decoded(both)
+    assert att.rollspeed != 0.0 and (att.rollspeed, att.pitchspeed, att.yawspeed) == (
+        q.rollspeed, q.pitchspeed, q.yawspeed)  # the rates of the newest gyro sample in both
+    assert v.attitudes((qid,), sol, False, s.mounting, gyro) == []  # IMU lost
+    assert v.attitudes((qid,), Aligner(Config().align).solution(), True, s.mounting, gyro) == []  # not valid
+    assert v.attitudes((qid,), None, True, s.mounting, gyro) == []
+
+
 def test_status_messages_carry_the_input_counters(aligned_solution):
     sol, _ = aligned_solution
     v = vehicle()
