@@ -232,15 +232,16 @@ class Aligner:
                 gyro = np.asarray(gyro, dtype=float).reshape(1, -1)
                 accel = np.asarray(accel, dtype=float).reshape(1, -1)
             b = ImuBatch(tt, gyro, accel)
-        if len(b) == 0:
+        n = len(b)  # (ImuBatch.__len__ is a Python call: once, not four times per push)
+        if n == 0:
             return
-        self._counters["samples_in"] += len(b)
-        if not self._inbox and len(b) >= self.inbox_samples:
+        self._counters["samples_in"] += n
+        if not self._inbox and n >= self.inbox_samples:
             self._accept(b.t, b.gyro, b.accel)
             return
         # copies: the caller may reuse its buffers before the inbox is processed
         self._inbox.append((b.t.copy(), b.gyro.copy(), b.accel.copy()))
-        self._inbox_n += len(b)
+        self._inbox_n += n
         t_last = float(b.t[-1])
         if t_last == t_last:  # (NaN: keep the last finite stamp)
             self._inbox_last_t = t_last

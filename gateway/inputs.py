@@ -178,7 +178,7 @@ class Inputs:
         newest, where the transport stamps it); True when they are the active source's."""
         now = time.monotonic()
         st = self.states[i]
-        n = sum(len(b) for b in batches)
+        n = sum(map(len, batches))
         if st.lost:
             st.lost = False
             self.report("NOTICE", f"IMU {i} back after {now - st.last:.1f} s", False)
@@ -201,12 +201,13 @@ class Inputs:
                     continue
                 self.catchup = False
                 b = type(b)(b.t[keep], b.gyro[keep], b.accel[keep])
-            if not len(b):
+            n = len(b)
+            if not n:
                 continue
             if not self.pending and not self._buffered.get(self.active, 0):
                 self.pending_since = time.monotonic()
             self.pending.append(b)
-            self.pending_n += len(b)
+            self.pending_n += n
             g = b.gyro[-1].tolist()  # (plain floats: numpy's per-call cost, paid cold ~100 times a second)
             if all(map(math.isfinite, g)):
                 self.last_gyro = g
