@@ -9,6 +9,7 @@ streams of a ground-station link are :class:`~.mavlink.codec.StreamDecoders`' bu
 from __future__ import annotations
 
 import math
+import operator
 from dataclasses import dataclass
 from typing import Optional
 
@@ -24,6 +25,7 @@ SYNC_WAIT_MAX_S = 0.02  # an attitude waits at most this (or half its period) fo
 # datagram. On loopback a send costs the sender the receiver's wake-up (30-70 µs of CPU
 # measured here), so one datagram per output instant, not one per stream, is the cheap way.
 RIDE_ALONG_MAX_S = 0.05
+_NEXT_DUE = operator.attrgetter("next_due")
 
 
 @dataclass
@@ -112,6 +114,8 @@ class OutputSchedule:
         fastest = min(iv, key=lambda st: st.interval) if iv else None
         ok = fastest is not None and fastest.interval <= RIDE_ALONG_MAX_S
         self._hold = fastest.interval + fastest.sync_wait_s() if ok else None
+        # what each stream that is on may wait past its due time (next_deadline's terms)
+        self._on_waits = [st.sync_wait_s() if st.sync else (self._hold or 0.0) for st in self._on]
 
     def due(self, now: float, fresh_sample: bool) -> list:
         """The streams to send now (attitude streams first), each advanced to its next slot.
@@ -141,15 +145,11 @@ class OutputSchedule:
 
     def listen_at(self) -> float:
         """When the loop should start waking on every IMU datagram."""
-        t = math.inf
-        for st in self._sync_on:
-            t = min(t, st.next_due - PREPUSH_S)
-        return t
+        return min(map(_NEXT_DUE, self._sync_on), default=math.inf) - PREPUSH_S
 
     def attitude_due(self) -> Optional[float]:
         """When the next attitude output is due (None while the attitude streams are off)."""
-        due = [st.next_due for st in self._sync_on]
-        return min(due) if due else None
+        return min(map(_NEXT_DUE, self._sync_on), default=None)
 
     def shift_attitude_phase(self, period_s: float, now: float) -> bool:
         """Move the attitude outputs half an interval later, once, when their interval divides
@@ -176,8 +176,5 @@ class OutputSchedule:
 
     def next_deadline(self) -> float:
         """The earliest time an output may have to go out."""
-        t = math.inf
-        hold = self._ride_hold_s() or 0.0
-        for st in self._on:
-            t = min(t, st.next_due + (st.sync_wait_s() if st.sync else hold))
-        return t
+        # (C builtins over the streams, no Python frame per stream: the loop asks at every wake-up)
+        return min(map(operator.add, map(_NEXT_DUE, self._on), self._on_waits), default=math.inf)

@@ -131,3 +131,25 @@ def test_the_attitude_phase_moves_off_the_epoch_edges_once_when_the_rates_divide
     s.set_interval(Q, None, 2.0)
     s.set_interval(ATT, None, 2.0)
     assert s.attitude_due() is None and not s.shift_attitude_phase(0.1, now=2.0)
+
+
+@pytest.mark.parametrize("rates", [dict(attitude_hz=50.0), dict(attitude_hz=5.0, heartbeat_hz=2.0),
+                                   dict(attitude_hz=0.0), dict(attitude_hz=100.0, drift_hz=0.0)])
+def test_deadlines_are_the_streams_own_over_random_due_times(rates):
+    """next_deadline, listen_at and attitude_due against their definitions, stream by stream."""
+    import random
+
+    rng = random.Random(7)
+    s = schedule(**rates)
+    on = [st for st in s.streams.values() if st.interval is not None]
+    sync = [st for st in on if st.sync]
+    fastest = min((st.interval for st in sync), default=None)
+    hold = (fastest + min(0.5 * fastest, SYNC_WAIT_MAX_S)) if fastest is not None and fastest <= 0.05 else 0.0
+    for _ in range(50):
+        for st in s.streams.values():
+            st.next_due = rng.uniform(0.0, 10.0)
+        want = min((st.next_due + (min(0.5 * st.interval, SYNC_WAIT_MAX_S) if st.sync else hold) for st in on),
+                   default=float("inf"))
+        assert s.next_deadline() == want
+        assert s.attitude_due() == (min(st.next_due for st in sync) if sync else None)
+        assert s.listen_at() == (min(st.next_due for st in sync) - PREPUSH_S if sync else float("inf"))
