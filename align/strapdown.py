@@ -179,7 +179,8 @@ class RotationSince:
 
     def rotvec_floats(self) -> tuple:
         """:meth:`rotvec` as three floats (for the carry of one output)."""
-        return tuple(th + 0.5 * c for th, c in zip(self._theta, self._coning))
+        (tx, ty, tz), (cx, cy, cz) = self._theta, self._coning  # (no generator: once per output)
+        return (tx + 0.5 * cx, ty + 0.5 * cy, tz + 0.5 * cz)
 
 
 def rotation_since(t, gyro, t_from):
