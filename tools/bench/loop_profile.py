@@ -13,8 +13,10 @@ did:
 * ``edge``: an epoch edge's work (the core's filters, the edge's estimates);
 * ``svc``: housekeeping; ``gcs``: a ground station's datagram.
 
-and, across all wake-ups, the thread CPU spent inside the core's entry points (push, peek,
-flush, solution_now) and inside the output's building and sending. Each figure is divided by
+and, across all wake-ups, the thread CPU spent inside each piece of the work (:data:`PARTS`:
+the core's blocks of epoch edges, its carry to the newest sample and its push; the output's
+building, packing and sending; the reads, the batch take, the waits, the schedule and the
+housekeeping). Each figure is divided by
 the samples sent in the window: µs per message, comparable with the benchmark's. And the
 gateway's own latency: from a sample leaving the sender to the attitude carried to it leaving
 the gateway (the end-to-end figure adds the listener's wake-up and parse). The wrappers
@@ -41,6 +43,8 @@ from typing import Optional
 import numpy as np
 
 CLASSES = ("edge", "out", "push", "read", "gcs", "svc")
+# the pieces of the loop's CPU, each exclusive of the others inside it
+PARTS = ("edges", "carry", "push", "build", "pack", "send", "read", "take", "wait", "schedule", "service")
 
 
 def _flagging(obj, name: str, flags: set, key: str) -> None:
@@ -136,11 +140,13 @@ def profile_loop(rate_hz: float, duration_s: float, warmup_s: Optional[float] = 
                                (gw, "_read_gcs", "gcs")):
             _flagging(obj, name, flags, key)
         # thread CPU inside the pieces, each exclusive of the others inside it
-        parts, stack = dict.fromkeys(("core", "output", "read", "take", "wait"), 0), []
-        for obj, names, key in ((al, ("push", "peek", "flush", "solution_now"), "core"),
-                                (vehicle, ("stream", "attitudes"), "output"), (gw, ("broadcast",), "output"),
+        parts, stack = dict.fromkeys(PARTS, 0), []
+        for obj, names, key in ((al, ("flush",), "edges"), (al, ("solution_now", "peek"), "carry"),
+                                (al, ("push",), "push"), (vehicle, ("stream", "attitudes"), "build"),
+                                (gw, ("broadcast",), "pack"), (gw, ("_send_all",), "send"),
                                 (gw.inputs, ("read_source",), "read"), (gw.inputs, ("take",), "take"),
-                                (gw, ("_wait",), "wait")):
+                                (gw, ("_wait",), "wait"), (gw, ("_next_poll", "_timeout", "_core_due"), "schedule"),
+                                (gw, ("_service",), "service")):
             for name in names:
                 _timing(obj, name, key, parts, stack)
         # the gateway's own latency: from the sample leaving the sender to the first datagram of
@@ -199,9 +205,11 @@ def profile_loop(rate_hz: float, duration_s: float, warmup_s: Optional[float] = 
         "process_cpu_us_per_message": cpu / n * 1e6,
         "wakes_per_s": sum(len(v) for v in cost.values()) / wall,
         "loop_us_per_message": us(sum(sum(v) for v in cost.values())),
-        # (the core: push, peek, flush, solution_now; output: streams built, packed and sent;
+        # (edges: Aligner.flush; carry: solution_now and peek; push: Aligner.push; build: the
+        # output's messages; pack: their framing (broadcast); send: the datagrams' system calls;
         # read: IMU sockets read and frames decoded; take: decoded rows into arrays; wait: the
-        # select() calls, their return from sleep included)
+        # select() calls, their return from sleep included; schedule: when to wake, read, flush;
+        # service: the 20 Hz housekeeping)
         "parts_us_per_message": {k: us(v) for k, v in parts.items()},
         "wakes": wakes,
         "outputs_timed": len(latency),

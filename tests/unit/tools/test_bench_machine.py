@@ -35,7 +35,7 @@ def test_loop_profile_classes_every_wake_up_and_accounts_for_the_loop():
     assert 40.0 <= out <= 55.0, wakes
     assert 5.0 <= edge <= 12.0, wakes  # (10 Hz epochs; the gateway flushes at each edge)
     parts = p["parts_us_per_message"]
-    assert all(v >= 0.0 for v in parts.values()) and parts["core"] > 0.0 and parts["read"] > 0.0
+    assert all(v >= 0.0 for v in parts.values()) and all(parts[k] > 0.0 for k in ("edges", "carry", "push", "build", "pack", "send", "read", "take"))
     assert sum(parts.values()) <= p["loop_us_per_message"] * 1.0001
     assert p["loop_us_per_message"] <= p["process_cpu_us_per_message"] * 1.05
     assert sum(w["us_per_message"] for w in wakes.values()) == pytest.approx(p["loop_us_per_message"])
@@ -44,7 +44,7 @@ def test_loop_profile_classes_every_wake_up_and_accounts_for_the_loop():
     lat = p["latency_in_gateway_ms"]
     assert 0.0 < lat["p50"] <= lat["p90"] <= lat["p99"] < 1000.0 / 500.0 + 50.0, lat
     text = format_profile(p)
-    assert "core" in text and "out+push+read" in text and "leaving the gateway" in text
+    assert "carry" in text and "out+push+read" in text and "leaving the gateway" in text
 
 
 def test_loop_profile_skeleton_keeps_the_loop_and_drops_the_work():
@@ -58,7 +58,10 @@ def test_loop_profile_skeleton_keeps_the_loop_and_drops_the_work():
     assert 40.0 * p["window_s"] <= sk["attitude_datagrams"] <= 55.0 * p["window_s"], sk
     assert sk["samples_dropped"] >= 0.9 * 500.0 * p["window_s"], sk
     assert not any("edge" in k.split("+") for k in wakes), wakes
-    assert p["parts_us_per_message"]["read"] > 0.0 and p["parts_us_per_message"]["core"] == 0.0
+    parts = p["parts_us_per_message"]
+    assert parts["read"] > 0.0 and parts["send"] > 0.0  # (the prebuilt datagram)
+    assert parts["edges"] == parts["carry"] == parts["push"] == parts["pack"] == 0.0, parts
+    assert parts["build"] < 0.05 * p["loop_us_per_message"], parts  # (only the IMU's 1 Hz heartbeat)
     assert p["outputs_timed"] == 0 and p["latency_in_gateway_ms"]["p50"] is None
     assert "the skeleton only" in format_profile(p)
 
