@@ -227,7 +227,7 @@ class Gateway:
                 if arrival is not None:
                     self._note_latency(time.monotonic() - arrival,
                                        plan is not None and plan[0] == self.schedule.served_attitude_due)
-        if len(sync) < len(due):  # (a call is ~10 µs cold here)
+        if len(sync) < len(due):  # other streams due too (building their view is ~10 µs cold here)
             state = self.vehicle_state()
             self.broadcast([m for st in due if not st.sync for m in self.vehicle.stream(st.msg_id, state)])
 

@@ -174,7 +174,7 @@ class Telemetry:
         the attitude is not valid (:meth:`attitude_valid`). The loop calls this at every output
         with the few fields it needs, not a :class:`VehicleState`: at 50 Hz each call layer
         is paid cold, ~2-5 µs here."""
-        if sol is None or not sol.valid or not input_fresh:
+        if not self.attitude_valid(sol, input_fresh):
             return []
         q, roll, pitch, yaw, (p, qr, rr) = self._mavlink_attitude(sol, mounting, last_gyro)
         t = self.time_boot_ms(sol)
@@ -197,7 +197,7 @@ class Telemetry:
         hdg = U16
         if self._att_cache[0] is not None and time.monotonic() - self._att_at <= ATT_REUSE_S:
             sol = self._att_cache[0]  # the heading (and time stamp) of the attitude just sent, not a third one
-        if self.attitude_valid(s, sol):
+        if self.attitude_valid(sol, s.input_fresh):
             yaw = self._mavlink_attitude(sol, s.mounting, s.last_gyro)[3]
             hdg = int(round(math.degrees(yaw) % 360.0 * 100.0)) % 36000
         return self.mav.global_position_int_encode(self.time_boot_ms(sol), int(round(lat_deg * 1e7)),
@@ -332,5 +332,6 @@ class Telemetry:
         return []
 
     @staticmethod
-    def attitude_valid(s: VehicleState, sol) -> bool:
-        return sol is not None and sol.valid and s.input_fresh
+    def attitude_valid(sol, input_fresh: bool) -> bool:
+        """An attitude is sent only while it is valid and propagated (the active IMU delivers)."""
+        return sol is not None and sol.valid and input_fresh
